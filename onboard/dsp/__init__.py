@@ -1,0 +1,1 @@
+"""Onboard signal processing: channelise, synchronise, identify, track (paper §IV-A to §IV-D)."""

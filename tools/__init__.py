@@ -1,0 +1,1 @@
+"""The harness `hil`: scenarios, runner, world log, replay, report, benchmarks."""
