@@ -57,9 +57,11 @@ def find_violations(root: Path = ROOT) -> list[str]:
     out = []
     for pkg in PACKAGES:
         for path in sorted((root / pkg).rglob("*.py")):
+            seen = set()
             for lineno, module in imported_modules(path):
                 why = violation(pkg, module)
-                if why:
+                if why and lineno not in seen:
+                    seen.add(lineno)
                     out.append(f"{path.relative_to(root)}:{lineno}: imports {module}: {why}")
     return out
 
