@@ -1,0 +1,654 @@
+"""AD9361 receive-chain model and ``VirtualPluto``, a dual-channel ADALM-Pluto Rev C with pyadi-iio's interface.
+
+The onboard stack's SDR port (design: "The one hard rule") is an object with the interface of pyadi-iio's
+``adi.ad9361``. ``VirtualPluto`` is that object for the harness: in-process it is handed to onboard directly; over
+the network ``rf_emulator.iiod`` serves it with libiio's iiod protocol so that ``adi.ad9361("ip:127.0.0.1")``
+builds on the very same state through the ad9361-phy attributes below.
+
+Receive chain (paper §V-B testbed; AD9361 data sheet/driver behaviour), per channel, per ``rx()``:
+antenna-port baseband in √W (from ``RfScene.synthesise``, thermal noise included) → analog low-pass (3rd-order
+Butterworth, corner ``rx_rf_bandwidth``/2, the TIA + BBF) → gain (manual or AGC) against full scale → DC offset →
+12-bit ADC: round, clip I and Q to −2048…2047. The LO and the sample clock share one crystal with ``lo_ppm``
+error: the scene is asked for the band at ``rx_lo·(1+ppm·1e-6)`` sampled at ``sample_rate·(1+ppm·1e-6)``.
+
+Full scale: a CW tone of ``full_scale_dbm − gain_db`` dBm at the antenna port has amplitude 2048 (0 dBFS).
+
+Capture timing: ``rx()`` asks ``timeline.next_capture(duration_s) -> t_start_s`` (the harness advances the world
+to that instant in lockstep) and samples the scene over [t_start, t_start + rx_buffer_size/sample_rate) with the
+UAV pose from ``timeline.pose(t)``. Samples between two rx() calls are lost. ``last_capture_start_s`` holds the
+start of the last capture (for the harness and the world log).
+
+Errors (what the device and pyadi-iio do):
+- wrong type on the pyadi properties that need one (``rx_lo``, ``rx_rf_bandwidth`` need ``int``, gains need a
+  number): ``Exception("Value must be an int")`` / ``Exception("Value must be a float")`` as pyadi-iio raises;
+- ``sample_rate`` below 521e3: ``ValueError`` (pyadi-iio's own check);
+- a value the driver refuses (out of its range, unknown gain mode, unparsable string):
+  ``OSError(errno.EINVAL, "Invalid argument")`` — what pylibiio raises when the attribute write returns −EINVAL;
+- bad ``rx_enabled_channels``: ``Exception`` with pyadi-iio's messages.
+
+Attribute table for the iiod server (issue 5)
+---------------------------------------------
+``read_attr(channel, output, attr) -> str`` and ``write_attr(channel, output, attr, value: str)`` read and write
+the ad9361-phy attributes in sysfs formatting; ``read_dev_attr(attr)`` / ``write_dev_attr(attr, value)`` for the
+device attributes; ``attr_table() -> dict[str, tuple[str, str | None]]`` maps sysfs names (``in_voltage0_hardwaregain``)
+to (value, available) for a quick listing. Channels of ad9361-phy modelled (``PHY_CHANNELS``):
+
+====================  ======  ================================================================================
+channel               output  attributes (``*_available`` read-only)
+====================  ======  ================================================================================
+voltage0, voltage1    no      hardwaregain ("71.000000 dB"), hardwaregain_available ("[-3 1 71]", depends on LO),
+                              gain_control_mode, gain_control_mode_available ("manual fast_attack slow_attack
+                              hybrid"), rf_bandwidth, rf_bandwidth_available ("[200000 1 56000000]"),
+                              sampling_frequency, sampling_frequency_available, rssi ("95.25 dB"), rf_port_select
+                              ("A_BALANCED"), rf_port_select_available
+voltage0 (output)     yes     sampling_frequency, rf_bandwidth, hardwaregain ("-10.000000 dB", TX attenuation)
+altvoltage0 (RX_LO)   yes     frequency, frequency_available ("[70000000 1 6000000000]"), powerdown
+altvoltage1 (TX_LO)   yes     frequency, frequency_available, powerdown
+out                   no      voltage_filter_fir_en ("1"/"0")
+====================  ======  ================================================================================
+
+Device attributes: ``filter_fir_config`` (stored as written), ``rx_path_rates``, ``tx_path_rates`` (formatted like
+the driver: ``"BBPLL:… DAC:… T2:… T1:… TF:… TXSAMP:…"``), ``ensm_mode``. ``sampling_frequency`` is shared by RX
+and TX, ``rf_bandwidth`` and ``gain_control_mode``/``hardwaregain`` are per channel where the driver keeps them
+per channel (``rf_bandwidth`` is shared: the AD9361 has one RX analog filter setting for both channels).
+In AGC modes a write to ``hardwaregain`` is ignored (pyadi-iio skips it too); its read gives the gain the AGC
+chose for the last capture. Data device ``cf-ad9361-lpc`` has scan channels voltage0..3 (I0, Q0, I1, Q1), 12-bit
+samples sign-extended in little-endian int16 ("le:S12/16>>0"); ``capture(n, channels)`` returns int16 (len(channels), n)
+I and Q planes for a raw buffer read.
+"""
+
+from __future__ import annotations
+
+import errno
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import scipy.signal
+
+from .pose import UavPose
+
+FULL_SCALE = 2048  # 12-bit ADC: values −2048…2047
+SAMPLE_RATE_MAX = 61_440_000
+SAMPLE_RATE_MIN_FIR = 520_833  # 25 MHz / 48 with the FIR decimating by 4 (pyadi-iio always enables it)
+SAMPLE_RATE_MIN_NOFIR = 2_083_333  # 25 MHz / 12
+LO_MIN, LO_MAX = 70_000_000, 6_000_000_000  # AD9361 (dual-channel Pluto Rev C runs the AD9361 profile)
+RF_BW_MIN, RF_BW_MAX = 200_000, 56_000_000
+GAIN_MODES = ("manual", "fast_attack", "slow_attack", "hybrid")
+_RF_PORTS = "A_BALANCED B_BALANCED C_BALANCED A_N A_P B_N B_P C_N C_P TX_MONITOR1 TX_MONITOR2 TX_MONITOR1_2"
+
+
+def gain_range_db(lo_hz: float) -> tuple[int, int]:
+    """AD9361 full-table RX gain range (dB) for the LO band (driver gain tables: <1.3 GHz, <4 GHz, above)."""
+    if lo_hz < 1_300_000_000:
+        return (-1, 73)
+    if lo_hz < 4_000_000_000:
+        return (-3, 71)
+    return (-10, 62)
+
+
+def _einval(what: str) -> OSError:
+    return OSError(errno.EINVAL, f"Invalid argument ({what})")
+
+
+class Timeline(Protocol):
+    """What ``VirtualPluto`` asks the harness: when a capture starts, and where the UAV is during it."""
+
+    def next_capture(self, duration_s: float) -> float: ...
+
+    def pose(self, t: float) -> UavPose: ...
+
+
+class StandaloneTimeline:
+    """A clock of its own: captures start every ``interval_s`` (0: back to back, i.e. continuous), fixed pose.
+
+    Parameters
+    ----------
+    interval_s : float, s — time between two capture starts (never less than the capture itself).
+    pose : UavPose or callable t -> UavPose — the UAV pose (default: hovering at 25 m over the origin).
+    t0_s : float, s — start of the first capture.
+    """
+
+    def __init__(self, interval_s: float = 1.0, pose: UavPose | Callable[[float], UavPose] | None = None, t0_s=0.0):
+        if not interval_s >= 0:
+            raise ValueError(f"StandaloneTimeline: interval_s must be >= 0, got {interval_s}")
+        self.interval_s = float(interval_s)
+        self._pose = pose if pose is not None else UavPose()
+        self.t = float(t0_s)
+
+    def next_capture(self, duration_s: float) -> float:
+        start = self.t
+        self.t = start + max(self.interval_s, duration_s)
+        return start
+
+    def pose(self, t: float) -> UavPose:
+        return self._pose(t) if callable(self._pose) else self._pose
+
+
+@dataclass(frozen=True)
+class Ad9361RxModel:
+    """Receive-chain parameters of the AD9361 model.
+
+    Parameters
+    ----------
+    full_scale_dbm : float, dBm — CW power at the antenna port reaching ADC full scale at 0 dB gain.
+    lo_ppm : float, ppm — crystal error shared by LO and sample clock (Pluto XO: ±25 ppm before calibration).
+    dc_offset_lsb : float, LSB — rms of the residual DC offset per channel (drawn once per device from its rng).
+    agc_target_dbfs : float, dBFS — mean power the slow-attack AGC settles to (driver inner thresholds −10…−12).
+    agc_peak_dbfs : float, dBFS — peak level the fast-attack AGC aims at.
+    filter_order : int — order of the analog Butterworth low-pass.
+    """
+
+    full_scale_dbm: float = 0.0
+    lo_ppm: float = 0.0
+    dc_offset_lsb: float = 2.0
+    agc_target_dbfs: float = -12.0
+    agc_peak_dbfs: float = -3.0
+    filter_order: int = 3
+
+    def __post_init__(self):
+        if not -60 <= self.full_scale_dbm <= 30:
+            raise ValueError(f"Ad9361RxModel.full_scale_dbm: {self.full_scale_dbm} outside −60…30 dBm")
+        if not abs(self.lo_ppm) <= 100:
+            raise ValueError(f"Ad9361RxModel.lo_ppm: {self.lo_ppm} outside ±100 ppm")
+        if not 0 <= self.dc_offset_lsb <= 200:
+            raise ValueError(f"Ad9361RxModel.dc_offset_lsb: {self.dc_offset_lsb} outside 0…200 LSB")
+        if not (-40 <= self.agc_target_dbfs <= 0 and -20 <= self.agc_peak_dbfs <= 0):
+            raise ValueError("Ad9361RxModel: AGC targets must be in −40…0 dBFS (mean) and −20…0 dBFS (peak)")
+        if self.filter_order not in (1, 2, 3, 4, 5):
+            raise ValueError(f"Ad9361RxModel.filter_order: {self.filter_order} not in 1…5")
+
+
+def _as_number(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise Exception("Value must be a float")
+    return float(value)
+
+
+def _parse_int(value: str, what: str) -> int:
+    try:
+        return int(round(float(str(value).split()[0])))
+    except (ValueError, IndexError):
+        raise _einval(f"{what}={value!r} is not a number") from None
+
+
+def _parse_float(value: str, what: str) -> float:
+    try:
+        return float(str(value).split()[0])
+    except (ValueError, IndexError):
+        raise _einval(f"{what}={value!r} is not a number") from None
+
+
+class VirtualPluto:
+    """A dual-channel Pluto Rev C (AD9361) receiving from an ``RfScene``, with ``adi.ad9361``'s interface.
+
+    Parameters
+    ----------
+    scene : object with ``synthesise(t0_s, n_samples, sample_rate, lo_hz, pose_fn) -> (2, n) complex`` in √W.
+    timeline : ``Timeline`` — capture instants and UAV poses; default ``StandaloneTimeline(1.0)``.
+    rng : numpy Generator — DC offsets and ADC dither; default ``np.random.default_rng(0)``.
+    model : ``Ad9361RxModel`` — receive-chain parameters.
+    sample_rate, rx_lo, rx_rf_bandwidth, rx_buffer_size : initial settings (as after power-up with the scenario's
+        defaults); the pyadi-iio properties change them.
+    """
+
+    _rx_channel_names = ["voltage0", "voltage1", "voltage2", "voltage3"]
+    _complex_data = True
+    _LEAD = 64  # samples synthesised before the capture to let the analog filter settle
+
+    def __init__(
+        self,
+        scene,
+        timeline: Timeline | None = None,
+        rng: np.random.Generator | None = None,
+        model: Ad9361RxModel | None = None,
+        *,
+        sample_rate: int = 3_840_000,
+        rx_lo: int = 2_400_000_000,
+        rx_rf_bandwidth: int = 3_840_000,
+        rx_buffer_size: int = 1024,
+    ):
+        self.scene = scene
+        self.timeline = timeline if timeline is not None else StandaloneTimeline(1.0)
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.model = model if model is not None else Ad9361RxModel()
+        self._dc = self.model.dc_offset_lsb / np.sqrt(2) * (
+            self.rng.standard_normal(2) + 1j * self.rng.standard_normal(2)
+        )
+        self._fir_enabled = True
+        self._sample_rate = 3_840_000
+        self._lo = 2_400_000_000
+        self._tx_lo = 2_450_000_000
+        self._rf_bw = 18_000_000
+        self._tx_rf_bw = 18_000_000
+        self._tx_gain = -10.0
+        self._mode = ["slow_attack", "slow_attack"]
+        self._manual_gain = [71.0, 71.0]
+        self._agc_gain = [71.0, 71.0]
+        self._filter_fir_config = ""
+        self._rx_enabled = [0, 1]
+        self._rx_buffer_size = 1024
+        self._buffer: tuple[int, tuple[int, ...]] | None = None  # (size, channels) of the live buffer
+        self.last_capture_start_s: float | None = None
+        self.last_input_power_dbm = [float("nan"), float("nan")]
+        self._sos_cache: dict[tuple, np.ndarray | None] = {}
+        self.sample_rate = sample_rate
+        self.rx_lo = rx_lo
+        self.rx_rf_bandwidth = rx_rf_bandwidth
+        self.rx_buffer_size = rx_buffer_size
+
+    # ------------------------------------------------------------------ device attributes (iiod view)
+    def sampling_frequency_available(self) -> str:
+        lo = SAMPLE_RATE_MIN_FIR if self._fir_enabled else SAMPLE_RATE_MIN_NOFIR
+        return f"[{lo} 1 {SAMPLE_RATE_MAX}]"
+
+    def hardwaregain_available(self) -> str:
+        g0, g1 = gain_range_db(self._lo)
+        return f"[{g0} 1 {g1}]"
+
+    def _rx_gain(self, ch: int) -> float:
+        return self._manual_gain[ch] if self._mode[ch] == "manual" else self._agc_gain[ch]
+
+    def _rssi(self, ch: int) -> str:
+        """RSSI as the driver prints it: dB below full scale of the last capture's mean power."""
+        p = self.last_input_power_dbm[ch]
+        if not np.isfinite(p):
+            return "0.00 dB"
+        return f"{max(0.0, self.model.full_scale_dbm - self._rx_gain(ch) - p):.2f} dB"
+
+    def read_attr(self, channel: str, output: bool, attr: str) -> str:
+        """Read an ad9361-phy channel attribute as the driver formats it (``KeyError`` if it does not exist)."""
+        key = (channel, bool(output), attr)
+        if key[:2] in (("voltage0", False), ("voltage1", False)):
+            ch = int(channel[-1])
+            table = {
+                "hardwaregain": lambda: f"{self._rx_gain(ch):.6f} dB",
+                "hardwaregain_available": self.hardwaregain_available,
+                "gain_control_mode": lambda: self._mode[ch],
+                "gain_control_mode_available": lambda: " ".join(GAIN_MODES),
+                "rf_bandwidth": lambda: str(self._rf_bw),
+                "rf_bandwidth_available": lambda: f"[{RF_BW_MIN} 1 {RF_BW_MAX}]",
+                "sampling_frequency": lambda: str(self._sample_rate),
+                "sampling_frequency_available": self.sampling_frequency_available,
+                "rssi": lambda: self._rssi(ch),
+                "rf_port_select": lambda: "A_BALANCED",
+                "rf_port_select_available": lambda: _RF_PORTS,
+            }
+        elif key[:2] == ("voltage0", True):
+            table = {
+                "sampling_frequency": lambda: str(self._sample_rate),
+                "sampling_frequency_available": self.sampling_frequency_available,
+                "rf_bandwidth": lambda: str(self._tx_rf_bw),
+                "rf_bandwidth_available": lambda: "[200000 1 40000000]",
+                "hardwaregain": lambda: f"{self._tx_gain:.6f} dB",
+                "hardwaregain_available": lambda: "[-89.750000 0.250000 0.000000]",
+            }
+        elif key[:2] in (("altvoltage0", True), ("altvoltage1", True)):
+            rx = channel == "altvoltage0"
+            table = {
+                "frequency": lambda: str(self._lo if rx else self._tx_lo),
+                "frequency_available": lambda: f"[{LO_MIN} 1 {LO_MAX}]",
+                "powerdown": lambda: "0",
+            }
+        elif key[:2] == ("out", False):
+            table = {"voltage_filter_fir_en": lambda: "1" if self._fir_enabled else "0"}
+        else:
+            raise KeyError(f"ad9361-phy has no channel {channel!r} (output={output})")
+        if attr not in table:
+            raise KeyError(f"ad9361-phy channel {channel!r} (output={output}) has no attribute {attr!r}")
+        return table[attr]()
+
+    def write_attr(self, channel: str, output: bool, attr: str, value: str) -> None:
+        """Write an ad9361-phy channel attribute from its string form; ``OSError(EINVAL)`` where the driver refuses."""
+        key = (channel, bool(output), attr)
+        text = str(value).strip()
+        if key[0] in ("voltage0", "voltage1") and not output:
+            ch = int(channel[-1])
+            if attr == "hardwaregain":
+                g = _parse_float(text, attr)
+                g0, g1 = gain_range_db(self._lo)
+                if not g0 <= g <= g1:
+                    raise _einval(f"hardwaregain {g} dB outside [{g0}, {g1}] dB at LO {self._lo} Hz")
+                if self._mode[ch] == "manual":
+                    self._manual_gain[ch] = float(round(g))
+                return
+            if attr == "gain_control_mode":
+                if text not in GAIN_MODES:
+                    raise _einval(f"gain_control_mode {text!r} not one of {' '.join(GAIN_MODES)}")
+                self._mode[ch] = text
+                return
+            if attr == "rf_bandwidth":
+                bw = _parse_int(text, attr)
+                if not RF_BW_MIN <= bw <= RF_BW_MAX:
+                    raise _einval(f"rf_bandwidth {bw} Hz outside [{RF_BW_MIN}, {RF_BW_MAX}] Hz")
+                self._rf_bw = bw
+                return
+            if attr == "sampling_frequency":
+                return self._write_rate(text)
+            if attr == "rf_port_select":
+                if text != "A_BALANCED":
+                    raise _einval("the virtual Pluto has its antennas on port A_BALANCED only")
+                return
+        elif key[:2] == ("voltage0", True):
+            if attr == "sampling_frequency":
+                return self._write_rate(text)
+            if attr == "rf_bandwidth":
+                bw = _parse_int(text, attr)
+                if not RF_BW_MIN <= bw <= 40_000_000:
+                    raise _einval(f"TX rf_bandwidth {bw} Hz outside [{RF_BW_MIN}, 40000000] Hz")
+                self._tx_rf_bw = bw
+                return
+            if attr == "hardwaregain":
+                g = _parse_float(text, attr)
+                if not -89.75 <= g <= 0:
+                    raise _einval(f"TX hardwaregain {g} dB outside [-89.75, 0] dB")
+                self._tx_gain = round(g * 4) / 4
+                return
+        elif key[:2] in (("altvoltage0", True), ("altvoltage1", True)):
+            if attr == "frequency":
+                f = _parse_int(text, attr)
+                if not LO_MIN <= f <= LO_MAX:
+                    raise _einval(f"LO frequency {f} Hz outside [{LO_MIN}, {LO_MAX}] Hz")
+                if channel == "altvoltage0":
+                    self._lo = f
+                    g0, g1 = gain_range_db(f)  # the gain table changes with the band: clamp like the driver
+                    self._manual_gain = [float(min(max(g, g0), g1)) for g in self._manual_gain]
+                else:
+                    self._tx_lo = f
+                return
+            if attr == "powerdown":
+                if text not in ("0", "1"):
+                    raise _einval(f"powerdown {text!r} not 0 or 1")
+                return
+        elif key[:2] == ("out", False) and attr == "voltage_filter_fir_en":
+            if text not in ("0", "1"):
+                raise _einval(f"voltage_filter_fir_en {text!r} not 0 or 1")
+            self._fir_enabled = text == "1"
+            if not self._fir_enabled and self._sample_rate < SAMPLE_RATE_MIN_NOFIR:
+                raise _einval("FIR cannot be disabled below 2.083 MS/s")
+            return
+        try:
+            self.read_attr(channel, output, attr)
+        except KeyError:
+            raise
+        raise OSError(errno.EACCES, f"Permission denied (ad9361-phy {channel} attribute {attr} is read-only)")
+
+    def _write_rate(self, text: str) -> None:
+        rate = _parse_int(text, "sampling_frequency")
+        lo = SAMPLE_RATE_MIN_FIR if self._fir_enabled else SAMPLE_RATE_MIN_NOFIR
+        if not lo <= rate <= SAMPLE_RATE_MAX:
+            raise _einval(f"sampling_frequency {rate} Hz outside [{lo}, {SAMPLE_RATE_MAX}] Hz")
+        self._sample_rate = rate
+
+    def _path_rates(self, tx: bool) -> str:
+        fs = self._sample_rate
+        dec = 4 if self._fir_enabled and fs <= 20_000_000 else (2 if self._fir_enabled else 1)
+        tf = fs * dec
+        t1, t2 = tf * 2, tf * 4
+        conv = t2 * 2 if tf < 20_000_000 else t2
+        bbpll = conv * 8
+        names = ("DAC", "T2", "T1", "TF", "TXSAMP") if tx else ("ADC", "R2", "R1", "RF", "RXSAMP")
+        vals = (conv, t2, t1, tf, fs)
+        return f"BBPLL:{bbpll} " + " ".join(f"{n}:{v}" for n, v in zip(names, vals))
+
+    def read_dev_attr(self, attr: str) -> str:
+        """Read an ad9361-phy device attribute (``KeyError`` if it does not exist)."""
+        if attr == "filter_fir_config":
+            return self._filter_fir_config or "FIR Rx: 0,0 Tx: 0,0"
+        if attr == "rx_path_rates":
+            return self._path_rates(tx=False)
+        if attr == "tx_path_rates":
+            return self._path_rates(tx=True)
+        if attr == "ensm_mode":
+            return "fdd"
+        if attr == "ensm_mode_available":
+            return "sleep wait alert fdd pinctrl pinctrl_fdd_indep"
+        raise KeyError(f"ad9361-phy has no device attribute {attr!r}")
+
+    def write_dev_attr(self, attr: str, value: str) -> None:
+        """Write an ad9361-phy device attribute."""
+        if attr == "filter_fir_config":
+            if "RX" not in str(value) and "TX" not in str(value):
+                raise _einval("filter_fir_config needs a FIR description with RX/TX lines")
+            self._filter_fir_config = str(value)
+            return
+        if attr == "ensm_mode":
+            if str(value).strip() not in self.read_dev_attr("ensm_mode_available").split():
+                raise _einval(f"ensm_mode {value!r}")
+            return
+        self.read_dev_attr(attr)
+        raise OSError(errno.EACCES, f"Permission denied (ad9361-phy attribute {attr} is read-only)")
+
+    def attr_table(self) -> dict[str, tuple[str, str | None]]:
+        """sysfs-style name → (value, available or None) for the main ad9361-phy attributes."""
+        out: dict[str, tuple[str, str | None]] = {}
+        rows = [
+            ("in_voltage_sampling_frequency", "voltage0", False, "sampling_frequency"),
+            ("in_voltage_rf_bandwidth", "voltage0", False, "rf_bandwidth"),
+            ("in_voltage0_hardwaregain", "voltage0", False, "hardwaregain"),
+            ("in_voltage1_hardwaregain", "voltage1", False, "hardwaregain"),
+            ("in_voltage0_gain_control_mode", "voltage0", False, "gain_control_mode"),
+            ("in_voltage1_gain_control_mode", "voltage1", False, "gain_control_mode"),
+            ("out_altvoltage0_RX_LO_frequency", "altvoltage0", True, "frequency"),
+            ("out_altvoltage1_TX_LO_frequency", "altvoltage1", True, "frequency"),
+        ]
+        for name, ch, out_, attr in rows:
+            try:
+                avail = self.read_attr(ch, out_, attr + "_available")
+            except KeyError:
+                avail = None
+            out[name] = (self.read_attr(ch, out_, attr), avail)
+        out["out_voltage_filter_fir_en"] = (self.read_attr("out", False, "voltage_filter_fir_en"), None)
+        return out
+
+    # ------------------------------------------------------------------ pyadi-iio properties
+    @property
+    def sample_rate(self) -> int:
+        """Sample rate of the RX (and TX) path, samples/s."""
+        return self._sample_rate
+
+    @sample_rate.setter
+    def sample_rate(self, rate):
+        if rate < 521e3:
+            raise ValueError("Error: Does not currently support sample rates below 521e3")
+        self._fir_enabled = True  # pyadi-iio loads a decimating FIR and enables it for every rate
+        self._write_rate(str(rate))
+
+    @property
+    def rx_lo(self) -> int:
+        """Carrier frequency of the RX path, Hz."""
+        return self._lo
+
+    @rx_lo.setter
+    def rx_lo(self, value):
+        if not isinstance(value, int):
+            raise Exception("Value must be an int")
+        self.write_attr("altvoltage0", True, "frequency", str(value))
+
+    @property
+    def tx_lo(self) -> int:
+        return self._tx_lo
+
+    @tx_lo.setter
+    def tx_lo(self, value):
+        if not isinstance(value, int):
+            raise Exception("Value must be an int")
+        self.write_attr("altvoltage1", True, "frequency", str(value))
+
+    @property
+    def rx_rf_bandwidth(self) -> int:
+        """Bandwidth of the RX analog front-end filter, Hz (complex: corner at half of it)."""
+        return self._rf_bw
+
+    @rx_rf_bandwidth.setter
+    def rx_rf_bandwidth(self, value):
+        if not isinstance(value, int):
+            raise Exception("Value must be an int")
+        self.write_attr("voltage0", False, "rf_bandwidth", str(value))
+
+    @property
+    def gain_control_mode_chan0(self) -> str:
+        """AGC mode of RX channel 0: manual, slow_attack, fast_attack (or hybrid)."""
+        return self._mode[0]
+
+    @gain_control_mode_chan0.setter
+    def gain_control_mode_chan0(self, value):
+        self.write_attr("voltage0", False, "gain_control_mode", str(value))
+
+    @property
+    def gain_control_mode_chan1(self) -> str:
+        """AGC mode of RX channel 1."""
+        return self._mode[1]
+
+    @gain_control_mode_chan1.setter
+    def gain_control_mode_chan1(self, value):
+        self.write_attr("voltage1", False, "gain_control_mode", str(value))
+
+    @staticmethod
+    def _gain_number(g: float) -> int | float:
+        return int(g) if float(g).is_integer() else g
+
+    @property
+    def rx_hardwaregain_chan0(self) -> int | float:
+        """RX gain of channel 0, dB: the manual setting, or in AGC modes the gain applied to the last capture."""
+        return self._gain_number(self._rx_gain(0))
+
+    @rx_hardwaregain_chan0.setter
+    def rx_hardwaregain_chan0(self, value):
+        if self._mode[0] == "manual":
+            self.write_attr("voltage0", False, "hardwaregain", repr(_as_number(value, "rx_hardwaregain_chan0")))
+
+    @property
+    def rx_hardwaregain_chan1(self) -> int | float:
+        """RX gain of channel 1, dB."""
+        return self._gain_number(self._rx_gain(1))
+
+    @rx_hardwaregain_chan1.setter
+    def rx_hardwaregain_chan1(self, value):
+        if self._mode[1] == "manual":
+            self.write_attr("voltage1", False, "hardwaregain", repr(_as_number(value, "rx_hardwaregain_chan1")))
+
+    @property
+    def rx_channel_names(self) -> list[str]:
+        return list(self._rx_channel_names)
+
+    @property
+    def rx_enabled_channels(self) -> list[int]:
+        """Enabled RX channels (0, 1); takes effect at the next buffer creation, as in pyadi-iio."""
+        return list(self._rx_enabled)
+
+    @rx_enabled_channels.setter
+    def rx_enabled_channels(self, value):
+        if not value:
+            raise Exception("rx_enabled_channels cannot be empty")
+        if not isinstance(value, list):
+            raise Exception("rx_enabled_channels must be a list")
+        if not all(isinstance(x, int) for x in value) and not all(isinstance(x, str) for x in value):
+            raise Exception("rx_enabled_channels must be a list of integers or list of channel names")
+        if isinstance(value[0], str):
+            idx = []
+            for name in value:
+                if name not in self._rx_channel_names:
+                    raise Exception(f"Invalid channel name: {name}. Must be one of {self._rx_channel_names}")
+                idx.append(self._rx_channel_names.index(name))
+            value = sorted(set(idx))
+        elif max(value) > len(self._rx_channel_names) / 2 - 1 or min(value) < 0:
+            raise Exception("RX mapping exceeds available channels")
+        self._rx_enabled = list(value)
+
+    @property
+    def rx_buffer_size(self) -> int:
+        """Samples per channel per rx(); takes effect at the next buffer creation (after rx_destroy_buffer)."""
+        return self._rx_buffer_size
+
+    @rx_buffer_size.setter
+    def rx_buffer_size(self, value):
+        self._rx_buffer_size = value
+
+    def rx_destroy_buffer(self) -> None:
+        """Drop the live buffer; the next rx() creates one with the current size and channels."""
+        self._buffer = None
+
+    # ------------------------------------------------------------------ receive chain
+    def _create_buffer(self) -> tuple[int, tuple[int, ...]]:
+        n = self._rx_buffer_size
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n <= 0:
+            raise _einval(f"rx_buffer_size must be a positive int, got {n!r}")
+        if n > 16 * 1024 * 1024:
+            raise OSError(errno.ENOMEM, f"Cannot allocate memory (rx_buffer_size {n})")
+        return int(n), tuple(self._rx_enabled)
+
+    def _lowpass(self, n: int, fs_hz: float) -> np.ndarray | None:
+        """Frequency response (n,) on the FFT grid of the analog Butterworth (corner rx_rf_bandwidth/2), or None."""
+        key = (self._rf_bw, n, round(fs_hz, 3))
+        if key not in self._sos_cache:
+            corner = self._rf_bw / 2
+            if corner >= 2.0 * fs_hz:
+                self._sos_cache[key] = None  # far outside the sampled band: flat
+            else:
+                z, p, k = scipy.signal.butter(self.model.filter_order, 2 * np.pi * corner, analog=True, output="zpk")
+                f = np.fft.fftfreq(n, 1 / fs_hz)
+                _, h = scipy.signal.freqs_zpk(z, p, k, worN=2 * np.pi * f)
+                self._sos_cache[key] = h
+            if len(self._sos_cache) > 16:
+                self._sos_cache.pop(next(iter(self._sos_cache)))
+        return self._sos_cache.get(key)
+
+    def _agc_gain_for(self, ch: int, x: np.ndarray) -> float:
+        g0, g1 = gain_range_db(self._lo)
+        mean_w = float(np.mean(x.real**2 + x.imag**2)) + 1e-30
+        mean_dbm = 10 * np.log10(mean_w) + 30
+        if self._mode[ch] == "fast_attack":
+            peak_w = float(np.max(x.real**2 + x.imag**2)) + 1e-30
+            # 0 dBFS is a full-scale CW (power = peak power): put the peak at agc_peak_dbfs
+            g = self.model.agc_peak_dbfs + self.model.full_scale_dbm - (10 * np.log10(peak_w) + 30)
+        else:
+            g = self.model.agc_target_dbfs + self.model.full_scale_dbm - mean_dbm
+        return float(min(max(round(g), g0), g1))
+
+    def capture(self) -> tuple[np.ndarray, float]:
+        """One buffer of raw samples: int16 array (len(enabled), n, 2) of I/Q values −2048…2047, and t_start_s."""
+        if self._buffer is None:
+            self._buffer = self._create_buffer()
+        n, chans = self._buffer
+        fs_nom = self._sample_rate
+        k = 1.0 + self.model.lo_ppm * 1e-6
+        fs = fs_nom * k
+        duration = n / fs_nom
+        t0 = float(self.timeline.next_capture(duration))
+        self.last_capture_start_s = t0
+        lead = self._LEAD
+        x = self.scene.synthesise(t0 - lead / fs, n + lead, fs, self._lo * k, self.timeline.pose)
+        x = np.asarray(x)
+        if x.shape != (2, n + lead):
+            raise RuntimeError(f"scene.synthesise returned shape {x.shape}, expected (2, {n + lead})")
+        h = self._lowpass(n + lead, fs)
+        out = np.empty((len(chans), n, 2), dtype=np.int16)
+        for i, ch in enumerate(chans):
+            y = x[ch]
+            if h is not None:  # circular convolution: the wrap-around lands in the lead-in, which is dropped
+                y = np.fft.ifft(np.fft.fft(y) * h)
+            y = y[lead:]
+            self.last_input_power_dbm[ch] = 10 * np.log10(float(np.mean(np.abs(y) ** 2)) + 1e-30) + 30
+            if self._mode[ch] != "manual":
+                self._agc_gain[ch] = self._agc_gain_for(ch, y)
+            gain_db = self._rx_gain(ch)
+            # amplitude 2048 ↔ CW power of (full_scale_dbm − gain) dBm
+            scale = FULL_SCALE / np.sqrt(10 ** ((self.model.full_scale_dbm - gain_db - 30) / 10))
+            z = y * scale + self._dc[ch]
+            out[i, :, 0] = np.clip(np.rint(z.real), -FULL_SCALE, FULL_SCALE - 1)
+            out[i, :, 1] = np.clip(np.rint(z.imag), -FULL_SCALE, FULL_SCALE - 1)
+        return out, t0
+
+    def rx(self):
+        """Receive one buffer per enabled channel: complex arrays of 12-bit sample values (list, or one array)."""
+        raw, _ = self.capture()
+        data = [raw[i, :, 0] + 1j * raw[i, :, 1] for i in range(raw.shape[0])]
+        return data[0] if len(data) == 1 else data
+
+    def __repr__(self) -> str:
+        return (
+            f"VirtualPluto(rx_lo={self._lo} Hz, sample_rate={self._sample_rate} S/s, rf_bw={self._rf_bw} Hz, "
+            f"gain modes={self._mode}, buffer={self._rx_buffer_size})"
+        )
