@@ -598,6 +598,10 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
     t.finish()
 
     srs_defaults = _srs_table(top.table("srs"))
+    srs_defaults.setdefault("mu", gnb.numerology)
+    if srs_defaults["mu"] != gnb.numerology:
+        raise top.error("srs.mu", f"SRS numerology {srs_defaults['mu']} differs from the carrier's "
+                        f"gnb.numerology {gnb.numerology}")
 
     ue_tables = top.tables("ue")
     if not ue_tables:
@@ -670,7 +674,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
 
 
 _SRS_INT_KEYS = {
-    "numerology": (0, 4), "c_srs": (0, 63), "b_srs": (0, 3), "b_hop": (0, 3), "k_tc": (2, 8), "k_bar_tc": (0, 7),
+    "mu": (0, 4), "c_srs": (0, 63), "b_srs": (0, 3), "b_hop": (0, 3), "k_tc": (2, 8), "k_tc_bar": (0, 7),
     "n_cs": (0, 11), "n_id": (0, 1023), "n_shift": (0, 268), "n_rrc": (0, 67), "start_symbol": (0, 13),
     "n_symbols": (1, 4), "repetition": (1, 4), "periodicity": (1, 2560), "offset": (0, 2559),
 }
