@@ -630,7 +630,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
 
     t = top.table("uav")
     b = t.table("battery")
-    battery = Battery(int(b.integer("cells", 4, lo=1, hi=12)), b.number("capacity_mah", 5200.0, lo=100, hi=50000),
+    battery = Battery(int(b.integer("cells", 4, lo=3, hi=6)), b.number("capacity_mah", 5200.0, lo=500, hi=30000),
                       b.number("charge", 1.0, lo=0.0, hi=1.0))
     b.finish()
     home = t.vector("home", (2, 3), (0.0, 0.0, 0.0))
@@ -829,3 +829,51 @@ def _validate_with_onboard(scenario: Scenario, where: _Where) -> None:
         MissionConfig.from_dict(scenario.mission_dict(), source=f"{scenario.source} [mission]")
     except (TypeError, ValueError) as exc:
         raise ScenarioError(where.source_of("mission"), "mission", str(exc)) from None
+
+
+# --------------------------------------------------------------------------------------------------------------
+# writing TOML (the completed mission handed to ``onboard fly --mission``)
+
+
+def _toml_value(v: Any, key: str) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError(f"{key}: TOML cannot hold {v}")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x, f'{key}.{k}')}" for k, x in v.items()) + " }"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x, key) for x in v) + "]"
+    raise TypeError(f"{key}: cannot write {type(v).__name__} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() else _toml_value(k, k)
+
+
+def dump_toml(data: Mapping[str, Any], _prefix: str = "") -> str:
+    """TOML text of a mapping of tables, arrays of tables and values (``tomllib.loads`` gives it back)."""
+    lines: list[str] = []
+    tables, arrays = [], []
+    for k, v in data.items():
+        if isinstance(v, Mapping):
+            tables.append((k, v))
+        elif isinstance(v, list | tuple) and v and all(isinstance(x, Mapping) for x in v):
+            arrays.append((k, v))
+        else:
+            lines.append(f"{_toml_key(k)} = {_toml_value(v, _prefix + k)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in tables:
+        name = f"{_prefix}{_toml_key(k)}"
+        out += f"\n[{name}]\n" + dump_toml(v, name + ".")
+    for k, v in arrays:
+        name = f"{_prefix}{_toml_key(k)}"
+        for item in v:
+            out += f"\n[[{name}]]\n" + dump_toml(item, name + ".")
+    return out

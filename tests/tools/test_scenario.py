@@ -199,3 +199,20 @@ def test_mission_given_explicitly_is_kept(tmp_path):
     text = MINIMAL + '[[mission.ue]]\nid = "A"\nsrs = { n_cs = 0 }\n'
     s = sc.load(write(tmp_path, "m", text))
     assert [u["id"] for u in s.mission_dict()["ue"]] == ["A"]
+
+
+@pytest.mark.parametrize("name", sc.available())
+def test_completed_mission_round_trips_through_toml(name, tmp_path):
+    import tomllib
+
+    m = sc.load(name).mission_dict()
+    text = sc.dump_toml(m)
+    assert tomllib.loads(text) == m
+    try:
+        from onboard.mission_config import load_mission
+    except ImportError:
+        return
+    p = tmp_path / "mission.toml"
+    p.write_text(text)
+    cfg = load_mission(p)
+    assert cfg.ue_ids == [u.id for u in sc.load(name).ues]

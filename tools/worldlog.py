@@ -1,0 +1,398 @@
+"""``world.mcap``: the harness's record of the truth (design.md, Logs).
+
+What the onboard stack cannot know: where the UAV and the UEs really are, what every link looked like at each
+capture, and every MAVLink byte that crossed between the onboard stack and the vehicle. MCAP, chunked, zstd; JSON
+messages with JSON Schema; Foxglove well-known schemas where they fit, so the file opens in Foxglove's Map, 3D and
+Plot panels. Log time is simulation time (ns); nothing here reads the wall clock, so lockstep runs with the same
+scenario and seed write the same payloads.
+
+==================  ======================  ==================================================================
+topic               schema                  payload
+==================  ======================  ==================================================================
+``/uav/truth``      ``foxglove.LocationFix``  the UAV's true position (frame_id ``uav``), 10 Hz of sim time
+``/uav/state``      ``lawnhil.UavTruth``      ENU position/velocity (m, m/s), roll/pitch/yaw (rad), battery
+``/ue/truth``       ``foxglove.LocationFix``  each UE's true position (frame_id = UE id), at each capture
+``/map``            ``foxglove.SceneUpdate``  area, obstacles, gNB and UEs in the ENU frame ``enu`` (at t = 0)
+``/links``          ``lawnhil.Links``         per capture, per UE per antenna: path loss, LOS, delay, SNR
+``/captures``       ``lawnhil.Capture``       each rx() capture: start, duration, UAV pose at its start
+``/mavlink/to_vehicle``    ``lawnhil.MavlinkRaw``  each MAVLink message onboard → vehicle: fields and raw bytes
+``/mavlink/from_vehicle``  ``lawnhil.MavlinkRaw``  each MAVLink message vehicle → onboard
+``/log``            ``foxglove.Log``          harness events
+==================  ======================  ==================================================================
+
+Metadata record ``scenario``: name, seed, source, the scenario as JSON, lawn-hil version.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}}
+_PRIM_SIZE = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR}}
+
+SCHEMAS: dict[str, dict] = {
+    "foxglove.LocationFix": {
+        "title": "foxglove.LocationFix",
+        "description": "A navigation satellite fix for any Global Navigation Satellite System",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "latitude": {"type": "number"},
+            "longitude": {"type": "number"},
+            "altitude": {"type": "number"},
+            "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
+            "position_covariance_type": {"type": "integer", "enum": [0, 1, 2, 3]},
+        },
+    },
+    "foxglove.Log": {
+        "title": "foxglove.Log",
+        "description": "A log message",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5]},
+            "message": {"type": "string"},
+            "name": {"type": "string"},
+            "file": {"type": "string"},
+            "line": {"type": "integer", "minimum": 0},
+        },
+    },
+    "foxglove.SceneUpdate": {
+        "title": "foxglove.SceneUpdate",
+        "description": "An update to the entities displayed in a 3D scene",
+        "type": "object",
+        "properties": {
+            "deletions": {"type": "array", "items": {"type": "object"}},
+            "entities": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "timestamp": _TIME,
+                        "frame_id": {"type": "string"},
+                        "id": {"type": "string"},
+                        "lifetime": {"type": "object", "properties": {"sec": {"type": "integer"},
+                                                                      "nsec": {"type": "integer"}}},
+                        "frame_locked": {"type": "boolean"},
+                        "metadata": {"type": "array", "items": {"type": "object", "properties": {
+                            "key": {"type": "string"}, "value": {"type": "string"}}}},
+                        "arrows": {"type": "array"},
+                        "cubes": {"type": "array", "items": _PRIM_SIZE},
+                        "spheres": {"type": "array", "items": _PRIM_SIZE},
+                        "cylinders": {"type": "array"},
+                        "lines": {"type": "array", "items": {"type": "object", "properties": {
+                            "type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE,
+                            "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"},
+                            "points": {"type": "array", "items": _VEC3}, "color": _COLOR,
+                            "colors": {"type": "array"}, "indices": {"type": "array"}}}},
+                        "triangles": {"type": "array", "items": {"type": "object", "properties": {
+                            "pose": _POSE, "points": {"type": "array", "items": _VEC3}, "color": _COLOR,
+                            "colors": {"type": "array"}, "indices": {"type": "array"}}}},
+                        "texts": {"type": "array", "items": {"type": "object", "properties": {
+                            "pose": _POSE, "billboard": {"type": "boolean"}, "font_size": {"type": "number"},
+                            "scale_invariant": {"type": "boolean"}, "color": _COLOR, "text": {"type": "string"}}}},
+                        "models": {"type": "array"},
+                    },
+                },
+            },
+        },
+    },
+    "lawnhil.UavTruth": {
+        "title": "lawnhil.UavTruth",
+        "description": "The UAV's true state in the scenario's ENU frame (m, m/s, rad), battery",
+        "type": "object",
+        "properties": {
+            "t": {"type": "number"},
+            "east": {"type": "number"}, "north": {"type": "number"}, "up": {"type": "number"},
+            "v_east": {"type": "number"}, "v_north": {"type": "number"}, "v_up": {"type": "number"},
+            "roll": {"type": "number"}, "pitch": {"type": "number"}, "yaw": {"type": "number"},
+            "battery_voltage": {"type": "number"}, "battery_remaining": {"type": "number"},
+            "on_ground": {"type": "boolean"},
+        },
+    },
+    "lawnhil.Links": {
+        "title": "lawnhil.Links",
+        "description": "Per-link propagation at one capture: one entry per UE per UAV antenna",
+        "type": "object",
+        "properties": {
+            "t": {"type": "number"},
+            "links": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "ue_id": {"type": "string"},
+                        "antenna": {"type": "integer"},
+                        "path_loss_db": {"type": "number"},
+                        "los": {"type": "boolean"},
+                        "delay_s": {"type": "number"},
+                        "snr_db": {"type": "number"},
+                    },
+                },
+            },
+        },
+    },
+    "lawnhil.Capture": {
+        "title": "lawnhil.Capture",
+        "description": "One rx() capture of the virtual Pluto: its window and the UAV pose at its start",
+        "type": "object",
+        "properties": {
+            "index": {"type": "integer"},
+            "t_start": {"type": "number"},
+            "duration_s": {"type": "number"},
+            "east": {"type": "number"}, "north": {"type": "number"}, "up": {"type": "number"},
+            "lost": {"type": "boolean"},
+        },
+    },
+    "lawnhil.MavlinkRaw": {
+        "title": "lawnhil.MavlinkRaw",
+        "description": "A MAVLink message between onboard and vehicle: pymavlink fields and the raw bytes (hex)",
+        "type": "object",
+        "properties": {
+            "t": {"type": "number"},
+            "type": {"type": "string"},
+            "fields": {"type": "object"},
+            "raw": {"type": "string", "contentEncoding": "base16"},
+        },
+    },
+}
+
+TOPIC_SCHEMAS = {
+    "/uav/truth": "foxglove.LocationFix",
+    "/uav/state": "lawnhil.UavTruth",
+    "/ue/truth": "foxglove.LocationFix",
+    "/map": "foxglove.SceneUpdate",
+    "/links": "lawnhil.Links",
+    "/captures": "lawnhil.Capture",
+    "/mavlink/to_vehicle": "lawnhil.MavlinkRaw",
+    "/mavlink/from_vehicle": "lawnhil.MavlinkRaw",
+    "/log": "foxglove.Log",
+}
+
+
+def stamp(t_s: float) -> dict:
+    """Seconds → foxglove ``{sec, nsec}``."""
+    ns = max(0, int(round(t_s * 1e9)))
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _plain(o: Any) -> Any:
+    """JSON-able copy: numpy scalars and arrays, tuples, bytes (hex), non-finite floats (None)."""
+    if isinstance(o, Mapping):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_plain(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _plain(o.tolist())
+    if isinstance(o, bool | np.bool_):
+        return bool(o)
+    if isinstance(o, int | np.integer):
+        return int(o)
+    if isinstance(o, float | np.floating):
+        f = float(o)
+        return f if math.isfinite(f) else None
+    if isinstance(o, bytes | bytearray):
+        return bytes(o).hex()
+    return o
+
+
+def _dumps(data: Any) -> bytes:
+    return json.dumps(_plain(data), separators=(",", ":"), sort_keys=False, allow_nan=False).encode()
+
+
+class WorldLog:
+    """The writer of ``world.mcap``.
+
+    Parameters
+    ----------
+    path : file to create
+    chunk_size : bytes per chunk before it is zstd-compressed
+    """
+
+    def __init__(self, path: str | Path, chunk_size: int = 1 << 20):
+        self.path = Path(path)
+        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="lawn-hil hil")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self.closed = False
+
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            name = TOPIC_SCHEMAS.get(topic, "lawnhil.Json")
+            sid = self._schemas.get(name)
+            if sid is None:
+                schema = SCHEMAS.get(name, {"title": name, "type": "object"})
+                sid = self._w.register_schema(name, "jsonschema", json.dumps(schema).encode())
+                self._schemas[name] = sid
+            cid = self._w.register_channel(topic, "json", sid)
+            self._channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, data: Any, t: float) -> None:
+        """One JSON message on ``topic`` at sim time ``t`` (s)."""
+        if self.closed:
+            return
+        cid = self._channel(topic)
+        ns = max(0, int(round(t * 1e9)))
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        self._w.add_message(cid, log_time=ns, data=_dumps(data), publish_time=ns, sequence=seq)
+
+    def metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """An MCAP metadata record; values that are not strings are stored as JSON."""
+        self._w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(_plain(v)) for k, v in data.items()})
+
+    # -- typed helpers ----------------------------------------------------------------------------------------
+    def fix(self, topic: str, frame_id: str, lat: float, lon: float, alt: float, t: float) -> None:
+        """A ``foxglove.LocationFix`` (truth: covariance zero, type 0 = unknown)."""
+        self.write(topic, {"timestamp": stamp(t), "frame_id": frame_id, "latitude": lat, "longitude": lon,
+                           "altitude": alt, "position_covariance": [0.0] * 9, "position_covariance_type": 0}, t)
+
+    def log(self, message: str, t: float, level: int = 2) -> None:
+        """A ``foxglove.Log`` line (level 2 = info, 3 = warning, 4 = error)."""
+        self.write("/log", {"timestamp": stamp(t), "level": level, "message": message, "name": "hil",
+                            "file": "", "line": 0}, t)
+
+    def mavlink(self, to_vehicle: bool, t: float, msg_type: str, fields: Mapping[str, Any], raw: bytes) -> None:
+        """One MAVLink message with its decoded fields and its raw bytes."""
+        topic = "/mavlink/to_vehicle" if to_vehicle else "/mavlink/from_vehicle"
+        self.write(topic, {"t": t, "type": msg_type, "fields": fields, "raw": bytes(raw).hex()}, t)
+
+    def flush(self) -> None:
+        if not self.closed:
+            self._w.flush()
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self._w.finish()
+        self._f.close()
+        self.closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the map scene
+
+
+def _rgba(r: float, g: float, b: float, a: float = 1.0) -> dict:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def _at(x: float, y: float, z: float) -> dict:
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def _entity(eid: str, t: float, **prims) -> dict:
+    base = {"timestamp": stamp(t), "frame_id": "enu", "id": eid, "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+            "lines": [], "triangles": [], "texts": [], "models": []}
+    base.update(prims)
+    return base
+
+
+def map_scene(area_polygon: Sequence[tuple[float, float]], obstacles: Sequence[Any],
+              gnb: tuple[float, float, float], ues: Sequence[tuple[str, tuple[float, float, float], str]],
+              t: float = 0.0) -> dict:
+    """A ``foxglove.SceneUpdate`` of the world in the ENU frame ``enu`` (x east, y north, z up, m).
+
+    ``obstacles`` have ``name``, ``polygon``, ``base_m``, ``height_m`` (tools.scenario.Obstacle); ``ues`` are
+    (id, position, placement).
+    """
+    ents = []
+    ring = [{"x": float(e), "y": float(n), "z": 0.0} for e, n in area_polygon]
+    ents.append(_entity("area", t, lines=[{"type": 2, "pose": _IDENTITY, "thickness": 0.5, "scale_invariant": False,
+                                           "points": ring, "color": _rgba(0.1, 0.8, 0.2), "colors": [],
+                                           "indices": []}]))
+    for o in obstacles:
+        poly = list(o.polygon)
+        lo, hi = float(o.base_m), float(o.base_m + o.height_m)
+        tris = []
+        for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
+            a, b = {"x": x0, "y": y0, "z": lo}, {"x": x1, "y": y1, "z": lo}
+            c, d = {"x": x1, "y": y1, "z": hi}, {"x": x0, "y": y0, "z": hi}
+            tris += [a, b, c, a, c, d]
+        # roof as a fan from the centroid (exact for the convex and star-shaped footprints of the scenarios)
+        cx, cy = float(np.mean([p[0] for p in poly])), float(np.mean([p[1] for p in poly]))
+        for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
+            tris += [{"x": cx, "y": cy, "z": hi}, {"x": x0, "y": y0, "z": hi}, {"x": x1, "y": y1, "z": hi}]
+        ents.append(_entity(f"obstacle/{o.name}", t, triangles=[{"pose": _IDENTITY, "points": tris,
+                                                                "color": _rgba(0.6, 0.6, 0.65, 0.8),
+                                                                "colors": [], "indices": []}],
+                            metadata=[{"key": "height_m", "value": f"{o.height_m:g}"}]))
+    ents.append(_entity("gnb", t, cubes=[{"pose": _at(gnb[0], gnb[1], gnb[2] / 2), "size": {"x": 2.0, "y": 2.0,
+                                                                                       "z": max(gnb[2], 1.0)},
+                                          "color": _rgba(0.9, 0.3, 0.1)}],
+                        texts=[{"pose": _at(gnb[0], gnb[1], gnb[2] + 3), "billboard": True, "font_size": 14.0,
+                                "scale_invariant": True, "color": _rgba(1, 1, 1), "text": "gNB"}]))
+    colours = {"outdoor": _rgba(0.2, 0.5, 1.0), "indoor": _rgba(0.8, 0.2, 0.8), "car": _rgba(1.0, 0.8, 0.1)}
+    for ue_id, (e, n, u), placement in ues:
+        ents.append(_entity(f"ue/{ue_id}", t,
+                            spheres=[{"pose": _at(e, n, u), "size": {"x": 1.5, "y": 1.5, "z": 1.5},
+                                      "color": colours.get(placement, _rgba(1, 1, 1))}],
+                            texts=[{"pose": _at(e, n, u + 2.5), "billboard": True, "font_size": 14.0,
+                                    "scale_invariant": True, "color": _rgba(1, 1, 1), "text": ue_id}],
+                            metadata=[{"key": "placement", "value": placement}]))
+    return {"deletions": [], "entities": ents}
+
+
+# ------------------------------------------------------------------------------------------------------------
+# reading
+
+
+def iter_topic(path: str | Path, topic: str | None = None) -> Iterator[tuple[str, int, Any]]:
+    """(topic, log_time ns, parsed JSON) for each message of ``topic`` (all topics when None), in log order."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(topics=None if topic is None else [topic]):
+            yield channel.topic, message.log_time, json.loads(message.data)
+
+
+def payload_digest(path: str | Path) -> str:
+    """SHA-256 over every message's (topic, log time, payload) in log order: equal for identical logs."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            h.update(channel.topic.encode())
+            h.update(message.log_time.to_bytes(8, "little"))
+            h.update(len(message.data).to_bytes(8, "little"))
+            h.update(message.data)
+    return h.hexdigest()
+
+
+def metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The file's metadata records by name."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
