@@ -108,7 +108,7 @@ def pack_samples(buffers: list[np.ndarray], components: list[int]) -> np.ndarray
         f = f[:, components]
     np.rint(f, out=f)
     np.clip(f, -2048, 2047, out=f)
-    return f.astype("<i2")
+    return f.astype("<i2", order="C")
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -708,7 +708,7 @@ class IiodServer:
             sock.close()
             raise OSError(exc.errno, f"iiod: cannot bind {self.host}:{self._requested_port}: {exc.strerror}") from None
         sock.listen(16)
-        sock.settimeout(0.2)
+        sock.settimeout(0.1)
         self._sock = sock
         self.context.attrs["uri"] = self.uri
         if not _is_loopback(self.host):
