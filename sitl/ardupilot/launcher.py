@@ -1,0 +1,404 @@
+"""Start a real ``arducopter`` SITL binary that flies the JSBSim F450 through SIM_JSON.
+
+:class:`ArduCopterProcess` runs ``arducopter -S --model JSON:127.0.0.1 --defaults f450_quadx.parm --home …
+--instance i`` in a scratch working directory (its ``eeprom.bin``, ``logs/`` and console log stay there), on
+loopback only: in a loopback-only network namespace when the machine allows one (:mod:`sitl.ardupilot.netns`),
+otherwise directly, with a warning that arducopter then listens on every interface. It exposes
+
+* ``json_socket``: the UDP socket, on the loopback arducopter sends its servo packets to (127.0.0.1:9002+10·i),
+  for :class:`sitl.json_bridge.JsonBridgeServer`;
+* ``mavlink_url``: ``tcp:127.0.0.1:5760+10·i`` on the harness's own loopback (relayed into the namespace);
+  ``mavlink_urls`` also lists SERIAL1 and SERIAL2 (5762, 5763 +10·i) for a second and third client;
+* ``isolation``: what was done to keep it on loopback, in words.
+
+:class:`ArduPilotSitl` puts the process, the JSON bridge and a :class:`sitl.json_bridge.Physics` together with
+the same shape as the built-in vehicle: ``start()``, ``advance_to(t)`` (lockstep), ``run_free()`` (arducopter
+paces itself by ``--speedup``), ``stop()``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sitl.ardupilot import DEFAULTS_FILE
+from sitl.ardupilot import netns as _netns
+from sitl.json_bridge import (
+    DEFAULT_ESC,
+    INSTANCE_PORT_STRIDE,
+    EscRange,
+    JsonBridge,
+    JsonBridgeServer,
+    Physics,
+    StepRecord,
+    json_port,
+    mavlink_tcp_port,
+)
+
+log = logging.getLogger(__name__)
+
+ARDUCOPTER_ENV = "ARDUCOPTER"
+"""Environment variable naming the arducopter SITL binary."""
+SERIAL_TCP_OFFSETS = (0, 2, 3)
+"""arducopter's TCP serial ports relative to 5760+10·i: SERIAL0, SERIAL1, SERIAL2."""
+ISOLATION_MODES = ("auto", "netns", "none")
+
+
+class ArduCopterNotFound(FileNotFoundError):
+    """No usable arducopter binary was given; the message says what was looked at."""
+
+
+def find_arducopter(path: str | os.PathLike | None = None) -> Path:
+    """The arducopter binary from ``path`` or else the ``ARDUCOPTER`` environment variable.
+
+    Raises
+    ------
+    ArduCopterNotFound
+        Neither is set, or the file does not exist or is not executable.
+    """
+    source = "--arducopter"
+    if path is None or str(path) == "":
+        path = os.environ.get(ARDUCOPTER_ENV) or None
+        source = f"${ARDUCOPTER_ENV}"
+    if path is None:
+        raise ArduCopterNotFound(
+            f"no arducopter SITL binary: pass --arducopter PATH or set {ARDUCOPTER_ENV}=PATH "
+            "(build one with ArduPilot's `./waf configure --board sitl && ./waf copter`)"
+        )
+    binary = Path(path).expanduser()
+    if not binary.is_file():
+        raise ArduCopterNotFound(f"arducopter binary from {source} does not exist: {binary}")
+    if not os.access(binary, os.X_OK):
+        raise ArduCopterNotFound(f"arducopter binary from {source} is not executable: {binary}")
+    return binary.resolve()
+
+
+@dataclass(frozen=True)
+class ArduCopterOptions:
+    """How to start arducopter.
+
+    Attributes
+    ----------
+    binary : Path
+        The arducopter SITL executable.
+    home : (lat_deg, lon_deg, alt_m, heading_deg)
+        Home location (WGS-84, altitude above MSL as arducopter takes it) and initial heading.
+    instance : int
+        arducopter ``--instance``: every port moves by 10·instance.
+    speedup : float
+        arducopter ``--speedup`` (its pacing against the wall clock; in lockstep the physics gates it anyway).
+    defaults : tuple of Path
+        Parameter defaults files, comma-joined into ``--defaults`` (ours first, later ones override).
+    isolation : str
+        ``"auto"`` (namespace if possible, else plain with a warning), ``"netns"`` (namespace or fail),
+        ``"none"`` (plain process, arducopter then listens on all interfaces).
+    workdir : Path, optional
+        Working directory; a fresh temporary one (removed on stop) when not given.
+    extra_args : tuple of str
+        More arducopter arguments.
+    """
+
+    binary: Path
+    home: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    instance: int = 0
+    speedup: float = 1.0
+    defaults: tuple[Path, ...] = (DEFAULTS_FILE,)
+    isolation: str = "auto"
+    workdir: Path | None = None
+    extra_args: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        lat, lon, alt, hdg = self.home
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt) and math.isfinite(hdg)):
+            raise ValueError(f"ArduCopterOptions.home must be (lat -90..90, lon -180..180, alt, heading), got "
+                             f"{self.home}")
+        json_port(self.instance)  # validates the instance
+        if not (math.isfinite(self.speedup) and self.speedup > 0):
+            raise ValueError(f"ArduCopterOptions.speedup must be > 0, got {self.speedup}")
+        if self.isolation not in ISOLATION_MODES:
+            raise ValueError(f"ArduCopterOptions.isolation must be one of {ISOLATION_MODES}, got {self.isolation!r}")
+        for path in self.defaults:
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"ArduCopterOptions.defaults: no such parameter file {path}")
+            if "," in str(path):
+                raise ValueError(f"ArduCopterOptions.defaults: arducopter splits --defaults on ',': {path}")
+
+    def command(self) -> list[str]:
+        """The arducopter command line (run in the working directory)."""
+        lat, lon, alt, hdg = self.home
+        return [
+            str(self.binary),
+            "-S",  # synthetic clock: arducopter's time is the physics' timestamps
+            "--model", "JSON:127.0.0.1",
+            "--instance", str(self.instance),
+            "--speedup", f"{self.speedup:g}",
+            "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{hdg:.1f}",
+            "--defaults", ",".join(str(Path(p).resolve()) for p in self.defaults),
+            "--serial0", "tcp:0",  # do not wait for a client before booting
+            *self.extra_args,
+        ]
+
+
+@dataclass
+class ArduCopterProcess:
+    """A running arducopter (see module docstring). Use as a context manager or call :meth:`stop`."""
+
+    options: ArduCopterOptions
+    json_socket: socket.socket | None = field(default=None, init=False)
+    isolation: str = field(default="not started", init=False)
+    workdir: Path | None = field(default=None, init=False)
+    _proc: subprocess.Popen | None = field(default=None, init=False, repr=False)
+    _ctl: socket.socket | None = field(default=None, init=False, repr=False)
+    _listeners: list[socket.socket] = field(default_factory=list, init=False, repr=False)
+    _own_workdir: bool = field(default=False, init=False, repr=False)
+    _log_file: object = field(default=None, init=False, repr=False)
+
+    @property
+    def mavlink_urls(self) -> list[str]:
+        base = mavlink_tcp_port(self.options.instance)
+        return [f"tcp:127.0.0.1:{base + k}" for k in SERIAL_TCP_OFFSETS]
+
+    @property
+    def mavlink_url(self) -> str:
+        """pymavlink URL of arducopter's SERIAL0 on the harness's loopback."""
+        return self.mavlink_urls[0]
+
+    @property
+    def log_path(self) -> Path:
+        assert self.workdir is not None
+        return self.workdir / "arducopter.log"
+
+    def start(self) -> ArduCopterProcess:
+        opts = self.options
+        if opts.workdir is None:
+            self.workdir = Path(tempfile.mkdtemp(prefix=f"arducopter{opts.instance}-"))
+            self._own_workdir = True
+        else:
+            self.workdir = Path(opts.workdir)
+            self.workdir.mkdir(parents=True, exist_ok=True)
+        use_netns = opts.isolation != "none"
+        reason = "isolation 'none' requested"
+        if use_netns:
+            ok, reason = _netns.netns_available()
+            if not ok:
+                if opts.isolation == "netns":
+                    raise RuntimeError(f"cannot make a loopback-only network namespace for arducopter: {reason}")
+                use_netns = False
+        self._log_file = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
+        try:
+            if use_netns:
+                self._start_in_netns()
+                self.isolation = f"network namespace: {reason}; MAVLink relayed to {', '.join(self.mavlink_urls)}"
+            else:
+                self._start_plain()
+                self.isolation = (f"none ({reason}): arducopter listens on all interfaces, ports "
+                                  f"{mavlink_tcp_port(opts.instance)}+ and the bridge on 127.0.0.1")
+                log.warning("arducopter runs without network isolation: %s", self.isolation)
+        except BaseException:
+            self.stop()
+            raise
+        log.info("arducopter started in %s (%s)", self.workdir, self.isolation)
+        return self
+
+    def _start_plain(self) -> None:
+        opts = self.options
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", json_port(opts.instance)))
+        self.json_socket = sock
+        self._proc = subprocess.Popen(opts.command(), cwd=self.workdir, stdin=subprocess.DEVNULL,
+                                      stdout=self._log_file, stderr=subprocess.STDOUT)
+
+    def _start_in_netns(self) -> None:
+        opts = self.options
+        base = mavlink_tcp_port(opts.instance)
+        relay_args: list[str] = []
+        for k in SERIAL_TCP_OFFSETS:
+            listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                listener.bind(("127.0.0.1", base + k))
+            except OSError as exc:
+                listener.close()
+                raise OSError(exc.errno, f"MAVLink port 127.0.0.1:{base + k} is taken (another instance?): "
+                                         f"{exc.strerror}") from exc
+            listener.listen(4)
+            self._listeners.append(listener)
+            relay_args += ["--relay", f"{listener.fileno()}:{base + k}"]
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        command = [
+            *_netns.unshare_command(), sys.executable, "-m", "sitl.ardupilot.netns",
+            "--ctl-fd", str(child.fileno()), "--udp-port", str(json_port(opts.instance)), *relay_args,
+            "--", *opts.command(),
+        ]
+        pass_fds = [child.fileno(), *(s.fileno() for s in self._listeners)]
+        self._proc = subprocess.Popen(command, cwd=self.workdir, stdin=subprocess.DEVNULL, stdout=self._log_file,
+                                      stderr=subprocess.STDOUT, pass_fds=pass_fds, env=_netns.helper_env())
+        child.close()
+        self._ctl = parent
+        try:
+            tag, fd = _netns.recv_fd(parent, timeout=20.0)
+        except (TimeoutError, ConnectionError, OSError) as exc:
+            raise RuntimeError(f"arducopter's netns helper did not hand over its UDP socket ({exc}); "
+                               f"see {self.log_path}") from exc
+        if tag != b"udp":
+            raise RuntimeError(f"netns helper sent {tag!r}, expected b'udp'")
+        self.json_socket = socket.socket(fileno=fd)
+        # the listeners now live on in the helper; keep ours closed so only the relay accepts
+        for listener in self._listeners:
+            listener.close()
+        self._listeners.clear()
+
+    def poll(self) -> int | None:
+        """arducopter's exit code, or None while it runs."""
+        return None if self._proc is None else self._proc.poll()
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """Stop arducopter (and its namespace helper), close sockets, remove a temporary workdir."""
+        code = None
+        if self._ctl is not None:
+            self._ctl.close()  # the helper stops arducopter when this closes
+            self._ctl = None
+        if self._proc is not None:
+            if self._proc.poll() is None:
+                self._proc.terminate()
+            try:
+                code = self._proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                code = self._proc.wait()
+            self._proc = None
+        for s in [*self._listeners, self.json_socket]:
+            if s is not None:
+                s.close()
+        self._listeners.clear()
+        self.json_socket = None
+        if self._log_file is not None:
+            self._log_file.close()
+            self._log_file = None
+        if self._own_workdir and self.workdir is not None:
+            shutil.rmtree(self.workdir, ignore_errors=True)
+        return code
+
+    def tail_log(self, lines: int = 30) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+    def __enter__(self) -> ArduCopterProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class ArduPilotSitl:
+    """arducopter + SIM_JSON bridge + physics: a vehicle flown by the real ArduPilot.
+
+    Parameters
+    ----------
+    options : ArduCopterOptions
+        How to start arducopter.
+    physics : Physics
+        The flight model the bridge serves (e.g. :class:`sitl.json_bridge.FlightModelPhysics`).
+    no_time_sync : bool
+        Ask ArduPilot not to pace its frame time to the physics step.
+    on_step : callable, optional
+        Receives a :class:`sitl.json_bridge.StepRecord` after every physics step (world log truth).
+    """
+
+    def __init__(
+        self,
+        options: ArduCopterOptions,
+        physics: Physics,
+        esc: EscRange = DEFAULT_ESC,
+        no_time_sync: bool = False,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> None:
+        self.process = ArduCopterProcess(options)
+        self.bridge = JsonBridge(physics, esc=esc, no_time_sync=no_time_sync, on_step=on_step)
+        self.server: JsonBridgeServer | None = None
+
+    @property
+    def mavlink_url(self) -> str:
+        return self.process.mavlink_url
+
+    @property
+    def mavlink_urls(self) -> Sequence[str]:
+        return self.process.mavlink_urls
+
+    @property
+    def isolation(self) -> str:
+        return self.process.isolation
+
+    @property
+    def time(self) -> float:
+        """Physics (and therefore arducopter) time, s."""
+        return self.bridge.timestamp
+
+    def start(self) -> ArduPilotSitl:
+        self.process.start()
+        self.server = JsonBridgeServer(self.bridge, sock=self.process.json_socket)
+        return self
+
+    def advance_to(self, t: float, wall_timeout: float = 30.0) -> float:
+        """Lockstep: let arducopter run until the physics time reaches ``t`` s; it waits on the physics after."""
+        assert self.server is not None, "start() first"
+        try:
+            return self.server.serve_until(t, wall_timeout=wall_timeout)
+        except TimeoutError as exc:
+            code = self.process.poll()
+            state = f"arducopter exited with {code}" if code is not None else "arducopter is running"
+            raise TimeoutError(f"{exc}; {state}; last lines of {self.process.log_path}:\n"
+                               f"{self.process.tail_log()}") from exc
+
+    def run_free(self) -> None:
+        """Serve the physics in a background thread: arducopter runs at its own ``--speedup``."""
+        assert self.server is not None, "start() first"
+        self.server.start()
+
+    def wait_for_packets(self, timeout: float = 30.0) -> None:
+        """Block until arducopter's first servo packet has been answered."""
+        deadline = time.monotonic() + timeout
+        while self.bridge.stats.steps == 0:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"arducopter exited with {self.process.poll()}:\n{self.process.tail_log()}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no servo packet from arducopter in {timeout} s:\n{self.process.tail_log()}")
+            if self.server is not None and self.server._thread is None:
+                self.server.poll(timeout=0.1)
+            else:
+                time.sleep(0.05)
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+        self.process.stop()
+        self.server = None
+
+    def __enter__(self) -> ArduPilotSitl:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+__all__ = [
+    "ARDUCOPTER_ENV",
+    "ArduCopterNotFound",
+    "ArduCopterOptions",
+    "ArduCopterProcess",
+    "ArduPilotSitl",
+    "INSTANCE_PORT_STRIDE",
+    "find_arducopter",
+]
