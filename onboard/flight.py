@@ -1,0 +1,387 @@
+"""The onboard main loop: one turn per SDR buffer (design.md, Time).
+
+Each :meth:`Flight.step`: take the next ``sdr.rx()`` buffer; drain whatever MAVLink has arrived (non-blocking);
+update the onboard clock; give the buffer its capture time; run the SRS receiver (while collecting) and tag each
+measurement with the UAV position interpolated at its own time; advance the mission; let the vehicle port send
+heartbeats and re-send unacknowledged commands; send GCS telemetry; log everything and flush the chunk.
+
+**Clock.** The onboard clock is vehicle time: the newest ``time_boot_ms`` received. When a turn brings no new
+vehicle time (a MAVLink outage) the clock is extrapolated by the mean vehicle-time advance per turn over the
+recent turns, so timeouts and link-loss detection keep running; it never runs backwards.
+
+**Capture time rule.** In lockstep the harness sends telemetry up to the end of a capture before returning the
+buffer, and a real vehicle's telemetry is as fresh as its link: so a buffer of N samples at f_s that returns
+when the newest vehicle time is T_v started at ``T_v − N/f_s`` — unless that is earlier than the end of the
+previous buffer, in which case the stream was continuous (telemetry older than the buffer) and the buffer starts
+where the previous one ended: ``t_k = max(T_v − N_k/f_s, t_{k−1} + N_{k−1}/f_s)``. A measurement at sample
+index i has time ``t_k + i/f_s`` and is tagged with the UAV position interpolated there
+(:meth:`onboard.vehicle.Vehicle.positions_at`); measurements whose time the telemetry does not cover are dropped
+(counted in ``FlightResult.measurements_untagged``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.gcs import GcsSender, status_message
+from onboard.localise import Localiser, UeEstimate
+from onboard.log import FlightLog
+from onboard.mission import Mission
+from onboard.mission_config import MissionConfig, make_srs_config
+from onboard.vehicle import Vehicle
+
+__all__ = ["Flight", "FlightResult"]
+
+
+@dataclass
+class FlightResult:
+    """What a flight produced (also logged as ``/result`` in flight.mcap, see :meth:`to_dict`).
+
+    ``estimates``: ue_id → :class:`onboard.localise.UeEstimate` (mean-shift and path-loss estimates in local
+    east/north m about the mission origin and lat/lon, fit covariance 2×2 m², found, n_measurements).
+    ``mission_time_s``: vehicle time from arming to landed-and-disarmed (or to the end of the run).
+    """
+
+    estimates: dict[str, UeEstimate]
+    phase: str
+    mission_time_s: float | None
+    reason: str = ""
+    missing: list[str] = field(default_factory=list)
+    turns: int = 0
+    buffers: int = 0
+    buffers_lost: int = 0
+    measurements: int = 0
+    measurements_untagged: int = 0
+    t_end: float | None = None
+    refine_log: list = field(default_factory=list)
+
+    @property
+    def found(self) -> list[str]:
+        return [u for u, e in self.estimates.items() if e.found]
+
+    def to_dict(self) -> dict:
+        return {
+            "phase": self.phase, "mission_time_s": self.mission_time_s, "reason": self.reason,
+            "missing": self.missing, "turns": self.turns, "buffers": self.buffers,
+            "buffers_lost": self.buffers_lost, "measurements": self.measurements,
+            "measurements_untagged": self.measurements_untagged, "t_end": self.t_end,
+            "refine": [{"ue_id": u, "t_start": a, "t_end": b} for u, a, b in self.refine_log],
+            "estimates": {u: e.to_dict() for u, e in self.estimates.items()},
+        }  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FlightResult:
+        return cls(
+            estimates={u: UeEstimate.from_dict(e) for u, e in d["estimates"].items()}, phase=d["phase"],
+            mission_time_s=d["mission_time_s"], reason=d.get("reason", ""), missing=list(d.get("missing", [])),
+            turns=d.get("turns", 0), buffers=d.get("buffers", 0), buffers_lost=d.get("buffers_lost", 0),
+            measurements=d.get("measurements", 0), measurements_untagged=d.get("measurements_untagged", 0),
+            t_end=d.get("t_end"),
+            refine_log=[(r["ue_id"], r["t_start"], r["t_end"]) for r in d.get("refine", [])],
+        )  # fmt: skip
+
+
+class _Clock:
+    """Vehicle time, extrapolated over turns without new vehicle time (see the module docstring)."""
+
+    def __init__(self, window: int = 20):
+        self.now: float | None = None
+        self.fresh_t: float | None = None  # newest vehicle time
+        self.fresh_turn = 0
+        self._hist: list[tuple[int, float]] = []
+        self.window = window
+
+    def update(self, turn: int, vehicle_time: float | None) -> float | None:
+        if vehicle_time is not None and (self.fresh_t is None or vehicle_time > self.fresh_t):
+            self.fresh_t, self.fresh_turn = vehicle_time, turn
+            self._hist.append((turn, vehicle_time))
+            del self._hist[: -self.window]
+            self.now = vehicle_time if self.now is None else max(self.now, vehicle_time)
+        elif self.fresh_t is not None and len(self._hist) >= 2:
+            (k0, t0), (k1, t1) = self._hist[0], self._hist[-1]
+            rate = (t1 - t0) / max(k1 - k0, 1)
+            self.now = max(self.now, self.fresh_t + rate * (turn - self.fresh_turn))
+        return self.now
+
+    def since_fresh(self) -> float:
+        return 0.0 if self.now is None or self.fresh_t is None else self.now - self.fresh_t
+
+
+class Flight:
+    """The flight software's main loop.
+
+    Parameters
+    ----------
+    sdr : an object with pyadi-iio's ``adi.ad9361`` interface, or a URI for ``onboard.sdr.open_sdr``
+    mavlink_url : pymavlink connection string (or an open pymavlink connection)
+    mission : MissionConfig
+    gcs : ``HOST:PORT`` for UDP telemetry, a GcsSender, or None
+    log_path : flight.mcap to write, or None
+    receiver : an object with ``process(buffers, capture_time) -> list[Measurement]``; default
+        ``onboard.dsp.receiver.SrsReceiver`` built from the mission
+    configure_sdr : write the mission's radio settings to the SDR (default True)
+    """
+
+    def __init__(self, sdr, mavlink_url, mission: MissionConfig, gcs=None, log_path=None, *, receiver=None,
+                 configure_sdr: bool = True):  # fmt: skip
+        self.cfg = mission
+        self.log = FlightLog(log_path) if log_path else None
+        if isinstance(sdr, str):
+            from onboard.sdr import open_sdr
+
+            sdr = open_sdr(sdr)
+        self.sdr = sdr
+        self.radio = self._configure_sdr() if configure_sdr else self._read_radio()
+        self.receiver = receiver if receiver is not None else self._build_receiver()
+        self.vehicle = Vehicle(mavlink_url, mission, on_receive=self._on_rx, on_send=self._on_tx)
+        self.localiser = Localiser(mission)
+        self.mission = Mission(mission, self.vehicle, self.localiser, on_phase=self._on_phase, on_event=self._event)
+        self.gcs = GcsSender(gcs) if isinstance(gcs, str | tuple) else gcs
+        self.clock = _Clock()
+        self.turn = 0
+        self.buffers = 0
+        self.buffers_lost = 0
+        self.n_measurements = 0
+        self.n_untagged = 0
+        self.ended = False
+        self._prev_capture_end: float | None = None
+        self._last_gcs: float | None = None
+        self._last_est_log: float | None = None
+        self._iq_seq = 0
+        self.result: FlightResult | None = None
+        if self.log:
+            self.log.log(f"onboard flight: mission {mission.name!r} from {mission.source}, {len(mission.ues)} UEs")
+
+    # --- ports --------------------------------------------------------------------------------------------------
+    def _configure_sdr(self) -> dict:
+        r, s = self.cfg.radio, self.sdr
+        settings = [
+            ("sample_rate", int(r.sample_rate_hz)), ("rx_rf_bandwidth", int(r.rf_bandwidth_hz)),
+            ("rx_lo", int(r.carrier_hz)), ("rx_enabled_channels", [0, 1]),
+            ("gain_control_mode_chan0", r.gain_mode), ("gain_control_mode_chan1", r.gain_mode),
+        ]  # fmt: skip
+        if r.gain_mode == "manual":
+            settings += [("rx_hardwaregain_chan0", r.gains_db[0]), ("rx_hardwaregain_chan1", r.gains_db[1])]
+        settings.append(("rx_buffer_size", int(r.buffer_size)))
+        for name, value in settings:
+            try:
+                setattr(s, name, value)
+            except (AttributeError, NotImplementedError) as e:
+                self._event(f"SDR has no settable {name} ({e}); keeping its value", "warning")
+            except (ValueError, OSError) as e:
+                raise ValueError(f"the SDR refused radio.{name} = {value!r}: {e}") from e
+        return self._read_radio()
+
+    def _read_radio(self) -> dict:
+        r, s = self.cfg.radio, self.sdr
+
+        def get(name, default):
+            try:
+                v = getattr(s, name)
+            except Exception:  # noqa: BLE001 - a recorded SDR may not have every attribute
+                return default
+            return v.item() if isinstance(v, np.generic) else v
+
+        return {
+            "sample_rate": float(get("sample_rate", r.sample_rate_hz)),
+            "rx_lo": float(get("rx_lo", r.carrier_hz)),
+            "rx_rf_bandwidth": float(get("rx_rf_bandwidth", r.rf_bandwidth_hz)),
+            "gain_control_modes": [str(get("gain_control_mode_chan0", r.gain_mode)),
+                                   str(get("gain_control_mode_chan1", r.gain_mode))],
+            "hardware_gains": [float(get("rx_hardwaregain_chan0", r.gains_db[0])),
+                               float(get("rx_hardwaregain_chan1", r.gains_db[1]))],
+        }  # fmt: skip
+
+    def _build_receiver(self):
+        from onboard.dsp.receiver import SrsReceiver, UeSrs
+
+        ues = [UeSrs(u.ue_id, make_srs_config(u.srs)) for u in self.cfg.ues]
+        return SrsReceiver(ues, self.radio["sample_rate"], self.cfg.radio.n_rb_grid, m_th=self.cfg.detection.m_th)
+
+    # --- logging hooks ------------------------------------------------------------------------------------------
+    def _on_rx(self, m) -> None:
+        if self.log is None:
+            return
+        t = m.get_type()
+        self.log.write("/mavlink/in", _mav_dict(m))
+        if t == "GLOBAL_POSITION_INT" and (m.lat or m.lon):
+            self.log.fix("/uav/fix", "uav", m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, t=m.time_boot_ms / 1000)
+
+    def _on_tx(self, m) -> None:
+        if self.log is not None:
+            self.log.write("/mavlink/out", _mav_dict(m))
+
+    def _event(self, msg: str, level: str = "info") -> None:
+        if self.log is not None:
+            self.log.log(msg, level)
+
+    def _on_phase(self, prev: str, phase: str, now: float) -> None:
+        if self.log is not None:
+            self.log.write("/mission/state", {"t": now, "phase": phase, "previous": prev}, t=now)
+            self.log.log(f"phase {prev} → {phase}", t=now)
+        if phase == "REPORT":
+            self._log_estimates(now, final=True)
+            if self.gcs is not None:
+                self.gcs.send(self._status("final", now))
+
+    # --- the loop -----------------------------------------------------------------------------------------------
+    def step(self) -> bool:
+        """One turn. Returns False when the flight is over (landed, aborted, or the SDR stream ended)."""
+        if self.mission.done or self.ended:
+            return False
+        try:
+            bufs = self.sdr.rx()
+        except (StopIteration, EOFError):
+            self.ended = True
+            self._event("SDR stream ended")
+            return False
+        except (OSError, TimeoutError, RuntimeError, ValueError) as e:
+            bufs = None
+            self.buffers_lost += 1
+            self._event(f"SDR buffer lost: {type(e).__name__}: {e}", "warning")
+        self.turn += 1
+        self.vehicle.poll()
+        now = self.clock.update(self.turn, self.vehicle.time_s)
+        if self.log is not None and now is not None:
+            self.log.t = now
+        link_ok = now is not None and self.clock.since_fresh() <= self.cfg.safety.link_lost_s
+        if bufs is not None and len(bufs) > 0:
+            self.buffers += 1
+            self._process(bufs)
+        self.mission.step(now, link_ok)
+        self.vehicle.service(now)
+        if now is not None:
+            if self.mission.collecting and (
+                self._last_est_log is None or now - self._last_est_log >= self.cfg.localise.update_period_s
+            ):
+                self.localiser.estimates(now)  # all UEs, at most every localise.update_period_s
+                self._log_estimates(now)
+            if self.gcs is not None and (self._last_gcs is None or now - self._last_gcs >= self.cfg.gcs.period_s):
+                self._last_gcs = now
+                self.gcs.send(self._status("status", now, link_ok))
+        if self.log is not None:
+            self.log.flush()
+        return not self.mission.done
+
+    def _process(self, bufs) -> None:
+        fs = self.radio["sample_rate"]
+        n = len(bufs[0])
+        vt = self.vehicle.time_s
+        if vt is None:
+            capture = None
+        else:
+            capture = vt - n / fs
+            if self._prev_capture_end is not None:
+                capture = max(capture, self._prev_capture_end)
+            self._prev_capture_end = capture + n / fs
+        if self.log is not None and self.cfg.radio.log_iq:
+            header = dict(self.radio, capture_time=capture, seq=self._iq_seq)
+            self.log.iq(bufs, header, t=capture if capture is not None else None)
+        self._iq_seq += 1
+        if capture is None or not self.mission.collecting:
+            return
+        ms = self.receiver.process(bufs, capture)
+        if not ms:
+            return
+        times = np.array([capture + m.sample_index / fs for m in ms])
+        pos = self.vehicle.positions_at(times)
+        tagged, rows = [], []
+        for m, t, p in zip(ms, times, pos):
+            if np.isnan(p[0]):
+                self.n_untagged += 1
+                continue
+            uid = str(m.ue_id)
+            tagged.append((uid, float(t), int(m.antenna), float(m.gamma_db), float(p[0]), float(p[1]), float(p[2])))
+            rows.append({"t": float(t), "sample_index": int(m.sample_index), "antenna": int(m.antenna),
+                         "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta), "gamma_db": float(m.gamma_db),
+                         "epsilon": float(m.epsilon), "snr_db": float(m.snr_db),
+                         "east": float(p[0]), "north": float(p[1]), "up": float(p[2])})  # fmt: skip
+        self.n_measurements += len(tagged)
+        if tagged:
+            self.localiser.add(tagged)
+        if self.log is not None:
+            self.log.write("/measurements", {"capture_time": capture, "measurements": rows}, t=capture)
+            events = getattr(self.receiver, "events", None)
+            if callable(events):
+                for ev in events() or []:
+                    self.log.write("/sync", ev if isinstance(ev, dict) else {"event": str(ev)}, t=capture)
+
+    def _estimates(self, now) -> dict[str, UeEstimate]:
+        return self.mission.estimates if self.mission.final else self.localiser.latest()
+
+    def _log_estimates(self, now: float, final: bool = False) -> None:
+        self._last_est_log = now
+        if self.log is None:
+            return
+        ests = self._estimates(now)
+        self.log.write(
+            "/estimates",
+            {"t": now, "phase": self.mission.phase, "final": final, "ues": [e.to_dict() for e in ests.values()]},
+            t=now,
+        )
+        for uid, e in ests.items():
+            p = e.position
+            if p is None:
+                continue
+            lat, lon = self.cfg.area.to_geodetic(*p)
+            cov = None
+            if e.cov is not None and e.steer == "path_loss":
+                cov = np.zeros((3, 3))
+                cov[:2, :2] = e.cov
+            self.log.fix("/ue/estimate", uid, float(lat), float(lon), self.cfg.area.ground_alt_m, cov, t=now)
+
+    def _status(self, kind: str, now: float, link_ok: bool = True) -> dict:
+        return status_message(kind, self.gcs.seq if self.gcs else 0, now, self.cfg.name, self.mission.phase,
+                              self.vehicle, self._estimates(now), link_ok)  # fmt: skip
+
+    def make_result(self) -> FlightResult:
+        now = self.clock.now
+        m = self.mission
+        ests = m.estimates if m.final else self.localiser.estimates(now)
+        end = m.t_done if m.t_done is not None else now
+        return FlightResult(
+            estimates=ests, phase=m.phase,
+            mission_time_s=None if m.t_armed is None or end is None else end - m.t_armed,
+            reason=m.reason or ("sdr stream ended" if self.ended else ""),
+            missing=[u for u, e in ests.items() if not e.found], turns=self.turn, buffers=self.buffers,
+            buffers_lost=self.buffers_lost, measurements=self.n_measurements,
+            measurements_untagged=self.n_untagged, t_end=now, refine_log=list(m.refine_log),
+        )  # fmt: skip
+
+    def run(self, max_turns: int | None = None) -> FlightResult:
+        """Turn until the mission is over (or ``max_turns``); writes ``/result`` and closes the log."""
+        try:
+            while (max_turns is None or self.turn < max_turns) and self.step():
+                pass
+        finally:
+            self.close()
+        return self.result
+
+    def close(self) -> FlightResult:
+        """Finish: compute the result, log it, close the log, the GCS socket and the MAVLink link."""
+        if self.result is not None:
+            return self.result
+        self.result = self.make_result()
+        if self.log is not None:
+            self.log.write("/result", self.result.to_dict())
+            self.log.log(f"flight over: phase {self.result.phase}, found {len(self.result.found)}/{len(self.cfg.ues)}")
+            self.log.close()
+        if self.gcs is not None and not self.mission.final and self.clock.now is not None:
+            self.gcs.send(self._status("final", self.clock.now))
+        if isinstance(self.gcs, GcsSender):
+            self.gcs.close()
+        self.vehicle.close()
+        return self.result
+
+
+def _mav_dict(m) -> dict:
+    d = m.to_dict()
+    d["srcSystem"], d["srcComponent"] = m.get_srcSystem(), m.get_srcComponent()
+    for k, v in list(d.items()):
+        if isinstance(v, bytes | bytearray):
+            d[k] = list(v)
+        elif isinstance(v, float) and not np.isfinite(v):
+            d[k] = None
+    return d

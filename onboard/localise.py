@@ -1,0 +1,426 @@
+"""UE localisation from SRS power along the UAV's path (paper §IV-E, Algorithm 2), and a path-loss fit.
+
+Two estimators, both computed and logged for every UE:
+
+* :func:`mean_shift_localise` — the paper's reference estimator, exactly Algorithm 2: best antenna per UE per
+  measurement (eq. antenna_selection), per-UE normalisation by the maximum, selection of the valid samples
+  γ̃ ≥ γ_th, weights w = γ̃, and the weighted mean-shift update (eq. mean_shift_update_final) with the Gaussian
+  kernel H = diag(h_x², h_y²), iterated until the step is below δ or i_max iterations.
+* :func:`fit_path_loss` — beyond the paper: a robust least-squares fit of the log-distance model
+  γ_dB = P₀ − 10·n·log₁₀(d) (unknown P₀, exponent n and UE position; d the 3-D UAV–UE distance with the UE at
+  a known height) to all best-antenna samples, started from the mean-shift estimate, with a covariance.
+
+**γ is linearised as an amplitude.** The receiver reports γ̂ = 20·log₁₀|â| (dB, Algorithm 1), so the linear
+quantity Algorithm 2 normalises by its maximum is |â| = 10^(γ̂/20): γ_th = 0.6 keeps the samples within
+4.4 dB of the strongest. ``gamma_scale="power"`` (10^(γ̂/10), within 2.2 dB) is available as an option.
+
+Positions are (east, north[, up]) metres about the mission origin.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+__all__ = [
+    "Localiser",
+    "MeanShiftResult",
+    "PathLossFit",
+    "UeEstimate",
+    "fit_path_loss",
+    "linear_gamma",
+    "mean_shift_localise",
+    "weighted_mean_shift",
+]
+
+_LN10 = np.log(10.0)
+
+
+def linear_gamma(gamma_db, scale: str = "amplitude") -> np.ndarray:
+    """γ̂ (dB, 20·log₁₀|â|) → the linear quantity of Algorithm 2: |â| (``"amplitude"``) or |â|² (``"power"``)."""
+    g = np.asarray(gamma_db, dtype=float)
+    if scale == "amplitude":
+        return 10.0 ** (g / 20.0)
+    if scale == "power":
+        return 10.0 ** (g / 10.0)
+    raise ValueError(f"gamma_scale must be 'amplitude' or 'power', got {scale!r}")
+
+
+@dataclass(frozen=True)
+class MeanShiftResult:
+    """Output of Algorithm 2: ``position`` (east, north) m, iterations run, whether ‖Δ‖ < δ was reached."""
+
+    position: np.ndarray
+    n_iter: int
+    converged: bool
+    n_valid: int
+
+
+def weighted_mean_shift(
+    points: np.ndarray,
+    weights: np.ndarray,
+    h: tuple[float, float],
+    start: np.ndarray,
+    tolerance: float = 0.01,
+    max_iterations: int = 100,
+) -> tuple[np.ndarray, int, bool]:
+    """Fixed-point iteration of eq. (mean_shift_update_final) with H = diag(h_x², h_y²).
+
+    Parameters
+    ----------
+    points : (R, 2) array, m
+    weights : (R,) array, w_{u,r} ≥ 0
+    h : (h_x, h_y), m — kernel bandwidths east–west and north–south
+    start : (2,) array, m — m̂⁽⁰⁾
+    tolerance : δ, m;  max_iterations : i_max
+
+    Returns
+    -------
+    (m̂, iterations, converged)
+    """
+    p = np.asarray(points, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    inv_h2 = 1.0 / np.square(np.asarray(h, dtype=float))
+    m = np.asarray(start, dtype=float).copy()
+    for i in range(1, max_iterations + 1):
+        d = p - m
+        k = w * np.exp(-0.5 * (d[:, 0] ** 2 * inv_h2[0] + d[:, 1] ** 2 * inv_h2[1]))
+        s = k.sum()
+        if not s > 0.0:  # every kernel value underflowed: no support near m
+            return m, i, False
+        m_new = (k[:, None] * p).sum(axis=0) / s
+        step = float(np.hypot(*(m_new - m)))
+        m = m_new
+        if step < tolerance:
+            return m, i, True
+    return m, max_iterations, False
+
+
+def mean_shift_localise(
+    gamma_db: np.ndarray,
+    positions: np.ndarray,
+    gamma_th: float = 0.6,
+    h: tuple[float, float] = (60.0, 40.0),
+    tolerance: float = 0.01,
+    max_iterations: int = 100,
+    gamma_scale: str = "amplitude",
+    start: np.ndarray | None = None,
+) -> MeanShiftResult:
+    """Algorithm 2 from the best-antenna sequence γ_SRS^(u)[r] (dB) and the UAV positions p_{u,r}.
+
+    Steps 3–6: normalise by the maximum, keep γ̃ ≥ γ_th, weights w = γ̃, m̂⁽⁰⁾ = the position of the strongest
+    sample (the paper leaves m̂⁽⁰⁾ open; the strongest sample is the natural start of a mode search), then the
+    weighted mean-shift iteration. ``positions`` may be (R, 2) or (R, 3); only east/north are used.
+    """
+    g = linear_gamma(gamma_db, gamma_scale)
+    if g.size == 0:
+        raise ValueError("mean_shift_localise needs at least one measurement")
+    p = np.asarray(positions, dtype=float)[:, :2]
+    g_norm = g / g.max()
+    valid = g_norm >= gamma_th
+    pv, wv = p[valid], g_norm[valid]
+    m0 = p[int(np.argmax(g_norm))] if start is None else np.asarray(start, dtype=float)
+    m, n_iter, ok = weighted_mean_shift(pv, wv, h, m0, tolerance, max_iterations)
+    return MeanShiftResult(m, n_iter, ok, int(valid.sum()))
+
+
+@dataclass(frozen=True)
+class PathLossFit:
+    """Result of :func:`fit_path_loss`.
+
+    Attributes
+    ----------
+    position : (east, north) m
+    p0_db : γ (dB) at 1 m — the unknown transmit power plus every gain of the chain
+    exponent : path-loss exponent n
+    cov : (4, 4) covariance of (east, north, p0_db, exponent); ``cov[:2, :2]`` is the position's, m²
+    sigma_db : robust scale of the residuals (1.4826·MAD), dB
+    n : samples fitted
+    """
+
+    position: np.ndarray
+    p0_db: float
+    exponent: float
+    cov: np.ndarray
+    sigma_db: float
+    n: int
+    success: bool
+
+    @property
+    def position_cov(self) -> np.ndarray:
+        return self.cov[:2, :2]
+
+
+def _model(theta, pos, ue_z):
+    dx = pos[:, 0] - theta[0]
+    dy = pos[:, 1] - theta[1]
+    dz = pos[:, 2] - ue_z
+    d2 = np.maximum(dx * dx + dy * dy + dz * dz, 1e-6)
+    return theta[2] - 5.0 * theta[3] * np.log10(d2), dx, dy, d2
+
+
+def fit_path_loss(
+    positions: np.ndarray,
+    gamma_db: np.ndarray,
+    start: np.ndarray,
+    ue_height: float = 0.0,
+    loss: str = "soft_l1",
+    f_scale_db: float = 3.0,
+    bounds_xy: tuple[tuple[float, float], tuple[float, float]] | None = None,
+    exponent_bounds: tuple[float, float] = (1.0, 8.0),
+) -> PathLossFit:
+    """Robust fit of γ_dB[r] = P₀ − 10·n·log₁₀‖p_r − m‖ with m = (x, y, ue_height) unknown in x, y.
+
+    Started from ``start`` (the mean-shift estimate), P₀ from the strongest sample and n = 2. The covariance is
+    the robust sandwich σ̂²·(JᵀWJ)⁻¹(JᵀW²J)(JᵀWJ)⁻¹·N/(N−4) with W the loss's IRLS weights at the solution and
+    σ̂ = 1.4826·median|r| — so outliers neither bias the estimate much nor inflate its covariance.
+
+    Parameters
+    ----------
+    positions : (R, 3) UAV (east, north, up) m, up relative to the same datum as ``ue_height``
+    gamma_db : (R,) γ of the best antenna, dB
+    start : (2,) initial (east, north) m
+    loss, f_scale_db : scipy ``least_squares`` robust loss and its scale (dB)
+    bounds_xy : ((e_min, e_max), (n_min, n_max)) m, or None
+    """
+    pos = np.asarray(positions, dtype=float)
+    g = np.asarray(gamma_db, dtype=float)
+    n = g.size
+    if pos.shape != (n, 3):
+        raise ValueError(f"positions must be ({n}, 3), got {pos.shape}")
+    if n < 5:
+        raise ValueError(f"the path-loss fit has 4 unknowns and needs at least 5 samples, got {n}")
+    start = np.asarray(start, dtype=float)
+    n0 = 2.0
+    d_start = np.sqrt(np.sum((pos[:, :2] - start) ** 2, axis=1) + (pos[:, 2] - ue_height) ** 2)
+    p0 = float(np.median(g + 10 * n0 * np.log10(d_start)))
+    theta0 = np.array([start[0], start[1], p0, n0])
+    lo = np.array([-np.inf, -np.inf, -np.inf, exponent_bounds[0]])
+    hi = np.array([np.inf, np.inf, np.inf, exponent_bounds[1]])
+    if bounds_xy is not None:
+        (lo[0], hi[0]), (lo[1], hi[1]) = bounds_xy
+    theta0 = np.clip(theta0, lo + 1e-9 * (np.abs(lo) + 1), hi - 1e-9 * (np.abs(hi) + 1))
+
+    def resid(theta):
+        return g - _model(theta, pos, ue_height)[0]
+
+    def jac(theta):
+        _, dx, dy, d2 = _model(theta, pos, ue_height)
+        c = 10.0 * theta[3] / _LN10 / d2
+        return np.column_stack([-c * dx, -c * dy, -np.ones(n), 5.0 * np.log10(d2)])
+
+    res = least_squares(
+        resid, theta0, jac=jac, bounds=(lo, hi), loss=loss, f_scale=f_scale_db, x_scale="jac",
+        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,
+    )  # fmt: skip
+    theta = res.x
+    r = res.fun
+    J = jac(theta)
+    z = (r / f_scale_db) ** 2
+    if loss == "linear":
+        w = np.ones(n)
+    elif loss == "soft_l1":
+        w = 1.0 / np.sqrt(1.0 + z)
+    elif loss == "huber":
+        w = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
+    elif loss == "cauchy":
+        w = 1.0 / (1.0 + z)
+    else:  # arctan
+        w = 1.0 / (1.0 + z * z)
+    sigma = 1.4826 * float(np.median(np.abs(r)))
+    A = J.T @ (w[:, None] * J)
+    B = J.T @ ((w * w)[:, None] * J)
+    try:
+        Ai = np.linalg.inv(A)
+        cov = sigma**2 * (Ai @ B @ Ai) * (n / max(n - 4, 1))
+    except np.linalg.LinAlgError:
+        cov = np.full((4, 4), np.inf)
+    if not np.all(np.isfinite(cov)):
+        cov = np.full((4, 4), np.inf)
+    return PathLossFit(theta[:2].copy(), float(theta[2]), float(theta[3]), cov, sigma, n, bool(res.success))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+@dataclass
+class UeEstimate:
+    """Everything known about one UE (what FlightResult, the GCS and flight.mcap report).
+
+    ``mean_shift`` and ``path_loss`` are (east, north) m about the mission origin, or None; ``*_latlon`` the
+    same as (lat, lon) degrees; ``cov`` the path-loss fit's 2×2 position covariance (m²), or None.
+    ``n_measurements`` counts best-antenna samples (one per SRS occasion), ``n_valid`` those with γ̃ ≥ γ_th.
+    """
+
+    ue_id: str
+    found: bool = False
+    n_measurements: int = 0
+    n_valid: int = 0
+    mean_shift: tuple[float, float] | None = None
+    mean_shift_latlon: tuple[float, float] | None = None
+    path_loss: tuple[float, float] | None = None
+    path_loss_latlon: tuple[float, float] | None = None
+    cov: list[list[float]] | None = None
+    p0_db: float | None = None
+    exponent: float | None = None
+    sigma_db: float | None = None
+    steer: str = "mean_shift"
+    t: float | None = None
+
+    @property
+    def position(self) -> tuple[float, float] | None:
+        """The estimate that steers the mission (``steer``), falling back to the mean-shift one."""
+        if self.steer == "path_loss" and self.path_loss is not None:
+            return self.path_loss
+        return self.mean_shift
+
+    def to_dict(self) -> dict:
+        return {
+            "ue_id": self.ue_id,
+            "found": self.found,
+            "n_measurements": self.n_measurements,
+            "n_valid": self.n_valid,
+            "mean_shift": _en(self.mean_shift, self.mean_shift_latlon),
+            "path_loss": _en(self.path_loss, self.path_loss_latlon),
+            "cov": self.cov,
+            "p0_db": self.p0_db,
+            "exponent": self.exponent,
+            "sigma_db": self.sigma_db,
+            "steer": self.steer,
+            "t": self.t,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> UeEstimate:
+        def back(x):
+            if x is None:
+                return None, None
+            return (x["east"], x["north"]), (x["lat"], x["lon"])
+
+        ms, ms_ll = back(d.get("mean_shift"))
+        pl, pl_ll = back(d.get("path_loss"))
+        return cls(
+            d["ue_id"], d["found"], d["n_measurements"], d["n_valid"], ms, ms_ll, pl, pl_ll, d.get("cov"),
+            d.get("p0_db"), d.get("exponent"), d.get("sigma_db"), d.get("steer", "mean_shift"), d.get("t"),
+        )  # fmt: skip
+
+
+def _en(xy, ll):
+    if xy is None:
+        return None
+    return {"east": float(xy[0]), "north": float(xy[1]), "lat": float(ll[0]), "lon": float(ll[1])}
+
+
+@dataclass
+class _UeSamples:
+    t: list = field(default_factory=list)
+    gamma_db: list = field(default_factory=list)
+    antenna: list = field(default_factory=list)
+    pos: list = field(default_factory=list)
+    n_raw: int = 0
+
+
+class Localiser:
+    """Accumulates tagged measurements per UE and runs both estimators (Algorithm 2 and the path-loss fit).
+
+    Parameters
+    ----------
+    config : onboard.mission_config.MissionConfig
+        Uses ``detection`` (γ_th, gamma_scale), ``localise`` and ``area`` (bounds of the fit, lat/lon).
+    """
+
+    def __init__(self, config):
+        self.config = config
+        self.samples: dict[str, _UeSamples] = defaultdict(_UeSamples)
+        self._cache: dict[str, tuple[int, UeEstimate]] = {}
+        a = config.area
+        e = [p[0] for p in a.polygon_enu]
+        n = [p[1] for p in a.polygon_enu]
+        mx, my = max(a.width_m, 10.0), max(a.height_m, 10.0)
+        self.bounds_xy = ((min(e) - mx, max(e) + mx), (min(n) - my, max(n) + my))
+
+    def add(self, tagged: list[tuple]) -> int:
+        """Add one turn's measurements: tuples (ue_id, t_s, antenna, gamma_db, east, north, up).
+
+        Step 1–2 of Algorithm 2: the measurements of one UE whose times lie within
+        ``localise.occasion_tolerance_s`` of each other belong to one SRS occasion r (one per antenna); the
+        antenna with the largest γ is kept. Returns the number of occasions added.
+        """
+        tol = self.config.localise.occasion_tolerance_s
+        by_ue: dict[str, list[tuple]] = defaultdict(list)
+        for m in tagged:
+            by_ue[m[0]].append(m)
+        added = 0
+        for ue, ms in by_ue.items():
+            ms.sort(key=lambda m: m[1])
+            s = self.samples[ue]
+            s.n_raw += len(ms)
+            group = [ms[0]]
+            for m in ms[1:] + [None]:
+                if m is not None and m[1] - group[0][1] <= tol:
+                    group.append(m)
+                    continue
+                best = max(group, key=lambda x: x[3])
+                s.t.append(best[1])
+                s.gamma_db.append(best[3])
+                s.antenna.append(best[2])
+                s.pos.append(best[4:7])
+                added += 1
+                group = [m]
+        return added
+
+    def n_measurements(self, ue_id: str) -> int:
+        return len(self.samples[ue_id].t) if ue_id in self.samples else 0
+
+    def arrays(self, ue_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, gamma_db, positions (R, 3)) of the best-antenna sequence of one UE."""
+        s = self.samples.get(ue_id) or _UeSamples()
+        return np.asarray(s.t, float), np.asarray(s.gamma_db, float), np.asarray(s.pos, float).reshape(-1, 3)
+
+    def estimate(self, ue_id: str, t: float | None = None) -> UeEstimate:
+        """Both estimates of one UE from everything collected so far (cached until new samples arrive)."""
+        cfg = self.config
+        n = self.n_measurements(ue_id)
+        cached = self._cache.get(ue_id)
+        if cached is not None and cached[0] == n:
+            return cached[1]
+        est = UeEstimate(ue_id, steer=cfg.localise.steer, n_measurements=n, t=t)
+        if n >= cfg.localise.min_measurements:
+            _, g, pos = self.arrays(ue_id)
+            lc = cfg.localise
+            ms = mean_shift_localise(
+                g, pos, cfg.detection.gamma_th, (lc.h_x_m, lc.h_y_m), lc.tolerance_m, lc.max_iterations,
+                cfg.detection.gamma_scale,
+            )  # fmt: skip
+            est.found = True
+            est.n_valid = ms.n_valid
+            est.mean_shift = (float(ms.position[0]), float(ms.position[1]))
+            est.mean_shift_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.mean_shift))
+            if n >= max(8, lc.min_measurements):
+                try:
+                    fit = fit_path_loss(
+                        pos, g, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
+                    )
+                except (ValueError, np.linalg.LinAlgError):
+                    fit = None
+                if fit is not None and fit.success and np.all(np.isfinite(fit.position_cov)):
+                    est.path_loss = (float(fit.position[0]), float(fit.position[1]))
+                    est.path_loss_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.path_loss))
+                    est.cov = fit.position_cov.tolist()
+                    est.p0_db, est.exponent, est.sigma_db = fit.p0_db, fit.exponent, fit.sigma_db
+        self._cache[ue_id] = (n, est)
+        return est
+
+    def estimates(self, t: float | None = None) -> dict[str, UeEstimate]:
+        """Fresh estimates of every UE of the mission (recomputed where new samples arrived)."""
+        return {u.ue_id: self.estimate(u.ue_id, t) for u in self.config.ues}
+
+    def latest(self) -> dict[str, UeEstimate]:
+        """The estimates as last computed (no new computation; UEs never estimated appear not found)."""
+        out = {}
+        for u in self.config.ues:
+            c = self._cache.get(u.ue_id)
+            out[u.ue_id] = c[1] if c is not None else UeEstimate(u.ue_id, steer=self.config.localise.steer)
+            out[u.ue_id].n_measurements = self.n_measurements(u.ue_id) if c is None else c[1].n_measurements
+        return out
