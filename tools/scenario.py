@@ -133,13 +133,14 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Interferer:
-    """A narrowband non-SRS emitter with a slowly varying envelope (the false-positive case of §IV-D)."""
+    """A narrowband non-SRS emitter with a slowly varying envelope (the false-positive case of §IV-D): a carrier at
+    ``offset_hz`` from the scenario carrier, envelope 1 + depth·g(t) varying over ``coherence_s``."""
 
     position: tuple[float, float, float]
     power_dbm: float
     offset_hz: float
-    bandwidth_hz: float
-    envelope_hz: float
+    depth: float
+    coherence_s: float
 
 
 @dataclass(frozen=True)
@@ -722,12 +723,12 @@ def _ue(t: _Table, index: int, srs_defaults: Mapping[str, Any]) -> Ue:
     a.finish()
     cfo = t.raw("cfo_hz", None)
     if cfo is not None:
-        cfo = t._check_number("cfo_hz", cfo, -20e3, 20e3, False, "a UE locked to its gNB is within a few hundred Hz")
+        cfo = t._check_number("cfo_hz", cfo, -10e3, 10e3, False, "a UE locked to its gNB is within a few hundred Hz")
     ue = Ue(
         id=ue_id,
         path=path,
         srs=freeze(srs),
-        power_dbm=t.number("power_dbm", 0.0, lo=-40, hi=26, why="TS 38.101-1 power class 3 is 23 dBm"),
+        power_dbm=t.number("power_dbm", 0.0, lo=-30, hi=26, why="TS 38.101-1 power class 3 is 23 dBm"),
         placement=t.string("placement", "outdoor", choices=PLACEMENTS),
         antenna=antenna,
         cfo_hz=cfo,
@@ -774,10 +775,10 @@ def _area(poly: Sequence[tuple[float, float]]) -> float:
 def _interferer(t: _Table) -> Interferer:
     pos = t.vector("position", (2, 3))
     out = Interferer(position=pos if len(pos) == 3 else (*pos, 1.0),
-                     power_dbm=t.number("power_dbm", lo=-40, hi=40),
-                     offset_hz=t.number("offset_hz", 0.0, lo=-10e6, hi=10e6),
-                     bandwidth_hz=t.number("bandwidth_hz", 10e3, lo=0.0, lo_open=True, hi=10e6),
-                     envelope_hz=t.number("envelope_hz", 1.0, lo=0.0, hi=1e4))
+                     power_dbm=t.number("power_dbm", lo=-30, hi=40),
+                     offset_hz=t.number("offset_hz", 0.0, lo=-30e6, hi=30e6),
+                     depth=t.number("depth", 0.5, lo=0.0, hi=0.99),
+                     coherence_s=t.number("coherence_s", 0.05, lo=0.0, lo_open=True, hi=100.0))
     t.finish()
     return out
 
