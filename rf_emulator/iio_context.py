@@ -10,8 +10,10 @@ prints (``hw_model``, ``fw_version``, ``ad9361-phy,model``, ``local,kernel`` …
 Every receive attribute reads and writes through the device object (pyadi-iio's ``adi.ad9361``
 interface: ``rx_lo``, ``sample_rate``, ``rx_rf_bandwidth``, ``gain_control_mode_chan0/1``,
 ``rx_hardwaregain_chan0/1``), so an attribute write over the network changes the emulated radio.
-Values outside the AD9361's ranges are refused with ``-EINVAL``, as the ad9361 driver refuses them;
-a device that raises ``ValueError`` is refused the same way. Transmit-side attributes (TX LO,
+Where the device has its own attribute table (``VirtualPluto.read_attr``/``write_attr``), the ad9361-phy
+attributes it models are served from it, so the server returns what the device returns; otherwise values
+outside the AD9361's ranges are refused here with ``-EINVAL``, as the ad9361 driver refuses them, and a device
+that raises is refused the same way (``OSError`` keeps its errno). Transmit-side attributes (TX LO,
 attenuation, DDS tones) are kept here as plain state: the emulated world has no transmit path.
 
 Channel order follows libiio's numbering (scan elements first, by index), so the bit of a channel in an
@@ -245,12 +247,63 @@ def _bool01(what: str) -> Callable[[str], str]:
     return _int_in(0, 1, what)
 
 
-def _device_call(fn: Callable[[], object]) -> None:
-    """Apply a write to the device; a device that refuses the value (ValueError) answers -EINVAL."""
+def _device_call(fn: Callable[[], object]):
+    """Call into the device, turning its refusals into errnos.
+
+    ``OSError`` keeps its errno (the virtual Pluto raises ``OSError(EINVAL)`` as pylibiio does), ``KeyError`` (no
+    such attribute) is ``-ENOENT``, ``ValueError`` and pyadi-iio's bare ``Exception`` for a wrong type are
+    ``-EINVAL``.
+    """
     try:
-        fn()
-    except ValueError as exc:
+        return fn()
+    except IioError:
+        raise
+    except OSError as exc:
+        raise IioError(exc.errno or errno.EIO, str(exc)) from None
+    except KeyError as exc:
+        raise IioError(errno.ENOENT, str(exc)) from None
+    except Exception as exc:  # noqa: BLE001 - ValueError, pyadi-iio's Exception("Value must be an int")
         raise IioError(errno.EINVAL, str(exc)) from None
+
+
+def _bind_to_device_table(device, dev: IioDevice) -> None:
+    """Serve ad9361-phy attributes from the device's own attribute table where it has one.
+
+    ``rf_emulator.pluto.VirtualPluto`` formats and checks its attributes itself (``read_attr(channel, output,
+    attr)``, ``write_attr(…, value)``, ``read_dev_attr``/``write_dev_attr``; ``KeyError`` for an attribute it does
+    not model): those it knows are read and written there, so iiod returns exactly what the device returns; the
+    others keep this module's implementation.
+    """
+    if callable(getattr(device, "read_attr", None)) and callable(getattr(device, "write_attr", None)):
+        for chan in dev.channels:
+            for i, a in enumerate(chan.attrs):
+                try:
+                    device.read_attr(chan.id, chan.output, a.name)
+                except KeyError:
+                    continue
+                except Exception:  # noqa: BLE001 - it exists, even if it cannot be read right now
+                    pass
+                cid, out, name = chan.id, chan.output, a.name
+                chan.attrs[i] = IioAttr(
+                    name,
+                    lambda cid=cid, out=out, name=name: str(_device_call(lambda: device.read_attr(cid, out, name))),
+                    lambda text, cid=cid, out=out, name=name: _device_call(
+                        lambda: device.write_attr(cid, out, name, text)),
+                    a.filename)
+    if callable(getattr(device, "read_dev_attr", None)) and callable(getattr(device, "write_dev_attr", None)):
+        for i, a in enumerate(dev.attrs):
+            try:
+                device.read_dev_attr(a.name)
+            except KeyError:
+                continue
+            except Exception:  # noqa: BLE001
+                pass
+            name = a.name
+            dev.attrs[i] = IioAttr(
+                name,
+                lambda name=name: str(_device_call(lambda: device.read_dev_attr(name))),
+                lambda text, name=name: _device_call(lambda: device.write_dev_attr(name, text)),
+                a.filename)
 
 
 class PlutoRadioState:
@@ -311,10 +364,9 @@ class PlutoRadioState:
 
     def set_gain(self, ch: int, text: str) -> None:
         v = _parse_float(text, "hardwaregain")
-        if self.gain_mode(ch) != "manual":
-            # The ad9361 driver only takes a gain in manual gain control (MGC).
-            raise IioError(errno.EINVAL, f"hardwaregain: channel {ch} is not in manual gain control")
         _check_range(v, *rx_gain_range_db(float(self.device.rx_lo)), "hardwaregain")
+        if self.gain_mode(ch) != "manual":
+            return  # the ad9361 driver ignores a gain outside manual gain control (MGC) and reports success
         _device_call(lambda: setattr(self.device, f"rx_hardwaregain_chan{ch}", v))
 
     # --- FIR and clock chain ------------------------------------------------------------------------
@@ -388,6 +440,7 @@ def pluto_context(device, uri: str = "ip:127.0.0.1", description: str | None = N
             s.attr("rf_port_select", "A_BALANCED", f"in_voltage{ch}_rf_port_select",
                    _choice(RX_PORTS, "rf_port_select")),
             s.ro("rf_port_select_available", " ".join(RX_PORTS), "in_voltage_rf_port_select_available"),
+            IioAttr("rssi", _no_rssi, None, f"in_voltage{ch}_rssi"),
             IioAttr("sampling_frequency", st.rate, st.set_rate, "in_voltage_sampling_frequency"),
             IioAttr("sampling_frequency_available", lambda: f"[{st.min_rate()} 1 {SAMPLE_RATE_MAX_HZ}]", None,
                     "in_voltage_sampling_frequency_available"),
@@ -465,6 +518,14 @@ def pluto_context(device, uri: str = "ip:127.0.0.1", description: str | None = N
         s.attr("direct_reg_access", "0x0", key="phy.direct_reg_access"),
     ])
 
+    _bind_to_device_table(device, phy)
+    # in_voltage_filter_fir_en / out_voltage_filter_fir_en follow the combined in_out_voltage_filter_fir_en
+    fir = phy.find_channel("out", False).find_attr("voltage_filter_fir_en")
+    for chan in phy.channels:
+        for i, a in enumerate(chan.attrs):
+            if a.name == "filter_fir_en":
+                chan.attrs[i] = IioAttr(a.name, fir.read, fir.write, a.filename)
+
     # ---------------- cf-ad9361-dds-core-lpc (TX DMA and DDS) ----------------
     def dds_data(ch: int) -> IioChannel:
         return IioChannel(f"voltage{ch}", True, [
@@ -522,6 +583,10 @@ RX_PORTS = ("A_BALANCED", "B_BALANCED", "C_BALANCED", "A_N", "A_P", "B_N", "B_P"
             "TX_MONITOR1", "TX_MONITOR2", "TX_MONITOR1_2")
 CALIB_MODES = ("auto", "manual", "manual_tx_quad", "tx_quad", "rf_dc_offs", "rssi_gain_step")
 ENSM_MODES = ("sleep", "wait", "alert", "fdd", "pinctrl", "pinctrl_fdd_indep")
+
+
+def _no_rssi() -> str:
+    raise IioError(errno.ENODEV, "this device does not report RSSI")
 
 
 def _tx_atten(text: str) -> str:

@@ -190,22 +190,42 @@ class _RxStream:
 
     # ---- capture ---------------------------------------------------------------------------------------------
     def _capture(self, mask: int, samples: int) -> memoryview:
+        """One kernel buffer: one capture of the device with the channels of ``mask``, packed as the DMA packs it.
+
+        Uses the device's raw ``capture()`` (int16 planes, as ``VirtualPluto`` has it) when there is one, else
+        ``rx()`` (complex 12-bit values, any ``adi.ad9361``-like object).
+        """
         comps = [i for i in range(4) if mask >> i & 1]
         chans = sorted({c // 2 for c in comps})
         idx = [(chans.index(c // 2)) * 2 + c % 2 for c in comps]
         dev = self.server.device
+        raw = None
         with self.server.device_lock:
             if list(dev.rx_enabled_channels) != chans or int(dev.rx_buffer_size) != samples:
                 dev.rx_destroy_buffer()
                 dev.rx_enabled_channels = chans
                 dev.rx_buffer_size = samples
-            data = dev.rx()
-        if isinstance(data, np.ndarray):
-            data = [data]
-        if len(data) != len(chans) or any(len(d) != samples for d in data):
-            raise IioError(errno.EIO, f"device returned {len(data)} buffers of {[len(d) for d in data]} samples, "
-                                      f"expected {len(chans)} of {samples}")
-        out = pack_samples(list(data), idx)
+            if callable(getattr(dev, "capture", None)):
+                raw, _ = dev.capture()
+            else:
+                data = dev.rx()
+        if raw is not None:
+            raw = np.asarray(raw)
+            if raw.shape != (len(chans), samples, 2) or raw.dtype != np.int16:
+                raise IioError(errno.EIO, f"device capture() gave {raw.dtype} {raw.shape}, "
+                                          f"expected int16 {(len(chans), samples, 2)}")
+            # (channels, n, I/Q) → per sample I0 Q0 I1 Q1: one transposing copy (none for a single channel)
+            inter = raw.transpose(1, 0, 2).reshape(samples, 2 * len(chans))
+            if len(idx) != inter.shape[1]:
+                inter = inter[:, idx]
+            out = np.ascontiguousarray(inter, dtype="<i2")
+        else:
+            if isinstance(data, np.ndarray):
+                data = [data]
+            if len(data) != len(chans) or any(len(d) != samples for d in data):
+                raise IioError(errno.EIO, f"device returned {len(data)} buffers of {[len(d) for d in data]} "
+                                          f"samples, expected {len(chans)} of {samples}")
+            out = pack_samples(list(data), idx)
         self.stats.captured += 1
         return memoryview(out).cast("B")
 

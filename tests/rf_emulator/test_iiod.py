@@ -214,8 +214,9 @@ def test_out_of_range_and_unknown_are_refused_with_errno(client, device):
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 sampling_frequency", "100000") == -EINVAL
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 rf_bandwidth", "60000000") == -EINVAL
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 gain_control_mode", "turbo") == -EINVAL
-    # manual gain only in manual gain control, and inside the LO-dependent range
-    assert client.write_attr("WRITE ad9361-phy INPUT voltage0 hardwaregain", "30") == -EINVAL
+    # outside manual gain control a gain write is taken and ignored (the ad9361 driver's behaviour)
+    assert client.write_attr("WRITE ad9361-phy INPUT voltage0 hardwaregain", "30") > 0
+    assert device.rx_hardwaregain_chan0 == 50.0
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 gain_control_mode", "manual") > 0
     lo, hi = rx_gain_range_db(device.rx_lo)
     assert client.read_attr("READ ad9361-phy INPUT voltage0 hardwaregain_available") == f"[{lo} 1 {hi}]"
