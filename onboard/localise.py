@@ -202,7 +202,9 @@ def fit_path_loss(
     hi = np.array([np.inf, np.inf, np.inf, exponent_bounds[1]])
     if bounds_xy is not None:
         (lo[0], hi[0]), (lo[1], hi[1]) = bounds_xy
-    theta0 = np.clip(theta0, lo + 1e-9 * (np.abs(lo) + 1), hi - 1e-9 * (np.abs(hi) + 1))
+    with np.errstate(invalid="ignore"):
+        margin = np.where(np.isfinite(hi - lo), 1e-6 * (hi - lo), 0.0)
+    theta0 = np.clip(theta0, lo + margin, hi - margin)
 
     def resid(theta):
         return g - _model(theta, pos, ue_height)[0]

@@ -70,7 +70,7 @@ class Mission:
         self.refining: str | None = None
         self._k = 0
         self._theta0 = 0.0
-        self._centre: tuple[float, float] | None = None
+        self._hex_centre: tuple[float, float] | None = None
         self._last_update: float | None = None
         self._sent: dict[str, float] = {}
         self.refine_log: list[tuple[str, float, float]] = []  # (ue, t_start, t_end)
@@ -171,7 +171,7 @@ class Mission:
             self._abort(now, "no GNSS position")
 
     def _guided(self, now):
-        if self.v.mode == "GUIDED":
+        if self.v.mode == "GUIDED" or ("mode" in self._sent and self.v.command_status(176) == "accepted"):
             self._go("ARM", now)
         elif now - self.phase_t > self.cfg.flight.arm_timeout_s:
             self._abort(now, "autopilot refused GUIDED")
@@ -180,7 +180,8 @@ class Mission:
 
     def _arm(self, now):
         v = self.v
-        if v.mode != "GUIDED" and v.mode is not None:
+        if v.mode != "GUIDED" and v.mode is not None and now - self.phase_t > 2.5:
+            self._sent.pop("mode", None)
             self._go("GUIDED", now)
             return
         if v.armed or v.command_status(400) == "accepted":
@@ -273,26 +274,26 @@ class Mission:
         u = self._queue.pop(0)
         self.refining = u
         self._refine_t0 = now
-        self._centre = self.loc.estimate(u, now).position
-        self._theta0 = math.atan2(n - self._centre[1], e - self._centre[0])
+        self._hex_centre = self.loc.estimate(u, now).position
+        self._theta0 = math.atan2(n - self._hex_centre[1], e - self._hex_centre[0])
         self._k = 0
         self._last_update = now
-        self._event(f"refining {u} around ({self._centre[0]:.1f}, {self._centre[1]:.1f}) m")
+        self._event(f"refining {u} around ({self._hex_centre[0]:.1f}, {self._hex_centre[1]:.1f}) m")
         if self.phase != "REFINE":
             self._go("REFINE", now)
-        self._goto(*hexagon(self._centre, self.cfg.refine.radius_m, self._theta0, self._k), now)
+        self._goto(*hexagon(self._hex_centre, self.cfg.refine.radius_m, self._theta0, self._k), now)
 
     def _refine(self, now):
         if self.paused:
             return
         r = self.cfg.refine
         u = self.refining
-        wp = hexagon(self._centre, r.radius_m, self._theta0, self._k)
+        wp = hexagon(self._hex_centre, r.radius_m, self._theta0, self._k)
         reached = self._reached(*wp)
         if reached or now - self._last_update >= r.update_period_s:
             est = self.loc.estimate(u, now)
             if est.position is not None:
-                self._centre = est.position  # the pattern follows the estimate
+                self._hex_centre = est.position  # the pattern follows the estimate
             self._last_update = now
         if reached:
             self._k += 1
@@ -303,7 +304,7 @@ class Mission:
             self._event(f"refinement of {u} timed out", "warning")
             self._next_ue(now)
             return
-        self._goto(*hexagon(self._centre, r.radius_m, self._theta0, self._k), now)
+        self._goto(*hexagon(self._hex_centre, r.radius_m, self._theta0, self._k), now)
 
     def _report(self, now):
         self.estimates = self.loc.estimates(now)

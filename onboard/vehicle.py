@@ -113,6 +113,7 @@ class Vehicle:
         self._streams_requests = 0
         self._last_hb_out: float | None = None
         self._heartbeats_since_request = 0
+        self._pre_turns = 0
 
     # ---------------------------------------------------------------------------------------------------------
     @property
@@ -344,6 +345,10 @@ class Vehicle:
         time is known — then the vehicle's own 1 Hz HEARTBEAT paces the stream requests.
         """
         if self.target_system is None:
+            # nobody heard yet: announce ourselves every few turns (a udpout/tcp peer learns our address)
+            self._pre_turns += 1
+            if self._pre_turns % 5 == 1:
+                self._heartbeat_out()
             return
         if now is None:
             if self._streams_requests == 0 or self._heartbeats_since_request >= 2:
