@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import bisect
 import math
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -185,6 +187,7 @@ class LockstepTimeline:
         self._next_start = 0.0
         self._last_end = 0.0
         self.t = 0.0
+        self.over: str | None = None  # why the simulation ended (time limit), once it has
         self._record()
 
     def _record(self) -> None:
@@ -200,8 +203,9 @@ class LockstepTimeline:
     def advance_to(self, t: float) -> None:
         """Step the world to sim time ``t``, recording the truth every ``1/truth_rate_hz`` s and at ``t``."""
         if t > self.scenario.time_limit_s:
-            raise SimulationOver(f"sim time {t:.1f} s passed the scenario's time_limit_s "
-                                 f"{self.scenario.time_limit_s:g} s")
+            self.over = (f"sim time {t:.1f} s passed the scenario's time_limit_s {self.scenario.time_limit_s:g} s "
+                         "before the mission ended")
+            raise SimulationOver(self.over)
         while self.t < t - 1e-9:
             k = math.floor(self.t / self.truth_dt + 1e-9) + 1
             step = min(t, k * self.truth_dt)
@@ -233,3 +237,68 @@ class LockstepTimeline:
 
         pos, vel, (roll, pitch, yaw) = interpolate(self.history, self.times, t)
         return UavPose(position_enu=pos, velocity_enu=vel, roll=roll, pitch=pitch, yaw=yaw)
+
+
+class RealtimeTimeline(LockstepTimeline):
+    """The harness clock paced to the wall clock (rehearsal): sim time = ``speedup`` × wall time since start.
+
+    A background thread steps the vehicle continuously (whether or not the onboard stack reads the radio), so
+    telemetry and the autopilot run as on the real UAV. ``next_capture`` starts the capture now — but not before
+    ``capture_interval_s`` after the previous start (the modelled USB gap) nor before the previous capture ended —
+    waits until the world has reached its end and returns its start; samples between captures are lost.
+    """
+
+    def __init__(self, scenario: Scenario, vehicle: Any, rng: np.random.Generator | None = None,
+                 speedup: float = 1.0, **kw):
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.speedup = float(speedup)
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        super().__init__(scenario, vehicle, rng, **kw)
+        self._wall0 = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="hil-realtime-clock", daemon=True)
+        self._thread.start()
+
+    def sim_now(self) -> float:
+        return (time.monotonic() - self._wall0) * self.speedup
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            target = self.sim_now()
+            try:
+                with self._lock:
+                    LockstepTimeline.advance_to(self, target)
+            except SimulationOver:
+                return
+            self._stop.wait(max(0.0, self.truth_dt / self.speedup / 2))
+
+    def advance_to(self, t: float) -> None:
+        """Wait (wall clock) until the world has reached sim time ``t``."""
+        while self.t < t - 1e-9:
+            if self.over is not None:
+                raise SimulationOver(self.over)
+            if not self._thread.is_alive():
+                raise SimulationOver(self.over or "the real-time clock stopped")
+            time.sleep(min(0.01, max(0.0, (t - self.t) / self.speedup)))
+
+    def next_capture(self, duration_s: float) -> float:
+        start = max(self.sim_now(), self._next_start, self._last_end)
+        while self.loss > 0 and self.rng.random() < self.loss:
+            start += max(self.interval, duration_s)
+        self.advance_to(start + duration_s)
+        self._last_end = start + duration_s
+        self._next_start = start + max(self.interval, duration_s)
+        cap = Capture(len(self.captures), start, duration_s, 0)
+        self.captures.append(cap)
+        if self.on_capture is not None:
+            self.on_capture(cap)
+        return start
+
+    def pose(self, t: float):
+        with self._lock:
+            return super().pose(t)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -233,6 +234,7 @@ class WorldLog:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
+        self._lock = threading.Lock()  # the real-time clock writes truth from its own thread
         self.closed = False
 
     def _channel(self, topic: str) -> int:
@@ -250,17 +252,21 @@ class WorldLog:
 
     def write(self, topic: str, data: Any, t: float) -> None:
         """One JSON message on ``topic`` at sim time ``t`` (s)."""
-        if self.closed:
-            return
-        cid = self._channel(topic)
+        payload = _dumps(data)
         ns = max(0, int(round(t * 1e9)))
-        seq = self._seq.get(topic, 0)
-        self._seq[topic] = seq + 1
-        self._w.add_message(cid, log_time=ns, data=_dumps(data), publish_time=ns, sequence=seq)
+        with self._lock:
+            if self.closed:
+                return
+            cid = self._channel(topic)
+            seq = self._seq.get(topic, 0)
+            self._seq[topic] = seq + 1
+            self._w.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=seq)
 
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """An MCAP metadata record; values that are not strings are stored as JSON."""
-        self._w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(_plain(v)) for k, v in data.items()})
+        with self._lock:
+            self._w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(_plain(v))
+                                        for k, v in data.items()})
 
     # -- typed helpers ----------------------------------------------------------------------------------------
     def fix(self, topic: str, frame_id: str, lat: float, lon: float, alt: float, t: float) -> None:
@@ -279,15 +285,17 @@ class WorldLog:
         self.write(topic, {"t": t, "type": msg_type, "fields": fields, "raw": bytes(raw).hex()}, t)
 
     def flush(self) -> None:
-        if not self.closed:
-            self._w.flush()
+        with self._lock:
+            if not self.closed:
+                self._w.flush()
 
     def close(self) -> None:
-        if self.closed:
-            return
-        self._w.finish()
-        self._f.close()
-        self.closed = True
+        with self._lock:
+            if self.closed:
+                return
+            self._w.finish()
+            self._f.close()
+            self.closed = True
 
     def __enter__(self):
         return self

@@ -1,0 +1,456 @@
+"""`hil run [SCENARIO]`: fly a whole mission through the harness and say how well the onboard stack did.
+
+Builds the world of the scenario (``tools.world``: SITL vehicle, RF scene, virtual Pluto, one clock), starts the
+onboard stack with the scenario's mission — in this process (``--onboard inprocess``: the virtual Pluto object is
+handed over as its SDR) or as its own ``onboard fly`` process (``--onboard subprocess``: the virtual Pluto behind
+the iiod server, the vehicle's MAVLink TCP port) — runs to the end of the mission with a progress display (sim
+time, phase, UEs found), and writes into ``--out DIR``:
+
+- ``world.mcap``: the truth (tools.worldlog);
+- ``flight.mcap``: the onboard stack's own log (onboard.log);
+- ``mission.toml``: the mission handed to onboard (the scenario's ``[mission]`` completed by the network's part);
+- ``summary.json``: per UE the true position, each estimator's estimate and error (m), measurements used,
+  identification errors; mission time; wall time; real-time factor; scenario name and seed; lawn-hil version.
+
+In lockstep (the default) the world only moves when onboard asks for its next buffer, so a run is deterministic:
+the same scenario and seed give the same summary (but for wall time and real-time factor) and the same message
+payloads in both logs, in-process or subprocess. ``--clock realtime`` paces the world to the wall clock (times
+``--speedup``) for rehearsal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tools import scenario as scenario_mod
+from tools.scenario import Scenario, ScenarioError
+
+#: A measurement labelled with a UE whose true link SNR at that capture (best antenna) was below this cannot have
+#: come from it: the sync metric cannot pass M_th = 0.6 (SNR ≈ 5 dB, §IV-A) that far below the noise. Such
+#: measurements are counted as identification errors of that UE.
+MISID_SNR_DB = -5.0
+
+#: Keys of summary.json that depend on the wall clock (left out when runs are compared for determinism).
+WALL_KEYS = ("wall_time_s", "realtime_factor", "out_dir")
+
+
+def version() -> str:
+    try:
+        return importlib_metadata.version("lawn-hil")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+# ------------------------------------------------------------------------------------------------------------
+# progress
+
+
+class Progress:
+    """One status line: sim time, mission phase, UEs found, real-time factor (from onboard's GCS telemetry).
+
+    The GCS datagrams are read non-blocking on a loopback UDP socket; on a terminal the line is redrawn in
+    place, otherwise a line is printed every ``every_s`` of sim time. Display only: nothing here feeds back.
+    """
+
+    def __init__(self, stream=sys.stderr, every_s: float = 30.0, enabled: bool = True):
+        self.stream = stream
+        self.enabled = enabled
+        self.tty = enabled and hasattr(stream, "isatty") and stream.isatty()
+        self.every_s = every_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.addr = f"127.0.0.1:{self.sock.getsockname()[1]}"
+        self.phase = "-"
+        self.found = 0
+        self.n_ues = 0
+        self.last_print = -math.inf
+        self.wall0 = time.perf_counter()
+        self.last: dict | None = None
+
+    def poll(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, OSError):
+                return
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                continue
+            if not isinstance(msg, dict) or msg.get("v") != 1:
+                continue
+            self.last = msg
+            self.phase = str(msg.get("phase", self.phase))
+            ues = msg.get("ues") or []
+            self.n_ues = len(ues)
+            self.found = sum(1 for u in ues if u.get("found"))
+
+    def update(self, t: float) -> None:
+        if not self.enabled:
+            return
+        self.poll()
+        if not self.tty and t - self.last_print < self.every_s:
+            return
+        self.last_print = t
+        wall = time.perf_counter() - self.wall0
+        rtf = t / wall if wall > 0 else float("nan")
+        line = f"t {t:7.1f} s  phase {self.phase:<14} UEs found {self.found}/{self.n_ues}  {rtf:6.1f}x real time"
+        if self.tty:
+            self.stream.write("\r" + line)
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+        self.sock.close()
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the summary
+
+
+def _xy(d: dict | None) -> tuple[float, float] | None:
+    if not d:
+        return None
+    return float(d["east"]), float(d["north"])
+
+
+def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[float, float]]] | None = None,
+              measurements: list[dict] | None = None, sim_time_s: float, wall_time_s: float, clock: str,
+              onboard: str, completed: bool, out_dir: Path | None = None, note: str = "") -> dict[str, Any]:
+    """summary.json of a run.
+
+    Parameters
+    ----------
+    result : ``FlightResult.to_dict()`` (estimates about the mission origin, with lat/lon)
+    links : per UE id, the (capture start s, best-antenna SNR dB) of every capture, from the world's link
+        reports; a measurement labelled with a UE whose SNR was below :data:`MISID_SNR_DB` is an identification
+        error
+    measurements : the flight log's measurement rows (t, ue_id, antenna, gamma_db, ...)
+
+    Errors are horizontal (the estimators are 2-D, §IV-E), in the scenario's ENU frame, against the UE's true
+    position at the estimate's time. A UE is *identified* when it was found and its estimate lies closer to its
+    own true position than to any other UE's.
+    """
+    from tools.world import enu_to_geodetic, geodetic_to_enu
+
+    m = scenario.mission_dict()
+    centre = m.get("area", {}).get("centre", [scenario.origin.lat_deg, scenario.origin.lon_deg])
+    ground = float(m.get("area", {}).get("ground_alt_m", scenario.origin.alt_m))
+    mission_origin = geodetic_to_enu(scenario, float(centre[0]), float(centre[1]), ground)
+    estimates = result.get("estimates") or {}
+    rows = measurements or []
+    per_ue_rows: dict[str, list[dict]] = {}
+    for r in rows:
+        per_ue_rows.setdefault(str(r.get("ue_id")), []).append(r)
+
+    def to_scenario_enu(est: dict | None) -> tuple[float, float] | None:
+        if not est:
+            return None
+        if est.get("lat") is not None and est.get("lon") is not None:
+            e, n, _ = geodetic_to_enu(scenario, float(est["lat"]), float(est["lon"]), ground)
+            return e, n
+        xy = _xy(est)
+        return None if xy is None else (xy[0] + mission_origin[0], xy[1] + mission_origin[1])
+
+    t_end = float(result.get("t_end") or sim_time_s)
+    ues_out = []
+    for ue in scenario.ues:
+        est = estimates.get(ue.id) or {}
+        t_est = est.get("t") if est.get("t") is not None else t_end
+        true = ue.position_at(float(t_est))
+        lat, lon, alt = enu_to_geodetic(scenario, *true)
+        out_est: dict[str, Any] = {}
+        for name in ("mean_shift", "path_loss"):
+            xy = to_scenario_enu(est.get(name))
+            if xy is None:
+                continue
+            lat_e, lon_e = (est[name].get("lat"), est[name].get("lon"))
+            entry = {"east": xy[0], "north": xy[1], "lat": lat_e, "lon": lon_e,
+                     "error_m": float(math.hypot(xy[0] - true[0], xy[1] - true[1]))}
+            if name == "path_loss" and est.get("cov") is not None:
+                entry["cov"] = est["cov"]
+            out_est[name] = entry
+        # identification: found, and its estimate closer to itself than to any other UE
+        identified = False
+        steer = out_est.get("mean_shift") or out_est.get("path_loss")
+        if est.get("found") and steer is not None:
+            d_self = steer["error_m"]
+            d_other = min((math.hypot(steer["east"] - o.position_at(t_est)[0], steer["north"] - o.position_at(t_est)[1])
+                           for o in scenario.ues if o.id != ue.id), default=math.inf)
+            identified = d_self < d_other
+        misid = 0
+        if links is not None:
+            snr_track = links.get(ue.id, [])
+            times = [t for t, _ in snr_track]
+            import bisect
+
+            for r in per_ue_rows.get(ue.id, []):
+                i = bisect.bisect_right(times, float(r["t"])) - 1
+                if i >= 0 and snr_track[i][1] < MISID_SNR_DB:
+                    misid += 1
+        ues_out.append({
+            "id": ue.id,
+            "placement": ue.placement,
+            "true": {"east": true[0], "north": true[1], "up": true[2], "lat": lat, "lon": lon, "alt": alt},
+            "found": bool(est.get("found", False)),
+            "identified": identified,
+            "measurements": int(est.get("n_measurements", 0)),
+            "measurements_used": int(est.get("n_valid", 0)),
+            "measurement_rows": len(per_ue_rows.get(ue.id, [])),
+            "identification_errors": misid,
+            "estimates": out_est,
+        })
+    unknown = sorted(set(per_ue_rows) - {u.id for u in scenario.ues})
+
+    def mean_error(name: str, placements: tuple[str, ...] | None = None) -> float | None:
+        v = [u["estimates"][name]["error_m"] for u in ues_out if name in u["estimates"]
+             and (placements is None or u["placement"] in placements)]
+        return float(np.mean(v)) if v else None
+
+    placements = sorted({u.placement for u in scenario.ues})
+    summary = {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "source": Path(scenario.source).name,
+        "lawn_hil_version": version(),
+        "clock": clock,
+        "onboard": onboard,
+        "completed": completed,
+        "phase": result.get("phase"),
+        "reason": result.get("reason", ""),
+        "note": note,
+        "mission_time_s": result.get("mission_time_s"),
+        "sim_time_s": sim_time_s,
+        "wall_time_s": wall_time_s,
+        "realtime_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
+        "mission_origin_enu": list(mission_origin),
+        "all_identified": all(u["identified"] for u in ues_out),
+        "n_found": sum(u["found"] for u in ues_out),
+        "n_ues": len(ues_out),
+        "identification_errors": sum(u["identification_errors"] for u in ues_out),
+        "measurements_for_unknown_ues": len([r for r in rows if str(r.get("ue_id")) in unknown]),
+        "mean_error_m": {name: {"all": mean_error(name), **{p: mean_error(name, (p,)) for p in placements}}
+                         for name in ("mean_shift", "path_loss")},
+        "buffers": result.get("buffers"),
+        "buffers_lost": result.get("buffers_lost"),
+        "measurements": result.get("measurements"),
+        "ues": ues_out,
+    }
+    if out_dir is not None:
+        summary["out_dir"] = str(out_dir)
+    return summary
+
+
+def comparable(summary: dict) -> dict:
+    """The summary without the wall-clock keys (what must be equal between two lockstep runs)."""
+    return {k: v for k, v in summary.items() if k not in WALL_KEYS}
+
+
+# ------------------------------------------------------------------------------------------------------------
+# running
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    out_dir: Path
+    flight_result: dict = field(default_factory=dict)
+
+
+def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
+    """All measurement rows and the /result of a flight.mcap (empty when there is none)."""
+    if not flight_path.is_file():
+        return [], None
+    from onboard.log import iter_topic
+
+    rows: list[dict] = []
+    for _, msg in iter_topic(flight_path, "/measurements"):
+        rows.extend(msg.get("measurements", []))
+    result = None
+    for _, msg in iter_topic(flight_path, "/result"):
+        result = msg
+    return rows, result
+
+
+def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
+        onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None) -> RunResult:
+    """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``."""
+    from tools import world as world_mod
+
+    if clock not in ("lockstep", "realtime"):
+        raise ValueError(f"clock must be lockstep or realtime, got {clock!r}")
+    if onboard not in ("inprocess", "subprocess"):
+        raise ValueError(f"onboard must be inprocess or subprocess, got {onboard!r}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name in ("world.mcap", "flight.mcap", "summary.json"):
+        (out_dir / name).unlink(missing_ok=True)
+    mission = scenario.mission_dict()
+    if log_iq is not None:
+        mission.setdefault("radio", {})["log_iq"] = bool(log_iq)
+    mission_path = out_dir / "mission.toml"
+    mission_path.write_text(f"# mission of scenario {scenario.name} (seed {scenario.seed}), written by hil run\n"
+                            + scenario_mod.dump_toml(mission))
+    prog = Progress(enabled=progress)
+    wall0 = time.perf_counter()
+    world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
+                                  speedup=speedup, on_capture=lambda cap: prog.update(cap.t_start))
+    completed, note = False, ""
+    flight_result: dict | None = None
+    try:
+        if onboard == "inprocess":
+            from onboard.flight import Flight
+            from onboard.mission_config import MissionConfig
+
+            cfg = MissionConfig.from_dict(mission, source=str(mission_path))
+            flight = Flight(world.pluto, world.mavlink_url, cfg, gcs=prog.addr, log_path=out_dir / "flight.mcap")
+            try:
+                res = flight.run()
+                completed = True
+            except world_mod.SimulationOver as exc:
+                note = str(exc)
+                res = flight.result
+            flight_result = res.to_dict() if res is not None else None
+        else:
+            completed, note = _run_subprocess(world, mission_path, out_dir, prog)
+    finally:
+        world.close()
+        prog.close()
+    wall = time.perf_counter() - wall0
+    rows, logged = _flight_rows(out_dir / "flight.mcap")
+    if flight_result is None:
+        flight_result = logged or {}
+    summary = summarise(scenario, flight_result, links=world.snr_tracks, measurements=rows,
+                        sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
+                        completed=completed and flight_result.get("phase") == "DONE",
+                        out_dir=out_dir, note=note)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default)
+                                          + "\n")
+    return RunResult(summary, out_dir, flight_result)
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) -> tuple[bool, str]:
+    """``onboard fly`` as a child process against the iiod server and the vehicle's MAVLink TCP port."""
+    from rf_emulator.iiod import IiodServer
+
+    server = IiodServer(world.pluto, host="127.0.0.1", port=0, realtime=world.realtime).start()
+    cmd = [sys.executable, "-m", "onboard.cli", "fly", "--sdr", server.uri, "--mavlink", world.mavlink_url,
+           "--mission", str(mission_path), "--log", str(out_dir / "flight.mcap"), "--gcs", prog.addr]
+    env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONHASHSEED="0")
+    stderr_path = out_dir / "onboard.stderr"
+    note = ""
+    try:
+        with open(stderr_path, "wb") as err:
+            child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+            try:
+                while True:
+                    try:
+                        rc = child.wait(timeout=0.2)
+                        break
+                    except subprocess.TimeoutExpired:
+                        prog.update(world.timeline.t)
+                        if world.timeline.over is not None:
+                            note = world.timeline.over
+                            child.terminate()
+                            rc = child.wait(timeout=10)
+                            break
+            finally:
+                if child.poll() is None:
+                    child.kill()
+                    child.wait()
+    finally:
+        server.stop()
+    if rc != 0 and not note:
+        tail = stderr_path.read_text(errors="replace").strip().splitlines()[-5:]
+        note = f"onboard fly exited with {rc}: " + " | ".join(tail)
+    return rc == 0 and not note, note
+
+
+# ------------------------------------------------------------------------------------------------------------
+# command line
+
+
+def print_summary(summary: dict, out=sys.stdout) -> None:
+    """A short human-readable table of a run."""
+    s = summary
+    mt = s.get("mission_time_s")
+    mission = f"mission {mt / 60:.2f} min" if mt is not None else "mission time unknown"
+    print(f"scenario {s['scenario']} seed {s['seed']} ({s['clock']}, onboard {s['onboard']}): phase {s['phase']}, "
+          f"{mission}", file=out)
+    print(f"  {'UE':<6} {'where':<8} {'ident':<6} {'meas':>6} {'mean-shift err':>15} {'path-loss err':>14} "
+          f"{'misid':>6}", file=out)
+    for u in s["ues"]:
+        ms = u["estimates"].get("mean_shift", {}).get("error_m")
+        pl = u["estimates"].get("path_loss", {}).get("error_m")
+        ms_txt = "-" if ms is None else f"{ms:.2f} m"
+        pl_txt = "-" if pl is None else f"{pl:.2f} m"
+        print(f"  {u['id']:<6} {u['placement']:<8} {('yes' if u['identified'] else 'NO'):<6} {u['measurements']:>6} "
+              f"{ms_txt:>15} {pl_txt:>14} {u['identification_errors']:>6}", file=out)
+    for name, by in s["mean_error_m"].items():
+        parts = ", ".join(f"{k} {v:.2f} m" for k, v in by.items() if v is not None)
+        print(f"  mean error {name}: {parts or '-'}", file=out)
+    rtf = s.get("realtime_factor")
+    rtf_txt = f"{rtf:.1f}x real time" if rtf else ""
+    print(f"  sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall: {rtf_txt}", file=out)
+    if s.get("note"):
+        print(f"  note: {s['note']}", file=out)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="hil run", description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenario", nargs="?", default=scenario_mod.DEFAULT_SCENARIO,
+                        help=f"shipped scenario name ({', '.join(scenario_mod.available())}) or a .toml file")
+    parser.add_argument("--out", type=Path, default=None, help="output directory (default runs/SCENARIO-seedN)")
+    parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speedup", type=float, default=1.0, help="real-time clock: sim seconds per wall second")
+    parser.add_argument("--onboard", choices=("inprocess", "subprocess"), default="inprocess")
+    parser.add_argument("--no-iq", action="store_true", help="do not log I/Q buffers in flight.mcap")
+    parser.add_argument("--quiet", action="store_true", help="no progress display")
+    parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    args = parser.parse_args(argv)
+    if args.speedup <= 0:
+        parser.error("--speedup must be > 0")
+    try:
+        sc = scenario_mod.load(args.scenario)
+        if args.seed is not None:
+            sc = sc.with_seed(args.seed)
+    except ScenarioError as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / f"{sc.name}-seed{sc.seed}"
+    result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard, progress=not args.quiet,
+                 log_iq=False if args.no_iq else None)
+    if args.json:
+        print(json.dumps(result.summary, indent=2))
+    else:
+        print_summary(result.summary)
+        print(f"  logs: {out / 'world.mcap'}, {out / 'flight.mcap'}; summary: {out / 'summary.json'}")
+    return 0 if result.summary["completed"] else 1
