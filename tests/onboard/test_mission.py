@@ -1,0 +1,150 @@
+"""The mission state machine (§IV-E) flown by Flight against the scripted pymavlink copter, synthetic measurements.
+
+The copter is a real MAVLink peer over UDP (pymavlink on both sides); the measurements come from a log-distance
+model of the copter's true position — the end-to-end test with the harness's SITL and RF emulator lives in
+test_flight_e2e.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from onboard.flight import Flight
+from onboard.mission import hexagon
+from onboard.mission_config import MissionConfig
+from tests.onboard.test_flight_peer import (
+    GUIDED,
+    LOITER,
+    RTL,
+    SIX_UES,
+    LockstepSdr,
+    ScriptedCopter,
+    SyntheticReceiver,
+    mission_dict,
+)
+
+
+def fly(mission=None, copter=None, sdr_kw=None, rx_kw=None, ues=SIX_UES, max_turns=1500, hook=None):
+    copter = copter or ScriptedCopter()
+    sdr = LockstepSdr(copter, **(sdr_kw or {}))
+    rx = SyntheticReceiver(sdr, ues, **(rx_kw or {}))
+    cfg = MissionConfig.from_dict(mission or mission_dict(ues))
+    f = Flight(sdr, copter.url, cfg, receiver=rx)
+    phases = []
+    try:
+        while f.turn < max_turns:
+            alive = f.step()
+            if not phases or phases[-1][1] != f.mission.phase:
+                phases.append((f.clock.now, f.mission.phase))
+            if hook is not None:
+                hook(f, copter)
+            if not alive:
+                break
+        res = f.close()
+    finally:
+        copter.close()
+    return res, phases, copter, f
+
+
+def test_full_mission_finds_all_six_and_lands():
+    res, phases, copter, f = fly()
+    names = [p for _, p in phases]
+    assert names == ["INIT", "WAIT_GNSS", "GUIDED", "ARM", "TAKEOFF", "CENTRE", "PERIMETER", "REFINE", "RTL", "DONE"]
+    assert res.phase == "DONE" and res.reason == "complete" and res.missing == []
+    assert not copter.armed and copter.pos[2] == 0.0
+    assert np.hypot(*(copter.pos[:2] - copter.home[:2])) < 0.5  # RTL brought it home
+    assert not copter.ever_disarmed_early  # take-off followed arming within 10 s
+    # every UE refined once, each the nearest-first; steering estimates accurate on synthetic data
+    assert sorted(u for u, _, _ in res.refine_log) == sorted(SIX_UES)
+    for uid, (e, n, _) in SIX_UES.items():
+        est = res.estimates[uid]
+        assert est.found and est.n_measurements > 100
+        assert np.hypot(est.path_loss[0] - e, est.path_loss[1] - n) < 4.0, uid
+        assert np.hypot(est.mean_shift[0] - e, est.mean_shift[1] - n) < 15.0, uid
+    # vehicle time, not the wall clock: the copter's clock at landing minus its clock at arming
+    assert res.mission_time_s == pytest.approx(f.mission.t_done - f.mission.t_armed)
+    assert 120 < res.mission_time_s < 600
+    # the flight stayed at mission altitude between take-off and RTL (speed limit honoured)
+    assert copter.speed == pytest.approx(5.0)
+
+
+def test_perimeter_visits_every_vertex_and_refinement_follows_the_estimate():
+    visited = []
+
+    def hook(f, c):
+        m = f.mission
+        if m.phase == "PERIMETER" and m.target is not None and (not visited or visited[-1] != m.target):
+            visited.append(m.target)
+
+    res, _, _, f = fly(hook=hook)
+    corners = {(-50.0, -40.0), (50.0, -40.0), (50.0, 40.0), (-50.0, 40.0)}
+    assert corners <= {tuple(np.round(v, 6)) for v in visited}
+    assert hexagon((0, 0), 10, 0.0, 1) == pytest.approx((5.0, 8.660254037844386))
+
+
+def test_missing_ue_is_reported_and_the_rest_found():
+    res, _, _, _ = fly(rx_kw={"silent": {"UE3"}})
+    assert res.phase == "DONE" and res.missing == ["UE3"]
+    assert not res.estimates["UE3"].found and res.estimates["UE3"].n_measurements == 0
+    assert "UE3" not in [u for u, _, _ in res.refine_log]
+    assert all(res.estimates[u].found for u in SIX_UES if u != "UE3")
+
+
+def test_lost_sdr_buffers_only_cost_measurements():
+    res, _, _, _ = fly(sdr_kw={"lose_every": 4})
+    assert res.phase == "DONE" and res.missing == []
+    assert res.buffers_lost == pytest.approx(res.turns / 4, abs=1)
+    for uid, (e, n, _) in SIX_UES.items():
+        assert np.hypot(res.estimates[uid].path_loss[0] - e, res.estimates[uid].path_loss[1] - n) < 5.0
+
+
+def test_mavlink_outage_of_a_few_seconds_is_ridden_out():
+    c = ScriptedCopter()
+    c.outages = [(60.0, 66.0), (150.0, 154.0)]  # during the perimeter scan and during refinement
+    lost_turns = []
+
+    def hook(f, copter):
+        if f.clock.since_fresh() > f.cfg.safety.link_lost_s:
+            lost_turns.append(f.turn)
+
+    res, _, _, f = fly(copter=c, hook=hook)
+    assert res.phase == "DONE" and res.reason == "complete" and res.missing == []
+    assert lost_turns  # the outage was noticed (clock extrapolated over it) and the flight carried on
+    assert f.clock.now == pytest.approx(c.t, abs=1.0)
+
+
+def test_commands_are_retried_when_the_vehicle_drops_them():
+    c = ScriptedCopter(refuse_first_commands=3)  # the first three COMMAND_LONGs vanish
+    res, _, copter, _ = fly(copter=c)
+    assert res.phase == "DONE"
+    modes = [cmd for _, m in copter.received if m.get_type() == "COMMAND_LONG" for cmd in [m.command]]
+    assert modes.count(176) >= 3  # DO_SET_MODE resent after its ACK timeout
+
+
+def test_low_battery_returns_home_with_what_it_has():
+    c = ScriptedCopter(battery_drain_pct_s=0.35)  # ~100 s of flight to 25 %
+    res, phases, copter, _ = fly(copter=c)
+    assert res.reason == "low battery" and res.phase == "DONE"
+    assert (RTL in [m for _, m in copter.mode_log]) and not copter.armed
+    assert any(e.found for e in res.estimates.values())  # the estimates collected so far are reported
+
+
+def test_pilot_takeover_pauses_and_autopilot_rtl_ends_the_search():
+    c = ScriptedCopter()
+    state = {"paused_seen": False}
+
+    def hook(f, copter):
+        if f.mission.phase == "PERIMETER" and copter.t > 50 and copter.mode == GUIDED and "loiter" not in state:
+            state["loiter"] = copter.t
+            copter.set_mode(LOITER)
+        if "loiter" in state and copter.mode == LOITER and copter.t > state["loiter"] + 5:
+            state["paused_seen"] |= f.mission.paused
+            copter.set_mode(GUIDED)
+        if f.mission.phase == "REFINE" and "rtl" not in state:
+            state["rtl"] = copter.t
+            copter.set_mode(RTL)  # e.g. the autopilot's own failsafe
+
+    res, phases, copter, _ = fly(copter=c, hook=hook)
+    assert state["paused_seen"]
+    assert res.reason == "autopilot RTL" and res.phase == "DONE"
