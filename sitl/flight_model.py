@@ -198,7 +198,8 @@ class FlightModel:
     Parameters
     ----------
     home : (lat_deg, lon_deg, alt_m_amsl)
-        Take-off point; the ground is flat at ``alt_m_amsl``.
+        Take-off point; the ground is flat at ``alt_m_amsl``.  ``self.home`` (the origin of ``position_ned``,
+        as ArduPilot's home) is the resting CG, ``LEG_HEIGHT_M`` above that ground.
     rng : numpy.random.Generator
         Seeds JSBSim's turbulence generator (one draw at each reset).
     wind : Wind, optional
@@ -212,7 +213,9 @@ class FlightModel:
         lat, lon, alt = (float(v) for v in home)
         if not (-85.0 <= lat <= 85.0 and -180.0 <= lon <= 180.0 and -400.0 <= alt <= 8000.0):
             raise ValueError(f"home: ({lat}, {lon}, {alt}) out of range (lat ±85°, lon ±180°, alt -400..8000 m)")
-        self.home = (lat, lon, alt)
+        self.ground_alt = alt
+        # home: where the autopilot rests at the take-off point, LEG_HEIGHT_M above the ground at alt
+        self.home = (lat, lon, alt + LEG_HEIGHT_M)
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.wind = wind or Wind()
         self.battery_config = battery or BatteryConfig()
@@ -239,7 +242,7 @@ class FlightModel:
         if not ok:
             raise RuntimeError(f"JSBSim could not load {AIRCRAFT_DIR / MODEL / (MODEL + '.xml')}")
         fdm.set_dt(self.dt)
-        lat, lon, alt = self.home
+        lat, lon, alt = self.home[0], self.home[1], self.ground_alt
         fdm["simulation/randomseed"] = int(self.rng.integers(0, 2**31 - 1))
         fdm["ic/lat-geod-deg"] = lat
         fdm["ic/long-gc-deg"] = lon

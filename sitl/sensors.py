@@ -105,7 +105,7 @@ class Sensors:
         self.cfg = cfg
         self.rng = rng
         self.gyro_bias = tuple(float(x) for x in rng.normal(0.0, cfg.gyro_bias_rps, 3))
-        self._gyro_block = np.zeros((0, 3))
+        self._gyro_block: list = []
         self._gi = 0
         self.drift = [0.0, 0.0, 0.0]  # GNSS N, E, D drift, m
         self.baro_drift = 0.0
@@ -119,7 +119,7 @@ class Sensors:
     def gyro_noise(self) -> tuple[float, float, float]:
         """Bias plus white noise for one 400 Hz gyro sample (rad/s)."""
         if self._gi >= len(self._gyro_block):
-            self._gyro_block = self.rng.normal(0.0, self.cfg.gyro_noise_rps, (self.BLOCK, 3))
+            self._gyro_block = self.rng.normal(0.0, self.cfg.gyro_noise_rps, (self.BLOCK, 3)).tolist()
             self._gi = 0
         n = self._gyro_block[self._gi]
         self._gi += 1
@@ -133,7 +133,7 @@ class Sensors:
         dt = 1.0 / cfg.gnss_rate_hz
         a = math.exp(-dt / cfg.gnss_drift_tau_s)
         w = math.sqrt(1.0 - a * a)
-        z = self.rng.standard_normal(9)
+        z = self.rng.standard_normal(9).tolist()
         sig = (cfg.gnss_h_drift_m, cfg.gnss_h_drift_m, cfg.gnss_v_drift_m)
         for i in range(3):
             self.drift[i] = a * self.drift[i] + w * sig[i] * z[i]
@@ -149,6 +149,7 @@ class Sensors:
                 self.satellites = int(np.clip(self.satellites + self.rng.integers(-1, 2) + (self.satellites < 10),
                                               10, 16))
             self.hdop = round(0.6 + 6.0 / self.satellites + 0.05 * abs(z[7]), 2)
+        self.satellites = int(self.satellites)
         vn = cfg.gnss_vel_noise_mps
         fix = GnssFix(t=t, fix_type=fix_type, lat_deg=lat_deg + math.degrees(dn / k_north),
                       lon_deg=lon_deg + math.degrees(de / k_east), alt_m=alt_m - dd,
