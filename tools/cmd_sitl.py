@@ -1,0 +1,76 @@
+"""`hil sitl`: fly the SITL F450 alone, paced to the wall clock, so that any ground station can connect.
+
+    hil sitl --home 45.4642,9.19,120 [--speedup 1] [--port 5760] [--udp PORT ...] [--out HOST:PORT ...]
+             [--seed 0] [--duration S]
+
+Prints where it listens.  pymavlink: ``tcp:127.0.0.1:5760``; MAVSDK: ``tcpout://127.0.0.1:5760``; with
+``--out 127.0.0.1:14550``: ``udpin:127.0.0.1:14550`` (pymavlink) or ``udpin://127.0.0.1:14550`` (MAVSDK,
+QGroundControl, MAVProxy ``--master=udpin:...``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--home {text!r}: expected LAT,LON,ALT (degrees, degrees, metres AMSL)") from None
+    return lat, lon, alt
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"--out {text!r}: expected HOST:PORT")
+    return host, int(port)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="hil sitl", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--home", type=_home, required=True, help="LAT,LON,ALT of the take-off point (m AMSL)")
+    parser.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    parser.add_argument("--port", type=int, default=5760, help="TCP port (default 5760)")
+    parser.add_argument("--udp", type=int, action="append", default=[], help="UDP port to listen on (repeatable)")
+    parser.add_argument("--out", type=_hostport, action="append", default=[],
+                        help="HOST:PORT to stream to, like ArduPilot's --out (repeatable)")
+    parser.add_argument("--bind", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    args = parser.parse_args(argv)
+
+    from sitl.clock import SimClock
+    from sitl.vehicle import SitlVehicle
+
+    try:
+        clock = SimClock(speedup=args.speedup)
+        vehicle = SitlVehicle(args.home, np.random.default_rng(args.seed), tcp_port=args.port, udp_ports=args.udp,
+                              udp_out=args.out, bind=args.bind)
+    except (ValueError, OSError) as exc:
+        print(f"hil sitl: {exc}", file=sys.stderr)
+        return 2
+    addr = vehicle.addresses
+    print(f"hil sitl: F450 at {args.home[0]:.7f},{args.home[1]:.7f},{args.home[2]:.1f} m, speed-up {args.speedup:g}",
+          flush=True)
+    if addr["tcp"]:
+        print(f"  TCP  {addr['tcp'][0]}:{addr['tcp'][1]}   pymavlink tcp:{addr['tcp'][0]}:{addr['tcp'][1]}   "
+              f"MAVSDK tcpout://{addr['tcp'][0]}:{addr['tcp'][1]}", flush=True)
+    for host, port in addr["udp"]:
+        print(f"  UDP  {host}:{port} (replies to senders)   pymavlink udpout:{host}:{port}", flush=True)
+    for host, port in args.out:
+        print(f"  UDP out {host}:{port}   pymavlink udpin:{host}:{port}   MAVSDK udpin://{host}:{port}", flush=True)
+    try:
+        while args.duration is None or vehicle.time < args.duration:
+            vehicle.advance_to(clock.next_tick())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        vehicle.close()
+    return 0
