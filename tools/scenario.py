@@ -1,7 +1,7 @@
 """Scenario files: the TOML schema of a harness run, ``extends``, validation.
 
 A scenario describes one world: where it is (origin), the cell (gNB, carrier, the SRS defaults), the UEs
-(position or path, SRS configuration, power, antenna, outdoor / indoor / in a car), the propagation
+(position or path, SRS configuration, power, antenna, outdoors or in a car), the propagation
 environment (TR 38.901 model, obstacles as extruded polygons, delay spread), wind, the UAV (home, battery),
 the radio hardware (Pluto receive chain, LO error, capture interval), faults, the seed, and the ``[mission]``
 table that the onboard stack receives as its ``mission.toml``. ``scenarios/README.md`` documents every key.
@@ -29,9 +29,9 @@ from typing import Any
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "helifly_6ue"
 
-LOS_MODES = ("auto", "geometry", "probability", "los", "nlos")
+LOS_MODES = ("auto", "los", "nlos")
 MODELS = ("RMa", "UMa", "UMi")
-PLACEMENTS = ("outdoor", "indoor", "car")
+PLACEMENTS = ("outdoor", "car")
 TURBULENCE = ("none", "light", "moderate", "severe")
 GAIN_MODES = ("manual", "slow_attack", "fast_attack")
 
@@ -123,12 +123,11 @@ class Ue:
 
 @dataclass(frozen=True)
 class Obstacle:
-    """A building or other blocker: a polygon (ENU east/north m, ≥ 3 vertices) extruded from base to top."""
+    """A building or other blocker: a polygon (ENU east/north m, ≥ 3 vertices) extruded from the ground."""
 
     name: str
     polygon: tuple[tuple[float, float], ...]
     height_m: float
-    base_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -147,8 +146,8 @@ class Interferer:
 class Environment:
     """Propagation: TR 38.901 scenario model, LOS rule, delay spread, shadowing, obstacles.
 
-    ``los``: "auto" uses geometry when there are obstacles and the 38.901 LOS probability otherwise;
-    "los"/"nlos" force it. ``delay_spread_s`` None means the model's median (38.901 Table 7.5-6).
+    ``los``: "auto" takes LOS from the geometry when there are obstacles and from the 38.901 LOS probability
+    otherwise; "los"/"nlos" force it. ``delay_spread_s`` None means the model's median (38.901 Table 7.5-6).
     """
 
     model: str
@@ -203,21 +202,11 @@ class Radio:
 
 
 @dataclass(frozen=True)
-class UeOutage:
-    """A UE that stops transmitting from ``start_s`` to ``end_s`` (sim time)."""
-
-    ue: str
-    start_s: float
-    end_s: float
-
-
-@dataclass(frozen=True)
 class Faults:
-    """Injected faults: lost SDR buffers, MAVLink link outages (start, duration s), silent UEs."""
+    """Injected faults: lost SDR buffers (fraction of rx() captures), MAVLink link outages (start, duration s)."""
 
     sdr_buffer_loss: float = 0.0
     mavlink_outages: tuple[tuple[float, float], ...] = ()
-    ue_outages: tuple[UeOutage, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -658,7 +647,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
                   full_scale_dbm=full_scale)
     t.finish()
 
-    faults = _faults(top.table("faults"), {u.id for u in ues})
+    faults = _faults(top.table("faults"))
 
     m = top.raw("mission", _REQUIRED)
     if not isinstance(m, Mapping):
@@ -748,10 +737,9 @@ def _environment(t: _Table) -> Environment:
         poly = tuple(o._vector("polygon", v, 2) for v in poly_raw)
         if abs(_area(poly)) < 1e-6:
             raise o.error("polygon", "has zero area")
-        base = o.number("base_m", 0.0, lo=-100, hi=1000)
         height = o.number("height_m", lo=0.0, lo_open=True, hi=1000)
         obstacles.append(Obstacle(name=o.string("name", f"obstacle{len(obstacles)}"), polygon=poly,
-                                  height_m=height, base_m=base))
+                                  height_m=height))
         o.finish()
     ds = t.raw("delay_spread_s", None)
     if ds is not None:
@@ -762,8 +750,6 @@ def _environment(t: _Table) -> Environment:
     env = Environment(model=t.string("model", "RMa", choices=MODELS), los=t.string("los", "auto", choices=LOS_MODES),
                       delay_spread_s=ds, shadowing=t.boolean("shadowing", True), k_factor_db=k,
                       obstacles=tuple(obstacles))
-    if env.los == "geometry" and not obstacles:
-        raise t.error("los", "\"geometry\" needs at least one [[environment.obstacle]]")
     t.finish()
     return env
 
@@ -783,7 +769,7 @@ def _interferer(t: _Table) -> Interferer:
     return out
 
 
-def _faults(t: _Table, ue_ids: set[str]) -> Faults:
+def _faults(t: _Table) -> Faults:
     outages = []
     raw = t.raw("mavlink_outages", [])
     if not isinstance(raw, list):
@@ -793,18 +779,9 @@ def _faults(t: _Table, ue_ids: set[str]) -> Faults:
         if start < 0 or dur <= 0:
             raise t.error(f"mavlink_outages[{i}]", "start must be ≥ 0 and duration > 0")
         outages.append((start, dur))
-    ue_out = []
-    for o in t.tables("ue_off"):
-        ue = o.raw("ue")
-        if str(ue) not in ue_ids:
-            raise o.error("ue", f"no UE with id {ue!r} (UEs: {', '.join(sorted(ue_ids))})")
-        start = o.number("start_s", 0.0, lo=0.0)
-        end = o.number("end_s", 1e9, lo=start)
-        ue_out.append(UeOutage(str(ue), start, end))
-        o.finish()
     faults = Faults(sdr_buffer_loss=t.number("sdr_buffer_loss", 0.0, lo=0.0, hi=0.9,
                                              why="fraction of rx() buffers lost"),
-                    mavlink_outages=tuple(outages), ue_outages=tuple(ue_out))
+                    mavlink_outages=tuple(outages))
     t.finish()
     return faults
 

@@ -101,17 +101,15 @@ class TruthSample:
 
 
 def truth_sample(scenario: Scenario, state: Any) -> TruthSample:
-    """A :class:`TruthSample` from the vehicle's ``truth()`` (``sitl.flight_model.FlightState``-like: t, lat_deg,
-    lon_deg, alt_amsl_m, velocity_ned, euler)."""
-    lat, lon, alt = float(state.lat_deg), float(state.lon_deg), float(state.alt_amsl_m)
+    """A :class:`TruthSample` from the vehicle's ``truth()`` (``sitl.vehicle.VehicleTruth``: t, lat, lon, alt_amsl,
+    velocity_ned, roll, pitch, yaw, battery_voltage, battery_remaining, on_ground)."""
+    lat, lon, alt = float(state.lat), float(state.lon), float(state.alt_amsl)
     enu = geodetic_to_enu(scenario, lat, lon, alt)
     vn, ve, vd = (float(v) for v in state.velocity_ned)
-    roll, pitch, yaw = (float(a) for a in state.euler)
-    return TruthSample(t=float(state.t), enu=enu, vel_enu=(ve, vn, -vd), roll=roll, pitch=pitch, yaw=yaw,
-                       lat=lat, lon=lon, alt=alt,
-                       battery_voltage=float(getattr(state, "battery_voltage", float("nan"))),
-                       battery_remaining=float(getattr(state, "battery_remaining", float("nan"))),
-                       on_ground=bool(getattr(state, "on_ground", False)))
+    return TruthSample(t=float(state.t), enu=enu, vel_enu=(ve, vn, -vd), roll=float(state.roll),
+                       pitch=float(state.pitch), yaw=float(state.yaw), lat=lat, lon=lon, alt=alt,
+                       battery_voltage=float(state.battery_voltage), battery_remaining=float(state.battery_remaining),
+                       on_ground=bool(state.on_ground))
 
 
 def _wrap(a: float) -> float:
@@ -302,3 +300,221 @@ class RealtimeTimeline(LockstepTimeline):
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# building the parts
+
+
+def _dipole_axis(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """ENU unit vector of a dipole axis at ``azimuth_deg`` (from north, clockwise) and ``elevation_deg``."""
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    return np.array([math.cos(el) * math.sin(az), math.cos(el) * math.cos(az), math.sin(el)])
+
+
+def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
+    """The ``rf_emulator.scene.RfScene`` of a scenario: its UEs, gNB, environment, interferers, noise figure.
+
+    ``rng`` is the scene's generator (the ``scene`` stream of :func:`streams`). It is split in two: the first
+    child draws each UE's unspecified parameters (CFO uniform in ±300 Hz, dipole orientation uniform on the
+    sphere, timing-advance phase), always all three for every UE in scenario order so that giving one value in
+    the scenario changes no other draw; the second is the scene's own generator (shadowing, scatterers, noise).
+    """
+    from onboard.nr import SrsConfig
+    from rf_emulator.antenna import Dipole, random_dipole
+    from rf_emulator.channel import Building
+    from rf_emulator.scene import Environment, RfScene
+    from rf_emulator.ue import Interferer, Traffic, Ue
+
+    r_ues, r_scene = rng.spawn(2)
+    ues = []
+    for spec in scenario.ues:
+        cfo = float(r_ues.uniform(-300.0, 300.0))
+        dipole = random_dipole(r_ues)
+        ta_phase = float(r_ues.uniform(0.0, 0.5))
+        if spec.cfo_hz is not None:
+            cfo = spec.cfo_hz
+        if spec.antenna.kind == "isotropic":
+            dipole = Dipole(isotropic=True)
+        elif spec.antenna.orientation_deg is not None:
+            dipole = Dipole(_dipole_axis(*spec.antenna.orientation_deg))
+        where = {"position_enu": np.array(spec.path[0][1:])} if spec.is_static else {"waypoints": np.array(spec.path)}
+        ues.append(Ue(ue_id=spec.id, srs=SrsConfig(**dict(spec.srs)), tx_power_dbm=spec.power_dbm, cfo_hz=cfo,
+                      drift_ppm=spec.drift_ppm, ta_period_s=0.5, ta_phase_s=ta_phase, antenna=dipole,
+                      in_car=spec.placement == "car", traffic=Traffic() if spec.traffic else None, **where))
+    env = scenario.environment
+    environment = Environment(model=env.model, los=env.los, shadowing=env.shadowing,
+                              delay_spread_s=env.delay_spread_s, k_factor_db=env.k_factor_db,
+                              buildings=tuple(Building(o.polygon, o.height_m) for o in env.obstacles))
+    interferers = [Interferer(position_enu=np.array(i.position), offset_hz=i.offset_hz, power_dbm=i.power_dbm,
+                              depth=i.depth, coherence_s=i.coherence_s) for i in scenario.interferers]
+    return RfScene(ues, np.array(scenario.gnb.position), environment, carrier_hz=scenario.gnb.carrier_hz,
+                   rng=r_scene, noise_figure_db=scenario.radio.noise_figure_db, interferers=interferers,
+                   n_rb_grid=scenario.gnb.n_rb)
+
+
+def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int | None = 0,
+                  on_mavlink: Callable[[float, str, bytes], None] | None = None):
+    """The ``sitl.vehicle.SitlVehicle`` of a scenario: home, wind, battery; MAVLink TCP on 127.0.0.1."""
+    from sitl.flight_model import BatteryConfig, Wind
+    from sitl.vehicle import SitlVehicle
+
+    vn, ve = wind_ned(scenario)
+    w = scenario.wind
+    wind = Wind(north_mps=vn, east_mps=ve, turbulence=w.turbulence, turbulence_wind_20ft_mps=w.speed_ms)
+    b = scenario.uav.battery
+    battery = BatteryConfig(cells=b.cells, capacity_mah=b.capacity_mah, initial_remaining=b.charge)
+    return SitlVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery, tcp_port=tcp_port,
+                       bind="127.0.0.1", on_mavlink=on_mavlink)
+
+
+def build_pluto(scenario: Scenario, scene: Any, timeline: Any, rng: np.random.Generator):
+    """The ``rf_emulator.pluto.VirtualPluto`` of a scenario over ``scene``, asking ``timeline`` for captures.
+
+    The crystal error is the scenario's ``radio.lo_error_ppm``, or drawn uniformly in ±25 ppm (a Pluto's TCXO
+    before calibration) from the first draw of ``rng`` (always made, so giving it changes no other draw).
+    """
+    from rf_emulator.pluto import Ad9361RxModel, VirtualPluto
+
+    r_ppm, r_dev = rng.spawn(2)
+    ppm = float(r_ppm.uniform(-25.0, 25.0))
+    radio = scenario.radio
+    if radio.lo_error_ppm is not None:
+        ppm = radio.lo_error_ppm
+    kw: dict[str, Any] = {"lo_ppm": ppm, "dc_offset_lsb": radio.dc_offset * 2048.0}
+    if radio.full_scale_dbm is not None:
+        kw["full_scale_dbm"] = radio.full_scale_dbm
+    if radio.dc_offset == 0.0:
+        kw.pop("dc_offset_lsb")
+    return VirtualPluto(scene, timeline, r_dev, Ad9361RxModel(**kw), rx_lo=int(round(scenario.gnb.carrier_hz)))
+
+
+class World:
+    """A running world: vehicle, scene, virtual Pluto and the clock, with the world log wired in.
+
+    Attributes
+    ----------
+    scenario, streams, scene, vehicle, timeline, pluto, log (``tools.worldlog.WorldLog`` or None)
+    mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``)
+    snr_tracks : per UE id, (capture start s, best-antenna SNR dB) of every capture (for identification errors)
+    realtime : whether the clock is paced to the wall clock
+    """
+
+    def __init__(self, scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
+                 on_capture: Callable[[Capture], None] | None = None):
+        from tools.worldlog import WorldLog, map_scene
+
+        self.scenario = scenario
+        self.realtime = realtime
+        self.streams = streams(scenario)
+        self.log = WorldLog(log_path) if log_path is not None else None
+        self.snr_tracks: dict[str, list[tuple[float, float]]] = {u.id: [] for u in scenario.ues}
+        self._user_on_capture = on_capture
+        self._parser = None
+        self.mavlink_counts = {"in": 0, "out": 0}
+        if self.log is not None:
+            from tools.runner import version
+
+            self.log.metadata("scenario", {"name": scenario.name, "seed": str(scenario.seed),
+                                           "source": scenario.source.rsplit("/", 1)[-1],
+                                           "lawn_hil_version": version(), "scenario": scenario.to_dict()})
+            ues = [(u.id, u.position, u.placement) for u in scenario.ues]
+            self.log.write("/map", map_scene(self.area_polygon(), scenario.environment.obstacles,
+                                             scenario.gnb.position, ues), 0.0)
+        self.scene = build_rf_scene(scenario, self.streams["scene"])
+        self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0,
+                                     on_mavlink=self._on_mavlink if self.log is not None else None)
+        host, port = self.vehicle.addresses["tcp"]
+        self.mavlink_url = f"tcp:{host}:{port}"
+        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture}
+        if realtime:
+            self.timeline: LockstepTimeline = RealtimeTimeline(scenario, self.vehicle, self.streams["faults"],
+                                                               speedup=speedup, **kw)
+        else:
+            self.timeline = LockstepTimeline(scenario, self.vehicle, self.streams["faults"], **kw)
+        self.pluto = build_pluto(scenario, self.scene, self.timeline, self.streams["pluto"])
+
+    def area_polygon(self) -> list[tuple[float, float]]:
+        """The mission's search area in the scenario's ENU frame (for the map)."""
+        try:
+            from onboard.mission_config import MissionConfig
+
+            cfg = MissionConfig.from_dict(self.scenario.mission_dict(), source=self.scenario.source)
+        except (ImportError, ValueError):
+            return []
+        out = []
+        for e, n in cfg.area.polygon_enu:
+            lat, lon = cfg.area.to_geodetic(e, n)
+            x, y, _ = geodetic_to_enu(self.scenario, float(lat), float(lon), cfg.area.ground_alt_m)
+            out.append((x, y))
+        return out
+
+    # -- world-log hooks ----------------------------------------------------------------------------------------
+    def _on_truth(self, s: TruthSample) -> None:
+        if self.log is None:
+            return
+        self.log.fix("/uav/truth", "uav", s.lat, s.lon, s.alt, s.t)
+        self.log.write("/uav/state", {"t": s.t, "east": s.enu[0], "north": s.enu[1], "up": s.enu[2],
+                                      "v_east": s.vel_enu[0], "v_north": s.vel_enu[1], "v_up": s.vel_enu[2],
+                                      "roll": s.roll, "pitch": s.pitch, "yaw": s.yaw,
+                                      "battery_voltage": s.battery_voltage,
+                                      "battery_remaining": s.battery_remaining, "on_ground": s.on_ground}, s.t)
+
+    def _on_capture(self, cap: Capture) -> None:
+        t = cap.t_start
+        pose = self.timeline.pose(t)
+        links = self.scene.link_report(t, pose)
+        best: dict[str, float] = {}
+        for lk in links:
+            uid = str(lk["ue_id"])
+            best[uid] = max(best.get(uid, -math.inf), float(lk["snr_db"]))
+        for uid, snr in best.items():
+            self.snr_tracks.setdefault(uid, []).append((t, snr))
+        if self.log is not None:
+            p = pose.position_enu
+            self.log.write("/captures", {"index": cap.index, "t_start": t, "duration_s": cap.duration_s,
+                                         "east": p[0], "north": p[1], "up": p[2],
+                                         "lost_before": cap.lost_before}, t)
+            for ue in self.scenario.ues:
+                lat, lon, alt = enu_to_geodetic(self.scenario, *ue.position_at(t))
+                self.log.fix("/ue/truth", ue.id, lat, lon, alt, t)
+            self.log.write("/links", {"t": t, "links": [{**lk, "ue_id": str(lk["ue_id"])} for lk in links]}, t)
+        if self._user_on_capture is not None:
+            self._user_on_capture(cap)
+
+    def _on_mavlink(self, t: float, direction: str, raw: bytes) -> None:
+        if self.log is None:
+            return
+        if self._parser is None:
+            from pymavlink.dialects.v20 import ardupilotmega as mav
+
+            self._parser = {"in": mav.MAVLink(None), "out": mav.MAVLink(None)}
+            for p in self._parser.values():
+                p.robust_parsing = True
+        to_vehicle = direction == "in"
+        self.mavlink_counts[direction] = self.mavlink_counts.get(direction, 0) + 1
+        try:
+            msgs = self._parser[direction].parse_buffer(bytes(raw)) or []
+        except Exception:  # noqa: BLE001 - a garbled packet is logged raw, never fatal
+            msgs = []
+        if not msgs:
+            self.log.mavlink(to_vehicle, t, "UNKNOWN", {}, raw)
+            return
+        for m in msgs:
+            d = m.to_dict()
+            mtype = d.pop("mavpackettype", m.get_type())
+            self.log.mavlink(to_vehicle, t, mtype, d, m.get_msgbuf() if len(msgs) > 1 else raw)
+
+    def close(self) -> None:
+        if isinstance(self.timeline, RealtimeTimeline):
+            self.timeline.stop()
+        self.vehicle.close()
+        if self.log is not None:
+            self.log.log(f"world closed at t = {self.timeline.t:.3f} s", self.timeline.t)
+            self.log.close()
+
+
+def build_world(scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
+                on_capture: Callable[[Capture], None] | None = None) -> World:
+    """Build the whole world of ``scenario`` (see :class:`World`)."""
+    return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture)

@@ -332,7 +332,7 @@ def map_scene(area_polygon: Sequence[tuple[float, float]], obstacles: Sequence[A
               t: float = 0.0) -> dict:
     """A ``foxglove.SceneUpdate`` of the world in the ENU frame ``enu`` (x east, y north, z up, m).
 
-    ``obstacles`` have ``name``, ``polygon``, ``base_m``, ``height_m`` (tools.scenario.Obstacle); ``ues`` are
+    ``obstacles`` have ``name``, ``polygon``, ``height_m`` (tools.scenario.Obstacle); ``ues`` are
     (id, position, placement).
     """
     ents = []
@@ -342,7 +342,7 @@ def map_scene(area_polygon: Sequence[tuple[float, float]], obstacles: Sequence[A
                                            "indices": []}]))
     for o in obstacles:
         poly = list(o.polygon)
-        lo, hi = float(o.base_m), float(o.base_m + o.height_m)
+        lo, hi = 0.0, float(o.height_m)
         tris = []
         for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
             a, b = {"x": x0, "y": y0, "z": lo}, {"x": x1, "y": y1, "z": lo}
@@ -361,7 +361,7 @@ def map_scene(area_polygon: Sequence[tuple[float, float]], obstacles: Sequence[A
                                           "color": _rgba(0.9, 0.3, 0.1)}],
                         texts=[{"pose": _at(gnb[0], gnb[1], gnb[2] + 3), "billboard": True, "font_size": 14.0,
                                 "scale_invariant": True, "color": _rgba(1, 1, 1), "text": "gNB"}]))
-    colours = {"outdoor": _rgba(0.2, 0.5, 1.0), "indoor": _rgba(0.8, 0.2, 0.8), "car": _rgba(1.0, 0.8, 0.1)}
+    colours = {"outdoor": _rgba(0.2, 0.5, 1.0), "car": _rgba(1.0, 0.8, 0.1)}
     for ue_id, (e, n, u), placement in ues:
         ents.append(_entity(f"ue/{ue_id}", t,
                             spheres=[{"pose": _at(e, n, u), "size": {"x": 1.5, "y": 1.5, "z": 1.5},
