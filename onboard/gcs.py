@@ -22,15 +22,15 @@ FORMAT_VERSION = 1
 MAX_DATAGRAM = 65507
 
 
-def parse_addr(s: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
-    """``HOST:PORT`` or ``PORT`` → (host, port); ValueError naming the problem."""
+def parse_addr(s: str, default_host: str = "127.0.0.1", allow_zero: bool = False) -> tuple[str, int]:
+    """``HOST:PORT`` or ``PORT`` → (host, port); ValueError naming the problem (port 0 = any, to bind)."""
     host, _, port = s.rpartition(":")
     host = host or default_host
     try:
         p = int(port)
     except ValueError:
         raise ValueError(f"expected HOST:PORT, got {s!r}") from None
-    if not 0 < p < 65536:
+    if not (0 if allow_zero else 1) <= p < 65536:
         raise ValueError(f"port must be in 1..65535, got {p}")
     return host.strip("[]"), p
 
@@ -95,7 +95,7 @@ class GcsReceiver:
     """Receives telemetry datagrams; garbage and other versions are counted in ``rejected`` and skipped."""
 
     def __init__(self, addr: str = "127.0.0.1:14600"):
-        self.addr = parse_addr(addr)
+        self.addr = parse_addr(addr, allow_zero=True)
         fam = socket.AF_INET6 if ":" in self.addr[0] else socket.AF_INET
         self.sock = socket.socket(fam, socket.SOCK_DGRAM)
         self.sock.bind(self.addr)

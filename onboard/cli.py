@@ -1,0 +1,87 @@
+"""``onboard``: the flight software's command line.
+
+``onboard fly --sdr URI --mavlink URL --mission mission.toml [--gcs HOST:PORT] [--log flight.mcap]`` flies the
+mission (one turn per SDR buffer) and prints the result as one JSON line; ``onboard gcs [--listen HOST:PORT]``
+shows the ground-station telemetry as a live table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+__all__ = ["main"]
+
+
+def _fly(args) -> int:
+    from onboard.flight import Flight
+    from onboard.mission_config import MissionConfigError, load_mission
+
+    try:
+        mission = load_mission(args.mission)
+    except MissionConfigError as e:
+        print(f"onboard fly: {e}", file=sys.stderr)
+        return 2
+    try:
+        flight = Flight(args.sdr, args.mavlink, mission, gcs=args.gcs, log_path=args.log)
+    except ImportError as e:
+        print(f"onboard fly: a part of the flight software is missing: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError, ConnectionError) as e:
+        print(f"onboard fly: cannot start: {e}", file=sys.stderr)
+        return 2
+
+    def stop(signum, frame):  # SIGTERM: finish the log properly, like Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    last = None
+    try:
+        while args.max_turns is None or flight.turn < args.max_turns:
+            alive = flight.step()
+            if not args.quiet and flight.mission.phase != last:
+                last = flight.mission.phase
+                t = flight.clock.now
+                print(f"[t={t if t is None else round(t, 1)} s] phase {last}", file=sys.stderr, flush=True)
+            if not alive:
+                break
+    except KeyboardInterrupt:
+        print("onboard fly: interrupted; writing the result", file=sys.stderr)
+    result = flight.close()
+    print(json.dumps(result.to_dict(), separators=(",", ":")), flush=True)
+    return 0 if result.phase == "DONE" else 1
+
+
+def _gcs(args) -> int:
+    from onboard.gcs import run_gcs
+
+    try:
+        return run_gcs(args.listen, count=args.count, timeout=args.timeout)
+    except (ValueError, OSError) as e:
+        print(f"onboard gcs: {e}", file=sys.stderr)
+        return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="onboard", description="The sensing UAV's flight software (lawn-hil).")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    f = sub.add_parser("fly", help="fly a mission: SDR and MAVLink in, GCS telemetry and flight.mcap out")
+    f.add_argument("--sdr", required=True, help="ip:192.168.2.1, ip:127.0.0.1:30431 or a recorded flight.mcap")
+    f.add_argument("--mavlink", required=True, help="pymavlink connection string, e.g. tcp:127.0.0.1:5760")
+    f.add_argument("--mission", required=True, help="mission.toml (docs/mission.md)")
+    f.add_argument("--gcs", default=None, metavar="HOST:PORT", help="send UDP telemetry there")
+    f.add_argument("--log", default=None, metavar="flight.mcap", help="write the flight log there")
+    f.add_argument("--max-turns", type=int, default=None, help="stop after this many SDR buffers")
+    f.add_argument("--quiet", action="store_true", help="no phase lines on stderr")
+    g = sub.add_parser("gcs", help="show ground-station telemetry as a live table")
+    g.add_argument("--listen", default="127.0.0.1:14600", metavar="HOST:PORT")
+    g.add_argument("--count", type=int, default=None, help="exit after this many datagrams")
+    g.add_argument("--timeout", type=float, default=None, help="exit after this many seconds without telemetry")
+    args = p.parse_args(argv)
+    return _fly(args) if args.cmd == "fly" else _gcs(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
