@@ -214,11 +214,19 @@ class _RxStream:
             if raw.shape != (len(chans), samples, 2) or raw.dtype != np.int16:
                 raise IioError(errno.EIO, f"device capture() gave {raw.dtype} {raw.shape}, "
                                           f"expected int16 {(len(chans), samples, 2)}")
-            # (channels, n, I/Q) → per sample I0 Q0 I1 Q1: one transposing copy (none for a single channel)
-            inter = raw.transpose(1, 0, 2).reshape(samples, 2 * len(chans))
-            if len(idx) != inter.shape[1]:
-                inter = inter[:, idx]
-            out = np.ascontiguousarray(inter, dtype="<i2")
+            raw = np.ascontiguousarray(raw, dtype="<i2")
+            if len(idx) == 2 * len(chans):
+                # (channels, n, I/Q) → per sample I0 Q0 I1 Q1: move whole 4-byte I/Q pairs, one column per
+                # channel (a single channel is already in DMA order and is sent as it is)
+                pairs = raw.view(np.int32).reshape(len(chans), samples)
+                if len(chans) == 1:
+                    out = pairs[0]
+                else:
+                    out = np.empty((samples, len(chans)), dtype=np.int32)
+                    for i in range(len(chans)):
+                        out[:, i] = pairs[i]
+            else:
+                out = np.ascontiguousarray(raw.transpose(1, 0, 2).reshape(samples, 2 * len(chans))[:, idx])
         else:
             if isinstance(data, np.ndarray):
                 data = [data]

@@ -10,6 +10,10 @@ Two figures:
     the transport: the device behind the server replays kernel buffers recorded once from a real
     ``VirtualPluto`` (its raw ``capture()``), so the figure is iiod + TCP + libiio + pyadi-iio, not scene
     synthesis. Target ≥ 4 × 7.68 MS/s (two channels at 3.84 MS/s).
+``msps_libiio_refill``
+    the same transport timed at libiio's ``Buffer.refill()`` alone: what the server and the network backend
+    deliver before pyadi-iio demultiplexes the channels (``iio_channel_read``, per-sample 12-bit sign extension
+    in libiio 0.24) and builds complex arrays, which is most of a ``rx()`` call at these rates.
 ``msps_virtual_pluto``
     end to end with a ``VirtualPluto`` synthesising a thermal-noise scene for every buffer (lower: the receive
     model's filtering and the scene cost more than the transport).
@@ -44,8 +48,12 @@ for _ in range(count):
     x = sdr.rx()
 dt = time.perf_counter() - t0
 assert len(x) == 2 and x[0].shape == (n,)
+t0 = time.perf_counter()
+for _ in range(count):
+    sdr._rxbuf.refill()  # libiio's network transport alone, without pyadi-iio's per-channel demux
+dt_refill = time.perf_counter() - t0
 sdr.rx_destroy_buffer()
-print(json.dumps({"seconds": dt, "samples": 2 * n * count}))
+print(json.dumps({"seconds": dt, "seconds_refill": dt_refill, "samples": 2 * n * count}))
 """
 
 
@@ -92,14 +100,15 @@ class RecordedCaptures:
         return [raw[i, :, 0] + 1j * raw[i, :, 1] for i in range(2)]
 
 
-def _measure(device, n: int, count: int) -> float:
+def _measure(device, n: int, count: int) -> tuple[float, float]:
+    """(MS/s through pyadi-iio's rx(), MS/s through libiio's refill alone), complex samples of both channels."""
     with IiodServer(device, port=0) as srv:
         p = subprocess.run([sys.executable, "-c", _CLIENT, srv.uri, str(n), str(count)],
                            capture_output=True, timeout=300, text=True)
     if p.returncode != 0:
         raise RuntimeError(f"bench iiod client failed: {p.stderr.strip()[-2000:]}")
     r = json.loads(p.stdout.strip().splitlines()[-1])
-    return r["samples"] / r["seconds"] / 1e6
+    return r["samples"] / r["seconds"] / 1e6, r["samples"] / r["seconds_refill"] / 1e6
 
 
 def _pluto() -> VirtualPluto:
@@ -108,15 +117,16 @@ def _pluto() -> VirtualPluto:
 
 def run(quick: bool = False) -> dict:
     """Measure; ``quick`` shortens the runs (smoke test). Returns ``msps`` and the details."""
-    n = 1 << 18 if quick else 1 << 20
-    count = 8 if quick else 40
+    n = 1 << 16
+    count = 40 if quick else 400
     t0 = time.perf_counter()
-    msps = _measure(RecordedCaptures(_pluto(), n), n, count)
-    n_vp, count_vp = (1 << 16, 4) if quick else (1 << 18, 10)
-    msps_vp = _measure(_pluto(), n_vp, count_vp)
+    msps, msps_refill = _measure(RecordedCaptures(_pluto(), n), n, count)
+    count_vp = 4 if quick else 40
+    msps_vp, _ = _measure(_pluto(), n, count_vp)
     return {
         "msps": round(msps, 2),
         "target_msps": 4 * 7.68,
+        "msps_libiio_refill": round(msps_refill, 2),
         "msps_virtual_pluto": round(msps_vp, 2),
         "buffer_samples": n,
         "buffers": count,
