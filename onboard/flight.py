@@ -13,7 +13,9 @@ recent turns, so timeouts and link-loss detection keep running; it never runs ba
 buffer, and a real vehicle's telemetry is as fresh as its link: so a buffer of N samples at f_s that returns
 when the newest vehicle time is T_v started at ``T_v − N/f_s`` — unless that is earlier than the end of the
 previous buffer, in which case the stream was continuous (telemetry older than the buffer) and the buffer starts
-where the previous one ended: ``t_k = max(T_v − N_k/f_s, t_{k−1} + N_{k−1}/f_s)``. A measurement at sample
+where the previous one ended: ``t_k = max(T_v − N_k/f_s, t_{k−1} + N_{k−1}/f_s)``, and a start within
+``CONTIGUOUS_TOLERANCE_S`` (2 ms: time_boot_ms is in whole ms) after the previous end is snapped to it, so the
+receiver's tracker does not see a false gap. A measurement at sample
 index i has time ``t_k + i/f_s`` and is tagged with the UAV position interpolated there
 (:meth:`onboard.vehicle.Vehicle.positions_at`); measurements whose time the telemetry does not cover are dropped
 (counted in ``FlightResult.measurements_untagged``).
@@ -21,6 +23,7 @@ index i has time ``t_k + i/f_s`` and is tagged with the UAV position interpolate
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,7 +35,9 @@ from onboard.mission import Mission
 from onboard.mission_config import MissionConfig, make_srs_config
 from onboard.vehicle import Vehicle
 
-__all__ = ["Flight", "FlightResult"]
+__all__ = ["CONTIGUOUS_TOLERANCE_S", "Flight", "FlightResult"]
+
+CONTIGUOUS_TOLERANCE_S = 2e-3  # time_boot_ms is whole ms: a start this close to the previous end is contiguous
 
 
 @dataclass
@@ -150,6 +155,7 @@ class Flight:
         self._last_gcs: float | None = None
         self._last_est_log: float | None = None
         self._iq_seq = 0
+        self._n_events = 0
         self.result: FlightResult | None = None
         if self.log:
             self.log.log(f"onboard flight: mission {mission.name!r} from {mission.source}, {len(mission.ues)} UEs")
@@ -273,8 +279,8 @@ class Flight:
             capture = None
         else:
             capture = vt - n / fs
-            if self._prev_capture_end is not None:
-                capture = max(capture, self._prev_capture_end)
+            if self._prev_capture_end is not None and capture < self._prev_capture_end + CONTIGUOUS_TOLERANCE_S:
+                capture = self._prev_capture_end  # continuous stream (telemetry no newer than the buffer)
             self._prev_capture_end = capture + n / fs
         if self.log is not None and self.cfg.radio.log_iq:
             header = dict(self.radio, capture_time=capture, seq=self._iq_seq)
@@ -303,10 +309,22 @@ class Flight:
             self.localiser.add(tagged)
         if self.log is not None:
             self.log.write("/measurements", {"capture_time": capture, "measurements": rows}, t=capture)
-            events = getattr(self.receiver, "events", None)
-            if callable(events):
-                for ev in events() or []:
-                    self.log.write("/sync", ev if isinstance(ev, dict) else {"event": str(ev)}, t=capture)
+            self._log_sync_events(capture)
+
+    def _log_sync_events(self, t) -> None:
+        events = getattr(self.receiver, "events", None)
+        if not isinstance(events, list) or self.log is None:
+            return
+        if len(events) < self._n_events:  # the receiver cleared its list
+            self._n_events = 0
+        for ev in events[self._n_events :]:
+            if dataclasses.is_dataclass(ev):
+                d = dataclasses.asdict(ev)
+            else:
+                d = ev if isinstance(ev, dict) else {"event": str(ev)}
+            d = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
+            self.log.write("/sync", d, t=t)
+        self._n_events = len(events)
 
     def _estimates(self, now) -> dict[str, UeEstimate]:
         return self.mission.estimates if self.mission.final else self.localiser.latest()

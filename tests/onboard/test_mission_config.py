@@ -49,9 +49,11 @@ def test_defaults_follow_the_paper(tmp_path):
 
 def test_scenario_excerpt_with_a_mission_table(tmp_path):
     p = tmp_path / "m.toml"
-    p.write_text("[mission]\n" + MISSION_TOML.replace("[area]", "[mission.area]").replace("[flight]", "[mission.flight]")
-                 .replace("[radio]", "[mission.radio]").replace("[[ue]]", "[[mission.ue]]")
-                 .replace('name = "helifly"', ""))
+    text = MISSION_TOML.replace('name = "helifly"', "")
+    for a, b in (("[area]", "[mission.area]"), ("[flight]", "[mission.flight]"), ("[radio]", "[mission.radio]"),
+                 ("[[ue]]", "[[mission.ue]]")):  # fmt: skip
+        text = text.replace(a, b)
+    p.write_text("[mission]\n" + text)
     assert load_mission(p).ue_ids == ["UE1", "2"]
 
 
