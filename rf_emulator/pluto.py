@@ -619,7 +619,10 @@ class VirtualPluto:
         t0 = float(self.timeline.next_capture(duration))
         self.last_capture_start_s = t0
         lead = self._LEAD
-        x = self.scene.synthesise(t0 - lead / fs, n + lead, fs, self._lo * k, self.timeline.pose)
+        if getattr(self.scene, "supports_reuse", False):
+            x = self.scene.synthesise(t0 - lead / fs, n + lead, fs, self._lo * k, self.timeline.pose, reuse_buffer=True)
+        else:
+            x = self.scene.synthesise(t0 - lead / fs, n + lead, fs, self._lo * k, self.timeline.pose)
         x = np.asarray(x)
         if x.shape != (2, n + lead):
             raise RuntimeError(f"scene.synthesise returned shape {x.shape}, expected (2, {n + lead})")

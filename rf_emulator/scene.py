@@ -1,10 +1,641 @@
-"""The radio scene: UEs, gNB, channel and the UAV's two antennas → baseband at the antenna ports.
+"""The radio scene: UEs, gNB, channel and the UAV's two antennas → complex baseband at the antenna ports (√W).
 
-``UavPose`` (defined in ``rf_emulator.pose``) is re-exported here, as docs/architecture.md names it.
+Paper §III-C, eq. (Rx_signal): y_ℓ(t) = Σ_u Σ_p a_{p,u,ℓ} z_u(t − τ_{p,u,ℓ}) e^{j2π(ν_{p,u,ℓ} + ν_cfo,u)t}, with
+τ = τ' − TA_u. Here:
+
+- each UE transmits slot k of the gNB's frame at k·T_slot − d_gNB/c (timing advance toward the gNB) plus its
+  drift error since the last TA update, so at the UAV its SRS arrives (d_UAV − d_gNB)/c off the gNB's grid;
+- each path's length is evaluated at each antenna's position at mid-slot; its carrier phase −2π f_u L/c moves with
+  the UAV (that is the Doppler, ν = v·u/λ per path) and its excess delay enters as e^{−j2πfδ} per subcarrier;
+- the channel is applied per slot in the frequency domain of the OFDM grid (subcarrier k at (k − 6·n_rb_grid)·Δf,
+  docs/architecture.md), so fractional delays are exact for delays within the cyclic prefix (a path beyond it
+  wraps cyclically instead of spilling into the next symbol); the sub-sample part of the slot's arrival time goes
+  into the same phase ramp, the integer part into where the slot lands;
+- CFO and LO offset are one frequency offset f_u − f_LO applied sample by sample;
+- thermal noise k·T0·f_s·F over the sampled band. By default it comes from a pool (``noise="pool"``): a 2^20-sample
+  bank of complex Gaussians drawn once from the scene's generator, read in 16384-sample blocks at random offsets
+  and rotations (the technique of GNU Radio's fastnoise source; it keeps noise from dominating the run time).
+  ``noise="exact"`` draws every sample; ``noise="off"`` disables noise.
+
+Large-scale quantities (path loss, LOS state, shadowing) are evaluated along the capture every ``pose_step_s``
+(default 5 ms) at the UAV's centre; small-scale ones per slot per antenna.
 """
 
 from __future__ import annotations
 
-from .pose import UavPose, body_to_enu
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
-__all__ = ["UavPose", "body_to_enu"]
+import numpy as np
+from scipy.special import ndtr
+
+from onboard.nr import N_SC_RB, SYMBOLS_PER_SLOT, slot_duration, slots_per_frame, subcarrier_spacing, symbol_layout
+from onboard.nr.srs import DEFAULT_N_RB_GRID
+
+from . import channel as ch
+from .antenna import Dipole, UavAntennas, dipole_field
+from .pose import UavPose, body_to_enu
+from .ue import Interferer, Ue
+
+__all__ = ["Environment", "RfScene", "UavPose", "body_to_enu"]
+
+_NOISE_POOL = 1 << 20
+_NOISE_BLOCK = 1 << 14
+_CHUNK_SLOTS = 100
+
+
+@dataclass(frozen=True)
+class Environment:
+    """Propagation environment of a scene.
+
+    Parameters
+    ----------
+    model : "RMa", "UMa" or "UMi" (TR 38.901).
+    buildings : obstacles; when given, LOS comes from geometry instead of the LOS probability.
+    los : "auto" (geometry or Table 7.4.2-1), "los" or "nlos" (forced, for checks).
+    shadowing, multipath : switch shadow fading / the scattered paths off (the direct path stays).
+    delay_spread_s : scattered-path delay spread; None: the Table 7.5-6 median for the model and state.
+    k_factor_db : Rician K under LOS; None: drawn per UE from Table 7.5-6.
+    """
+
+    model: str = "UMa"
+    buildings: tuple[ch.Building, ...] = ()
+    los: str = "auto"
+    shadowing: bool = True
+    multipath: bool = True
+    delay_spread_s: float | None = None
+    k_factor_db: float | None = None
+
+    def __post_init__(self):
+        if self.model not in ch.MODELS:
+            raise ValueError(f"Environment.model {self.model!r} not one of {ch.MODELS}")
+        if self.los not in ("auto", "los", "nlos"):
+            raise ValueError(f"Environment.los {self.los!r} not auto, los or nlos")
+        if self.delay_spread_s is not None and not 0 < self.delay_spread_s < 5e-6:
+            raise ValueError(f"Environment.delay_spread_s {self.delay_spread_s} outside (0, 5 µs)")
+        object.__setattr__(self, "buildings", tuple(self.buildings))
+
+
+class _UeState:
+    """What the scene keeps per UE: random fields, scatterers, O2I loss, precomputed frequency-domain content."""
+
+    def __init__(self, ue: Ue, env: Environment, fc: float, n_rb_grid: int, rng: np.random.Generator):
+        r = rng.spawn(7)
+        self.ue = ue
+        self.sf_field = {True: ch.GaussianField(r[0], ch.sf_decorrelation_m(env.model, True)),
+                         False: ch.GaussianField(r[1], ch.sf_decorrelation_m(env.model, False))}  # fmt: skip
+        self.los_field = ch.GaussianField(r[2], ch.los_decorrelation_m(env.model))
+        self.scat = {}
+        for los, rr in ((True, r[3]), (False, r[4])):
+            params = ch.small_scale_params(env.model, los, fc)
+            self.scat[los] = ch.draw_scatterers(rr, ue.position(0.0), params, los, env.delay_spread_s, env.k_factor_db)
+        self.o2i_db = ch.o2i_car_loss_db(r[5]) if ue.in_car else 0.0
+        self.traffic_rng = r[6]
+        cfg = ue.srs
+        self.cfg = cfg
+        self.n_sc = n_rb_grid * N_SC_RB
+        if cfg.highest_subcarrier() >= self.n_sc:
+            raise ValueError(f"Ue {ue.ue_id}: SRS reaches subcarrier {cfg.highest_subcarrier()}, beyond the "
+                             f"{n_rb_grid}-RB grid")  # fmt: skip
+        self.static_srs = (not cfg.frequency_hopping) and cfg.hopping == "neither"
+        lo = int(cfg.subcarriers(0)[0]) if self.static_srs else cfg.n_shift * N_SC_RB
+        hi = int(cfg.subcarriers(0)[-1]) + 1 if self.static_srs else cfg.highest_subcarrier() + 1
+        tr = ue.traffic
+        if tr is not None:
+            rb0 = tr.rb_start if tr.rb_start is not None else (int(cfg.subcarriers(0)[0]) // N_SC_RB)
+            nrb = tr.n_rb if tr.n_rb is not None else cfg.m_srs_b
+            if (rb0 + nrb) * N_SC_RB > self.n_sc:
+                raise ValueError(f"Ue {ue.ue_id}: traffic RBs {rb0}…{rb0 + nrb - 1} outside the {n_rb_grid}-RB grid")
+            self.traffic_sc = (rb0 * N_SC_RB, (rb0 + nrb) * N_SC_RB)
+            lo, hi = min(lo, self.traffic_sc[0]), max(hi, self.traffic_sc[1])
+        self.band = np.arange(lo, hi)  # grid subcarriers this UE can occupy
+        self._srs_cache: dict = {}
+        self._traffic_bank: np.ndarray | None = None
+
+    def srs_symbols(self, frame: int, slot: int, fft_size: int) -> list[tuple[int, np.ndarray]]:
+        """[(symbol, values on self.band)] of the SRS in this slot (β = √(N/M): unit mean power per symbol)."""
+        cfg = self.cfg
+        if not cfg.occasion(frame, slot):
+            return []
+        key = (0, 0, fft_size) if self.static_srs else (frame, slot, fft_size)
+        hit = self._srs_cache.get(key)
+        if hit is None:
+            beta = math.sqrt(fft_size / cfg.m_sc_b)
+            hit = []
+            for sym in cfg.symbols:
+                v = np.zeros(len(self.band), complex)
+                v[cfg.subcarriers(slot, sym, frame) - self.band[0]] = beta * cfg.sequence(slot, sym)
+                hit.append((sym, v.astype(np.complex64)))
+            if len(self._srs_cache) > 4096:
+                self._srs_cache.clear()
+            self._srs_cache[key] = hit
+        return hit
+
+    def traffic_slot(self, k: int, fft_size: int) -> np.ndarray | None:
+        """(14, len(band)) PUSCH-like content of absolute slot k (zeros on SRS symbols), or None without traffic."""
+        tr = self.ue.traffic
+        if tr is None:
+            return None
+        if self._traffic_bank is None or self._traffic_bank.shape[0] != 17 or self._bank_fft != fft_size:
+            rng = np.random.default_rng(self.traffic_rng.integers(2**63))
+            n_re = self.traffic_sc[1] - self.traffic_sc[0]
+            scale = math.sqrt(fft_size / n_re * 10 ** (tr.power_offset_db / 10))
+            bank = np.zeros((16, SYMBOLS_PER_SLOT, len(self.band)), complex)
+            sl = slice(self.traffic_sc[0] - self.band[0], self.traffic_sc[1] - self.band[0])
+            if tr.modulation == "QPSK":
+                data = (rng.choice([-1, 1], (16, 14, n_re)) + 1j * rng.choice([-1, 1], (16, 14, n_re))) / math.sqrt(2)
+            else:
+                lv = np.array([-3, -1, 1, 3])
+                data = (rng.choice(lv, (16, 14, n_re)) + 1j * rng.choice(lv, (16, 14, n_re))) / math.sqrt(10)
+            dmrs = (rng.choice([-1, 1], (16, 14, n_re)) + 1j * rng.choice([-1, 1], (16, 14, n_re))) / math.sqrt(2)
+            is_dmrs = np.zeros(14, bool)
+            is_dmrs[list(tr.dmrs_symbols)] = True
+            bank[:, :, sl] = np.where(is_dmrs[None, :, None], dmrs, data) * scale
+            bank[:, list(self.cfg.symbols), :] = 0.0
+            # the 17th entry flags slots without traffic (duty < 1)
+            self._traffic_bank = np.concatenate([bank, np.zeros((1,) + bank.shape[1:])]).astype(np.complex64)
+            self._bank_fft = fft_size
+            self._duty_seed = int(rng.integers(2**31))
+        if tr.duty < 1.0:
+            u = ((k * 2654435761 + self._duty_seed) % 2**32) / 2**32
+            if u >= tr.duty:
+                return self._traffic_bank[16]
+        return self._traffic_bank[k % 16]
+
+
+class RfScene:
+    """UEs, a gNB and the propagation environment, seen by the UAV's two antennas.
+
+    Parameters
+    ----------
+    ues : the UEs (``rf_emulator.ue.Ue``).
+    gnb_position_enu : (3,) m — the serving gNB (timing-advance reference).
+    environment : ``Environment`` (TR 38.901 model, buildings, switches).
+    carrier_hz : Hz — the UEs' carrier (the SRS grid centre).
+    rng : numpy Generator — every random draw of the scene (children spawned in a fixed order).
+    noise_figure_db : receiver noise figure (7 dB in the paper, §V-A).
+    uav_antennas : ``UavAntennas`` (default: the two ±45° leg dipoles 30 cm apart).
+    interferers : narrowband interferers.
+    n_rb_grid : width of the resource grid (RBs) centred on the carrier.
+    noise : "pool" (default), "exact" or "off".
+    pose_step_s : s — spacing of the pose samples and large-scale evaluations along a capture.
+    """
+
+    def __init__(
+        self,
+        ues: Sequence[Ue],
+        gnb_position_enu,
+        environment: Environment | None = None,
+        carrier_hz: float = 2.4e9,
+        rng: np.random.Generator | None = None,
+        noise_figure_db: float = 7.0,
+        uav_antennas: UavAntennas | None = None,
+        interferers: Sequence[Interferer] = (),
+        n_rb_grid: int = DEFAULT_N_RB_GRID,
+        noise: str = "pool",
+        pose_step_s: float = 0.005,
+    ):
+        self.env = environment if environment is not None else Environment()
+        if not 70e6 <= carrier_hz <= 6e9:
+            raise ValueError(f"RfScene.carrier_hz {carrier_hz} outside 70 MHz…6 GHz (the AD9361's range)")
+        if noise not in ("pool", "exact", "off"):
+            raise ValueError(f"RfScene.noise {noise!r} not pool, exact or off")
+        if not 0 <= noise_figure_db <= 30:
+            raise ValueError(f"RfScene.noise_figure_db {noise_figure_db} outside 0…30 dB")
+        ids = [u.ue_id for u in ues]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"RfScene: duplicate UE ids in {ids}")
+        self.ues = list(ues)
+        self.gnb = np.asarray(gnb_position_enu, float).reshape(3)
+        self.carrier_hz = float(carrier_hz)
+        self.noise_figure_db = float(noise_figure_db)
+        self.antennas = uav_antennas if uav_antennas is not None else UavAntennas()
+        self.interferers = list(interferers)
+        self.n_rb_grid = int(n_rb_grid)
+        self.noise = noise
+        self.pose_step_s = float(pose_step_s)
+        rng = rng if rng is not None else np.random.default_rng(0)
+        kids = rng.spawn(1 + len(self.ues) + len(self.interferers))
+        self._noise_rng = kids[0]
+        self._states = [_UeState(u, self.env, self.carrier_hz, self.n_rb_grid, r) for u, r in zip(self.ues, kids[1:])]
+        self._intf_params = []
+        for intf, r in zip(self.interferers, kids[1 + len(self.ues) :]):
+            f = r.uniform(0.1, 1.0, (2, 3)) / intf.coherence_s
+            self._intf_params.append((f, r.uniform(0, 2 * np.pi, (2, 3)), r.uniform(0, 2 * np.pi)))
+        self._pool = None
+        if noise == "pool":
+            z = self._noise_rng.standard_normal((2, _NOISE_POOL + _NOISE_BLOCK), dtype=np.float32)
+            self._pool = ((z[0] + 1j * z[1]) / np.sqrt(2)).astype(np.complex64)
+
+    # ------------------------------------------------------------------ large scale
+    def _large_scale(self, st: _UeState, t: np.ndarray, uav_pos: np.ndarray) -> dict[str, np.ndarray]:
+        """Per time sample: LOS state, path loss, shadowing, O2I (dB) between the UE and the UAV centre."""
+        env = self.env
+        ue_pos = np.stack([st.ue.position(float(ti)) for ti in t]) if st.ue.waypoints is not None else \
+            np.broadcast_to(st.ue.position_enu, uav_pos.shape)  # fmt: skip
+        d_vec = uav_pos - ue_pos
+        d2 = np.hypot(d_vec[:, 0], d_vec[:, 1])
+        d3 = np.linalg.norm(d_vec, axis=1)
+        h_bs = np.maximum(uav_pos[:, 2], 1.0)
+        h_ut = np.maximum(ue_pos[:, 2], 0.5)
+        if env.los == "los":
+            los = np.ones(len(t), bool)
+        elif env.los == "nlos":
+            los = np.zeros(len(t), bool)
+        elif env.buildings:
+            los = np.array([not ch.los_blocked(ue_pos[i], uav_pos[i], env.buildings) for i in range(len(t))])
+        else:
+            u = ndtr(st.los_field(uav_pos))  # spatially consistent uniform variable (§7.6.3.3)
+            p = np.array([ch.los_probability(env.model, float(d), float(h)) for d, h in zip(d2, h_ut)])
+            los = u < p
+        pl = np.array([
+            ch.pathloss_38901(env.model, bool(lo), float(a), float(b), float(hb), float(hu), self.carrier_hz)
+            for lo, a, b, hb, hu in zip(los, d2, d3, h_bs, h_ut)
+        ])  # fmt: skip
+        if env.shadowing:
+            sig = np.array([ch.shadow_sigma_db(env.model, bool(lo), float(a), float(hb), float(hu), self.carrier_hz)
+                            for lo, a, hb, hu in zip(los, d2, h_bs, h_ut)])  # fmt: skip
+            sf = sig * np.where(los, st.sf_field[True](uav_pos), st.sf_field[False](uav_pos))
+        else:
+            sf = np.zeros(len(t))
+        return {"los": los, "pathloss_db": pl, "shadowing_db": sf, "o2i_db": np.full(len(t), st.o2i_db),
+                "ue_pos": np.asarray(ue_pos, float), "d_3d": d3}  # fmt: skip
+
+    # ------------------------------------------------------------------ small scale
+    def _paths(self, st: _UeState, los: bool, ue_pos: np.ndarray, ant_pos: np.ndarray, ant_axes: np.ndarray):
+        """Path lengths L (n, 2, P) m and amplitude factors g (n, 2, P) (antennas, polarisation, path power).
+
+        ue_pos (n, 3); ant_pos, ant_axes (n, 2, 3). Path 0 is the direct one.
+        """
+        sc = st.scat[los]
+        multipath = self.env.multipath
+        s = sc.positions if multipath else np.zeros((0, 3))
+        pw = np.concatenate([[sc.los_power if (multipath and los) else 1.0], sc.powers if multipath else []])
+        if multipath and not los:
+            pw[0] = 0.0
+        ue_ant: Dipole = st.ue.antenna
+        uav_iso = [a.isotropic for a in self.antennas.antennas]
+        # direct
+        dv = ant_pos - ue_pos[:, None, :]  # (n, 2, 3)
+        l_dir = np.linalg.norm(dv, axis=-1)
+        u_dep = dv / l_dir[..., None]
+        # scattered: UE → scatterer → antenna
+        l_us = np.linalg.norm(s - ue_pos[:, None, :], axis=-1)  # (n, P-1)
+        sv = s[None, None, :, :] - ant_pos[:, :, None, :]  # (n, 2, P-1, 3) antenna → scatterer
+        l_sa = np.linalg.norm(sv, axis=-1)
+        u_arr_s = sv / np.maximum(l_sa[..., None], 1e-9)
+        length = np.concatenate([l_dir[..., None], l_us[:, None, :] + l_sa], axis=-1)
+        n, _, p = length.shape
+        g = np.ones((n, 2, p))
+        # UE antenna pattern toward the first hop
+        dep_s = (s[None, :, :] - ue_pos[:, None, :]) / np.maximum(l_us[..., None], 1e-9)  # (n, P-1, 3)
+        if not ue_ant.isotropic:
+            f_t_dir, pol_t = dipole_field(ue_ant.axis, u_dep)  # (n, 2), (n, 2, 3)
+            f_t_s, _ = dipole_field(ue_ant.axis, dep_s)
+            g[..., 0] *= f_t_dir
+            g[..., 1:] *= f_t_s[:, None, :]
+        for a in range(2):
+            if uav_iso[a]:
+                continue
+            axis = ant_axes[:, a, :]  # (n, 3)
+            f_r, pol_r = dipole_field(axis, -u_dep[:, a, :])
+            match = np.abs(np.sum(pol_r * pol_t[:, a, :], axis=-1)) if not ue_ant.isotropic else 1.0
+            g[:, a, 0] *= f_r * match
+            if p > 1:
+                f_rs, pol_rs = dipole_field(axis[:, None, :], u_arr_s[:, a])
+                e1 = np.cross(u_arr_s[:, a], np.array([0.0, 0.0, 1.0]))
+                e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
+                e2 = np.cross(u_arr_s[:, a], e1)
+                pol_in = np.cos(sc.pol_angle)[None, :, None] * e1 + np.sin(sc.pol_angle)[None, :, None] * e2
+                g[:, a, 1:] *= f_rs * np.sum(pol_in * pol_rs, axis=-1)
+        g *= np.sqrt(pw)[None, None, :]
+        phase0 = np.concatenate([[0.0], sc.phases if multipath else []])
+        return length, g, phase0
+
+    # ------------------------------------------------------------------ poses
+    def _pose_grid(self, t_start: float, t_end: float, pose_fn: Callable[[float], UavPose]):
+        m = max(2, int(math.ceil((t_end - t_start) / self.pose_step_s)) + 1)
+        tp = t_start + np.arange(m) * self.pose_step_s
+        poses = [pose_fn(float(t)) for t in tp]
+        pos = np.stack([p.position_enu for p in poses])
+        vel = np.stack([p.velocity_enu for p in poses])
+        rot = np.stack([p.rotation for p in poses])
+        return tp, pos, vel, rot
+
+    def _antenna_world(self, pos, rot):
+        ant_pos = pos[:, None, :] + np.einsum("nij,aj->nai", rot, self.antennas.positions_body)
+        axes = np.stack([a.axis for a in self.antennas.antennas])
+        ant_axes = np.einsum("nij,aj->nai", rot, axes)
+        return ant_pos, ant_axes
+
+    # ------------------------------------------------------------------ synthesis
+    supports_reuse = True  # synthesise(..., reuse_buffer=True) is understood (VirtualPluto uses it)
+
+    def synthesise(self, t0_s: float, n_samples: int, sample_rate: float, lo_hz: float,
+                   pose_fn: Callable[[float], UavPose], reuse_buffer: bool = False) -> np.ndarray:  # fmt: skip
+        """Baseband at the two antenna ports over [t0, t0 + n/fs), complex64 (2, n) in √W.
+
+        Parameters
+        ----------
+        t0_s : s — sim time of the first sample; n_samples : samples per antenna; sample_rate : S/s (a whole
+        multiple of every UE's subcarrier spacing, to within 0.1 %); lo_hz : the receiver LO (Hz);
+        pose_fn : t → UavPose of the UAV during the capture.
+        reuse_buffer : return a view into a work buffer that the next call overwrites (saves the page faults of
+        fresh memory on every capture); default False: a fresh array.
+        """
+        n = int(n_samples)
+        fs = float(sample_rate)
+        if n <= 0 or not fs > 0:
+            raise ValueError(f"synthesise: need n_samples > 0 and sample_rate > 0, got {n_samples}, {sample_rate}")
+        t1 = t0_s + n / fs
+        margin = 4096
+        # noise is written first, into fresh memory: the sparse SRS adds then land on touched pages
+        shape = (2, n + 2 * margin)
+        work = getattr(self, "_work", None)
+        if reuse_buffer and work is not None and work.shape == shape:
+            out = work
+        else:
+            out = np.empty(shape, np.complex64)
+            if reuse_buffer:
+                self._work = out
+        out[:, :margin] = 0
+        out[:, margin + n :] = 0
+        y = out[:, margin : margin + n]
+        self._write_noise(y, fs)
+        tp, pos, vel, rot = self._pose_grid(t0_s - 2e-3, t1 + 2e-3, pose_fn)
+        for st in self._states:
+            self._add_ue(out, margin, st, t0_s, n, fs, lo_hz, tp, pos, vel, rot)
+        for intf, prm in zip(self.interferers, self._intf_params):
+            self._add_interferer(y, intf, prm, t0_s, fs, lo_hz, tp, pos, rot)
+        return y
+
+    def _add_ue(self, out, margin, st: _UeState, t0, n, fs, lo_hz, tp, pos, vel, rot):
+        cfg = st.cfg
+        mu = cfg.mu
+        df = subcarrier_spacing(mu)
+        nfft = int(round(fs / df))
+        if abs(fs / df - nfft) > 1e-3 * nfft:
+            raise ValueError(f"sample rate {fs} S/s is not a multiple of the {df:.0f} Hz subcarrier spacing of UE "
+                             f"{st.ue.ue_id}")  # fmt: skip
+        if st.n_sc >= nfft:
+            raise ValueError(f"a {self.n_rb_grid}-RB grid does not fit the {nfft}-point FFT at {fs} S/s")
+        t_slot = slot_duration(mu)
+        spf = slots_per_frame(mu)
+        k_first = int(math.floor((t0 - 2e-5) / t_slot)) - 1
+        k_last = int(math.ceil((t0 + n / fs + 2e-5) / t_slot))
+        ks = np.arange(k_first, k_last + 1)
+        # which slots carry something: SRS occasions (TS 38.211 §6.4.1.4.4; 1024 frames hold whole periods)
+        has_traffic = st.ue.traffic is not None
+        occ = (ks - cfg.offset) % cfg.periodicity == 0
+        if st.static_srs:
+            content = st.srs_symbols(0, cfg.offset % spf, nfft)
+            srs_of = [content if o else [] for o in occ]
+        else:
+            srs_of = [st.srs_symbols((int(k) // spf) % 1024, int(k) % spf, nfft) if o else [] for k, o in zip(ks, occ)]
+        act = [(int(k), srs) for k, srs in zip(ks, srs_of) if srs or has_traffic]
+        if not act:
+            return
+        f_band = ((st.band - st.n_sc // 2) * df).astype(float)  # baseband frequency of the UE's subcarriers
+        bins = (st.band - st.n_sc // 2) % nfft
+        f_u = self.carrier_hz + st.ue.cfo_hz
+        d_off = f_u - lo_hz  # CFO + LO offset seen at baseband
+        # geometry on the pose grid (every pose_step_s), linearly interpolated to each slot's middle
+        ls_all = self._large_scale(st, tp, pos)
+        amp_all = 10 ** (-(ls_all["pathloss_db"] + ls_all["shadowing_db"] + ls_all["o2i_db"]) / 20)
+        ue_g = ls_all["ue_pos"]
+        ant_pos_g, ant_axes_g = self._antenna_world(pos, rot)
+        tau_c_g = np.linalg.norm(pos - ue_g, axis=1) / ch.C
+        d_gnb_g = np.linalg.norm(self.gnb[None, :] - ue_g, axis=1)
+        geo = {}
+        for los_state in (True, False):
+            if np.any(ls_all["los"] == los_state):
+                geo[los_state] = self._paths(st, los_state, ue_g, ant_pos_g, ant_axes_g)
+        last = len(tp) - 1
+        for c0 in range(0, len(act), _CHUNK_SLOTS):
+            chunk = act[c0 : c0 + _CHUNK_SLOTS]
+            kk = np.array([a[0] for a in chunk])
+            t_k = kk * t_slot  # gNB slot starts
+            t_mid = t_k + 0.5 * t_slot
+            u = np.clip((t_mid - tp[0]) / self.pose_step_s, 0, last - 1e-9)
+            i = np.minimum(np.floor(u).astype(int), last - 1)
+            wgt = (u - i)[:, None, None]
+            near = np.where(wgt[:, 0, 0] < 0.5, i, i + 1)
+            los_k = ls_all["los"][near]
+            amp_ls = amp_all[near]
+            tau_c = tau_c_g[i] + (tau_c_g[i + 1] - tau_c_g[i]) * wgt[:, 0, 0]
+            d_gnb = d_gnb_g[near]
+            arr = t_k - d_gnb / ch.C + st.ue.timing_error_s(t_k) + tau_c  # arrival of the slot start (centre)
+            x = (arr - t0) * fs
+            n_k = np.floor(x).astype(np.int64)
+            frac = x - n_k
+            # per-slot frequency responses on the band (2, n_slots, n_band)
+            h = np.zeros((2, len(chunk), len(st.band)), np.complex64)
+            for los_state, (length_g, g_g, phase0) in geo.items():
+                sel = np.nonzero(los_k == los_state)[0]
+                if len(sel) == 0:
+                    continue
+                i0, w0 = i[sel], wgt[sel]
+                length = length_g[i0] + (length_g[i0 + 1] - length_g[i0]) * w0
+                g = g_g[i0] + (g_g[i0 + 1] - g_g[i0]) * w0
+                a = (amp_ls[sel, None, None] * g) * np.exp(1j * (phase0 - 2 * np.pi * f_u * length / ch.C))
+                excess = length / ch.C - tau_c[sel, None, None]  # (m, 2, P)
+                mid = len(sel) // 2
+                w = np.exp(-2j * np.pi * excess[mid][:, :, None] * f_band[None, None, :])  # (2, P, n_band)
+                # the excess-delay change over the chunk is folded into the path phase at the band centre
+                a = a * np.exp(-2j * np.pi * (excess - excess[mid][None]) * f_band.mean())
+                ramp = np.exp(-2j * np.pi * np.outer(frac[sel] / fs, f_band))
+                for ant in range(2):  # 2-D products go to BLAS; the stacked matmul does not
+                    h[ant, sel, :] = (np.ascontiguousarray(a[:, ant, :]) @ w[ant]) * ramp
+            if has_traffic:
+                self._place_slots(out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs)
+            else:
+                self._place_symbols(out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs)
+
+    def _layout_table(self, nfft: int, mu: int) -> list[tuple[list[int], list[int]]]:
+        key = (nfft, mu)
+        cache = self.__dict__.setdefault("_layouts", {})
+        if key not in cache:
+            cache[key] = [tuple(map(list, map(np.ndarray.tolist, symbol_layout(nfft, mu, s))))
+                          for s in range(slots_per_frame(mu))]  # fmt: skip
+        return cache[key]
+
+    def _tx_scale(self, st: _UeState) -> float:
+        return math.sqrt(10 ** ((st.ue.tx_power_dbm - 30) / 10))
+
+    def _place_symbols(self, out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs):
+        """SRS-only slots: synthesise just the SRS symbols and add them where they land."""
+        mu = st.cfg.mu
+        rows, pos0, cps = [], [], []
+        spsf = 10 * 2**mu  # slots per frame
+        tab = self._layout_table(nfft, mu)
+        for j, (k, srs) in enumerate(chunk):
+            starts, cp = tab[int(k) % spsf]
+            for sym, vals in srs:
+                rows.append((j, vals))
+                pos0.append(n_k[j] + starts[sym])
+                cps.append(cp[sym])
+        if not rows:
+            return
+        jj = np.array([r[0] for r in rows])
+        x = np.stack([r[1] for r in rows])  # (m, n_band)
+        y = x[None] * h[:, jj, :]  # (2, m, n_band)
+        spec = np.zeros((2, len(rows), nfft), np.complex64)
+        spec[:, :, bins] = y
+        td = np.fft.ifft(spec, axis=-1).astype(np.complex64) * np.float32(math.sqrt(nfft) * self._tx_scale(st))
+        pos0 = np.array(pos0) + margin
+        cps = np.array(cps)
+        for cp in np.unique(cps):
+            sel = np.nonzero(cps == cp)[0]
+            sym = np.concatenate([td[:, sel, nfft - cp :], td[:, sel, :]], axis=-1)  # (2, m', cp + N)
+            m_idx = np.arange(cp + nfft)
+            p0 = pos0[sel]
+            ok = (p0 >= 0) & (p0 + cp + nfft <= out.shape[1])
+            p0, sym = p0[ok], sym[:, ok]
+            # CFO/LO offset: the phase at each symbol's first sample times one ramp over the symbol
+            ph = np.exp(2j * np.pi * d_off * (t0 + (p0 - margin) / fs)).astype(np.complex64)
+            ramp = np.exp(2j * np.pi * d_off * m_idx / fs).astype(np.complex64)
+            sym = sym.astype(np.complex64) * (ph[:, None] * ramp[None, :])[None]
+            length = cp + nfft
+            for q, start in enumerate(p0.tolist()):  # slice adds: cheaper than fancy indexing here
+                out[:, start : start + length] += sym[:, q]
+
+    def _place_slots(self, out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs):
+        """Slots with traffic: synthesise whole slots (14 symbols) and add runs of consecutive slots."""
+        mu = st.cfg.mu
+        m = len(chunk)
+        x = np.zeros((m, SYMBOLS_PER_SLOT, len(st.band)), np.complex64)
+        for j, (k, srs) in enumerate(chunk):
+            tr = st.traffic_slot(int(k), nfft)
+            x[j] = tr
+            for sym, vals in srs:
+                x[j, sym] = vals
+        spec = np.zeros((2, m, SYMBOLS_PER_SLOT, nfft), np.complex64)
+        spec[..., bins] = x[None] * h[:, :, None, :]
+        td = np.fft.ifft(spec, axis=-1).reshape(2, m, SYMBOLS_PER_SLOT * nfft)
+        td *= math.sqrt(nfft) * self._tx_scale(st)
+        gathered: dict[int, np.ndarray] = {}
+        lens = np.zeros(m, int)
+        sis_all = [int(k) % (10 * 2**mu) for k, _ in chunk]
+        for sis in set(sis_all):
+            _, cp = symbol_layout(nfft, mu, sis)
+            gathered[sis] = np.concatenate([s * nfft + np.r_[nfft - c : nfft, 0:nfft] for s, c in enumerate(cp)])
+        slot_sig = np.zeros((2, m, max(len(g) for g in gathered.values())), np.complex64)
+        for j, sis in enumerate(sis_all):
+            g = gathered[sis]
+            slot_sig[:, j, : len(g)] = td[:, j, g]
+            lens[j] = len(g)
+        slot_len = slot_sig.shape[-1]
+        ramp = np.exp(2j * np.pi * d_off * np.arange(slot_len) / fs).astype(np.complex64)
+        ph = np.exp(2j * np.pi * d_off * (t0 + n_k / fs)).astype(np.complex64)
+        slot_sig *= ramp[None, None, :] * ph[None, :, None]
+        # add runs of back-to-back slots in one slice each
+        start = n_k + margin
+        j = 0
+        while j < m:
+            e = j
+            while e + 1 < m and start[e + 1] == start[e] + lens[e] and lens[e] == slot_len:
+                e += 1
+            seg = slot_sig[:, j : e + 1, :].reshape(2, -1) if np.all(lens[j : e + 1] == slot_len) else None
+            if seg is None:
+                for q in range(j, e + 1):
+                    a0 = start[q]
+                    a1 = min(a0 + lens[q], out.shape[1])
+                    if a0 >= 0 and a1 > a0:
+                        out[:, a0:a1] += slot_sig[:, q, : a1 - a0]
+            else:
+                a0, a1 = start[j], start[j] + seg.shape[1]
+                lo, hi = max(a0, 0), min(a1, out.shape[1])
+                if hi > lo:
+                    out[:, lo:hi] += seg[:, lo - a0 : hi - a0]
+            j = e + 1
+
+    def _add_interferer(self, y, intf: Interferer, prm, t0, fs, lo_hz, tp, pos, rot):
+        f, ph, theta0 = prm
+        n = y.shape[1]
+        t_c = t0 + 0.5 * n / fs
+        i = int(np.clip(np.rint((t_c - tp[0]) / self.pose_step_s), 0, len(tp) - 1))
+        ant_pos, _ = self._antenna_world(pos[i : i + 1], rot[i : i + 1])
+        d = np.linalg.norm(ant_pos[0] - intf.position_enu[None, :], axis=1)
+        d2 = float(np.hypot(*(pos[i, :2] - intf.position_enu[:2])))
+        pl = ch.pathloss_38901(self.env.model, True, d2, float(d.mean()), max(float(pos[i, 2]), 1.0),
+                               max(float(intf.position_enu[2]), 0.5), self.carrier_hz)  # fmt: skip
+        amp = math.sqrt(10 ** ((intf.power_dbm - 30 - pl) / 10))
+        tc = t0 + np.arange(0, n + 4096, 4096) / fs
+        env_c = 1 + intf.depth * np.sum(np.sin(2 * np.pi * f[0][None, :] * tc[:, None] + ph[0]), axis=1) / 3
+        wander = theta0 + np.sum(np.sin(2 * np.pi * f[1][None, :] * tc[:, None] + ph[1]), axis=1)
+        t = t0 + np.arange(n) / fs
+        envelope = np.interp(t, tc, env_c) * np.exp(1j * np.interp(t, tc, wander))
+        tone = envelope * np.exp(2j * np.pi * (self.carrier_hz + intf.offset_hz - lo_hz) * (t - t0))
+        for a in range(2):
+            y[a] += (amp * np.exp(-2j * np.pi * self.carrier_hz * d[a] / ch.C) * tone).astype(np.complex64)
+
+    def noise_power_w(self, bandwidth_hz: float) -> float:
+        """Thermal noise (W) in ``bandwidth_hz`` at the antenna port: k·T0·B·F."""
+        return ch.thermal_noise_w(bandwidth_hz, self.noise_figure_db)
+
+    def _write_noise(self, y, fs):
+        """Fill y (2, n) with the thermal noise of the sampled band (zeros with noise="off")."""
+        if self.noise == "off":
+            y[...] = 0
+            return
+        sigma = np.float32(math.sqrt(self.noise_power_w(fs)))
+        n = y.shape[1]
+        if self.noise == "exact":
+            z = self._noise_rng.standard_normal((2, 2, n), dtype=np.float32)
+            y[...] = sigma * np.sqrt(np.float32(0.5)) * (z[:, 0] + 1j * z[:, 1])
+            return
+        rng = self._noise_rng
+        n_blk = (n + _NOISE_BLOCK - 1) // _NOISE_BLOCK
+        offs = rng.integers(0, _NOISE_POOL, (2, n_blk))
+        turns = np.array([1, 1j, -1, -1j], np.complex64)[rng.integers(0, 4, (2, n_blk))] * sigma
+        for a in range(2):
+            for b in range(n_blk):
+                s = b * _NOISE_BLOCK
+                e = min(n, s + _NOISE_BLOCK)
+                np.multiply(self._pool[offs[a, b] : offs[a, b] + (e - s)], turns[a, b], out=y[a, s:e])
+
+    # ------------------------------------------------------------------ report
+    def link_report(self, t_s: float, pose: UavPose) -> list[dict]:
+        """Per UE per antenna: propagation truth at ``t_s`` for the world log and checks.
+
+        Keys: ue_id, antenna, los, pathloss_db, shadowing_db, o2i_db, distance_m, delay_s (arrival of the direct
+        path relative to the gNB's slot grid: (d_UAV − d_gNB)/c plus the drift error), doppler_hz (direct path),
+        mean_rx_power_dbm (P_tx − PL − SF − O2I, isotropic antennas, no fading), rx_power_dbm (SRS power actually
+        received: mean over its subcarriers of |H|², antennas and fading included), snr_db (rx_power over the noise
+        in the SRS subband, 12·m_SRS·Δf).
+        """
+        out = []
+        pos = pose.position_enu[None, :]
+        rot = pose.rotation[None]
+        ant_pos, ant_axes = self._antenna_world(pos, rot)
+        for st in self._states:
+            ls = self._large_scale(st, np.array([t_s]), pos)
+            los = bool(ls["los"][0])
+            ue_pos = ls["ue_pos"]
+            length, g, phase0 = self._paths(st, los, ue_pos, ant_pos, ant_axes)
+            amp_ls = 10 ** (-(ls["pathloss_db"][0] + ls["shadowing_db"][0] + ls["o2i_db"][0]) / 20)
+            f_u = self.carrier_hz + st.ue.cfo_hz
+            df = subcarrier_spacing(st.cfg.mu)
+            f_sc = (st.cfg.subcarriers(0) - st.n_sc // 2) * df
+            a = amp_ls * g[0] * np.exp(1j * (phase0 - 2 * np.pi * f_u * length[0] / ch.C))  # (2, P)
+            d_gnb = float(np.linalg.norm(self.gnb - ue_pos[0]))
+            b_sub = N_SC_RB * st.cfg.m_srs_b * df
+            noise_dbm = 10 * math.log10(self.noise_power_w(b_sub)) + 30
+            p_tx = st.ue.tx_power_dbm
+            for ant in range(2):
+                hs = np.exp(-2j * np.pi * np.outer(length[0, ant] / ch.C, f_sc))  # (P, n_sc)
+                hfa = a[ant] @ hs
+                p_rx = p_tx + 10 * math.log10(float(np.mean(np.abs(hfa) ** 2)) + 1e-30)
+                u_dir = (ant_pos[0, ant] - ue_pos[0]) / length[0, ant, 0]
+                out.append({
+                    "ue_id": st.ue.ue_id, "antenna": ant, "los": los,
+                    "pathloss_db": float(ls["pathloss_db"][0]), "shadowing_db": float(ls["shadowing_db"][0]),
+                    "o2i_db": float(ls["o2i_db"][0]), "distance_m": float(length[0, ant, 0]),
+                    "delay_s": float(length[0, ant, 0] / ch.C - d_gnb / ch.C + st.ue.timing_error_s(t_s)),
+                    "doppler_hz": float(-np.dot(pose.velocity_enu - st.ue.velocity(t_s), u_dir) * f_u / ch.C),
+                    "mean_rx_power_dbm": float(p_tx - ls["pathloss_db"][0] - ls["shadowing_db"][0]
+                                               - ls["o2i_db"][0]),
+                    "rx_power_dbm": float(p_rx), "snr_db": float(p_rx - noise_dbm),
+                })  # fmt: skip
+        return out
