@@ -10,7 +10,6 @@ with the UAV position at its own time (:meth:`Vehicle.position_at`).
 
 from __future__ import annotations
 
-import math
 import os
 from collections import deque
 from collections.abc import Callable
@@ -290,7 +289,8 @@ class Vehicle:
         return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=now)
 
     def takeoff(self, altitude_m: float, now: float) -> CommandState:
-        return self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m, now=now)
+        # param4 (yaw) 0: ArduCopter ignores it for a GUIDED take-off; some stacks refuse NaN
+        return self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m, now=now)
 
     def change_speed(self, speed_m_s: float, now: float) -> CommandState:
         return self.command(mav.MAV_CMD_DO_CHANGE_SPEED, 1, speed_m_s, -1, now=now)
