@@ -115,8 +115,12 @@ def sdr_settings(sdr) -> dict:
     }
 
 
-class ReplayMismatch(ValueError):
-    """The flight software asks the replayed radio for settings the recording was not made with."""
+class ReplayMismatch(Exception):
+    """The flight software asks the replayed radio for settings the recording was not made with.
+
+    Not a ``ValueError``/``OSError``: the flight loop treats those from ``rx()`` as a lost buffer and carries on,
+    while a replay at other settings cannot go on.
+    """
 
 
 def _per_channel(header: dict, plural: str, singular: str) -> list:
@@ -131,9 +135,9 @@ class RecordedSdr:
 
     Each ``rx()`` returns the next recorded buffer; :attr:`capture_time` (s, vehicle time of its first sample)
     and :attr:`header` describe it. Properties read the settings the buffer was recorded with. Settings the
-    flight software writes are checked against the recording at the next ``rx()``: a replay at another LO,
-    rate, bandwidth, gain or buffer length would not be the flight that was recorded, so it raises
-    :class:`ReplayMismatch` naming the field. The end of the recording raises ``EOFError``.
+    flight software writes are checked against the recording when written and again at each ``rx()``: a replay
+    at another LO, rate, bandwidth, manual gain or buffer length would not be the flight that was recorded, so
+    it raises :class:`ReplayMismatch` naming the field. The end of the recording raises ``EOFError``.
 
     Parameters
     ----------
@@ -166,6 +170,8 @@ class RecordedSdr:
 
     def _ask(self, key: str, value) -> None:
         self._requested[key] = value
+        upcoming = self._next.header if self._next is not None else self.header
+        self._check(upcoming, keys=(key,))
 
     sample_rate = property(lambda s: s._get("sample_rate"), lambda s, v: s._ask("sample_rate", float(v)))
     rx_lo = property(lambda s: s._get("rx_lo"), lambda s, v: s._ask("rx_lo", float(v)))
@@ -198,12 +204,15 @@ class RecordedSdr:
     @rx_buffer_size.setter
     def rx_buffer_size(self, value) -> None:
         self._rx_buffer_size = int(value)
+        upcoming = self._next.header if self._next is not None else self.header
+        self._check(upcoming, keys=("rx_buffer_size",))
 
     def rx_destroy_buffer(self) -> None:
         pass
 
     # ---- buffers -------------------------------------------------------------------------------------------
-    def _check(self, header: dict) -> None:
+    def _check(self, header: dict, keys: tuple[str, ...] | None = None) -> None:
+        """Compare what the flight software asked (all of it, or ``keys``) with a buffer's recorded settings."""
         seq = header.get("seq", self.buffers_read)
         where = f"RecordedSdr {self.path.name}, buffer seq {seq}"
         recorded = {
@@ -218,6 +227,8 @@ class RecordedSdr:
             if (modes[c] if c < len(modes) else None) == "manual":
                 recorded[f"rx_hardwaregain_chan{c}"] = gains[c] if c < len(gains) else None
         for key, asked in self._requested.items():
+            if keys is not None and key not in keys:
+                continue
             got = recorded.get(key)
             if got is None:
                 continue
@@ -225,7 +236,7 @@ class RecordedSdr:
                 1.0, abs(float(got)))
             if not same:
                 raise ReplayMismatch(f"{where}: recorded with {key}={got}, the flight software asks {asked}")
-        if int(header["n_samples"]) != self._rx_buffer_size:
+        if (keys is None or "rx_buffer_size" in keys) and int(header["n_samples"]) != self._rx_buffer_size:
             raise ReplayMismatch(f"{where}: recorded with {header['n_samples']} samples per buffer, "
                                  f"the flight software asks rx_buffer_size={self._rx_buffer_size}")
 

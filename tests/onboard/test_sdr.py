@@ -96,13 +96,18 @@ def test_replay_refuses_other_settings(tmp_path):
     path = tmp_path / "flight.mcap"
     _record(path)
     sdr = open_sdr(path.as_posix())
-    sdr.rx_lo = 900_000_000
     with pytest.raises(ReplayMismatch, match="rx_lo=866000000.0, the flight software asks 900000000"):
-        sdr.rx()
+        sdr.rx_lo = 900_000_000
+    with pytest.raises(ReplayMismatch, match="rx_lo"):
+        sdr.rx()  # still asked: no buffer of this recording is at that LO
     sdr = RecordedSdr(path)
-    sdr.rx_buffer_size = 128
     with pytest.raises(ReplayMismatch, match="64 samples per buffer"):
-        sdr.rx()
+        sdr.rx_buffer_size = 128
+    sdr = RecordedSdr(path)
+    sdr.gain_control_mode_chan0 = "manual"
+    with pytest.raises(ReplayMismatch, match="rx_hardwaregain_chan0=50.0"):
+        sdr.rx_hardwaregain_chan0 = 20
+    assert not issubclass(ReplayMismatch, ValueError | OSError)  # the flight loop must not take it for a lost buffer
 
 
 def test_replay_one_channel_returns_one_array(tmp_path):
