@@ -588,6 +588,12 @@ class FlightModelPhysics:
 
         return cls(FlightModel(home, rng, **kwargs))
 
+    @property
+    def home(self) -> tuple[float, float, float]:
+        """Origin of ``position`` (lat deg, lon deg, alt m AMSL): the resting CG at the take-off point; give
+        arducopter this as ``--home`` so its altitudes agree with the truth."""
+        return tuple(self.fm.home)
+
     def _bind(self) -> None:
         g = self.fm.getter
         self._lat = g("position/lat-geod-rad")

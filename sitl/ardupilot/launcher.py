@@ -7,7 +7,8 @@ otherwise directly, with a warning that arducopter then listens on every interfa
 
 * ``json_socket``: the UDP socket, on the loopback arducopter sends its servo packets to (127.0.0.1:9002+10·i),
   for :class:`sitl.json_bridge.JsonBridgeServer`;
-* ``mavlink_url``: ``tcp:127.0.0.1:5760+10·i`` on the harness's own loopback (relayed into the namespace);
+* ``mavlink_url``: ``tcp:127.0.0.1:5760+10·i`` on the harness's own loopback, relayed by this process
+  (:mod:`sitl.ardupilot.relay`) into the namespace, so ``on_mavlink`` sees every byte for the world log;
   ``mavlink_urls`` also lists SERIAL1 and SERIAL2 (5762, 5763 +10·i) for a second and third client;
 * ``isolation``: what was done to keep it on loopback, in words.
 
@@ -26,6 +27,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +35,7 @@ from pathlib import Path
 
 from sitl.ardupilot import DEFAULTS_FILE
 from sitl.ardupilot import netns as _netns
+from sitl.ardupilot.relay import TcpRelay
 from sitl.json_bridge import (
     DEFAULT_ESC,
     INSTANCE_PORT_STRIDE,
@@ -159,7 +162,9 @@ class ArduCopterProcess:
     workdir: Path | None = field(default=None, init=False)
     _proc: subprocess.Popen | None = field(default=None, init=False, repr=False)
     _ctl: socket.socket | None = field(default=None, init=False, repr=False)
-    _listeners: list[socket.socket] = field(default_factory=list, init=False, repr=False)
+    on_mavlink: Callable[[str, bytes], None] | None = None
+    _relays: list[TcpRelay] = field(default_factory=list, init=False, repr=False)
+    _ctl_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
     _own_workdir: bool = field(default=False, init=False, repr=False)
     _log_file: object = field(default=None, init=False, repr=False)
 
@@ -200,6 +205,8 @@ class ArduCopterProcess:
                 self._start_in_netns()
                 self.isolation = f"network namespace: {reason}; MAVLink relayed to {', '.join(self.mavlink_urls)}"
             else:
+                if self.on_mavlink is not None:
+                    log.warning("arducopter without a namespace: its MAVLink is not relayed, so not logged")
                 self._start_plain()
                 self.isolation = (f"none ({reason}): arducopter listens on all interfaces, ports "
                                   f"{mavlink_tcp_port(opts.instance)}+ and the bridge on 127.0.0.1")
@@ -220,29 +227,14 @@ class ArduCopterProcess:
 
     def _start_in_netns(self) -> None:
         opts = self.options
-        base = mavlink_tcp_port(opts.instance)
-        relay_args: list[str] = []
-        for k in SERIAL_TCP_OFFSETS:
-            listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                listener.bind(("127.0.0.1", base + k))
-            except OSError as exc:
-                listener.close()
-                raise OSError(exc.errno, f"MAVLink port 127.0.0.1:{base + k} is taken (another instance?): "
-                                         f"{exc.strerror}") from exc
-            listener.listen(4)
-            self._listeners.append(listener)
-            relay_args += ["--relay", f"{listener.fileno()}:{base + k}"]
-        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         command = [
             *_netns.unshare_command(), sys.executable, "-m", "sitl.ardupilot.netns",
-            "--ctl-fd", str(child.fileno()), "--udp-port", str(json_port(opts.instance)), *relay_args,
+            "--ctl-fd", str(child.fileno()), "--udp-port", str(json_port(opts.instance)),
             "--", *opts.command(),
         ]
-        pass_fds = [child.fileno(), *(s.fileno() for s in self._listeners)]
         self._proc = subprocess.Popen(command, cwd=self.workdir, stdin=subprocess.DEVNULL, stdout=self._log_file,
-                                      stderr=subprocess.STDOUT, pass_fds=pass_fds, env=_netns.helper_env())
+                                      stderr=subprocess.STDOUT, pass_fds=[child.fileno()], env=_netns.helper_env())
         child.close()
         self._ctl = parent
         try:
@@ -253,10 +245,22 @@ class ArduCopterProcess:
         if tag != b"udp":
             raise RuntimeError(f"netns helper sent {tag!r}, expected b'udp'")
         self.json_socket = socket.socket(fileno=fd)
-        # the listeners now live on in the helper; keep ours closed so only the relay accepts
-        for listener in self._listeners:
-            listener.close()
-        self._listeners.clear()
+        base = mavlink_tcp_port(opts.instance)
+        for k in SERIAL_TCP_OFFSETS:
+            port = base + k
+            self._relays.append(TcpRelay(port, lambda port=port: self._connect_inside(port), tap=self.on_mavlink))
+
+    def _connect_inside(self, port: int) -> socket.socket:
+        """A TCP connection to arducopter's ``port`` inside its namespace (raises OSError until it listens)."""
+        with self._ctl_lock:
+            if self._ctl is None:
+                raise ConnectionError("arducopter stopped")
+            self._ctl.send(b"connect %d" % port)
+            try:
+                _, fd = _netns.recv_fd(self._ctl, timeout=10.0)
+            except ConnectionError as exc:
+                raise ConnectionRefusedError(str(exc)) from exc
+        return socket.socket(fileno=fd)
 
     def poll(self) -> int | None:
         """arducopter's exit code, or None while it runs."""
@@ -265,9 +269,13 @@ class ArduCopterProcess:
     def stop(self, timeout: float = 10.0) -> int | None:
         """Stop arducopter (and its namespace helper), close sockets, remove a temporary workdir."""
         code = None
-        if self._ctl is not None:
-            self._ctl.close()  # the helper stops arducopter when this closes
-            self._ctl = None
+        for relay in self._relays:
+            relay.close()
+        self._relays.clear()
+        with self._ctl_lock:
+            if self._ctl is not None:
+                self._ctl.close()  # the helper stops arducopter when this closes
+                self._ctl = None
         if self._proc is not None:
             if self._proc.poll() is None:
                 self._proc.terminate()
@@ -277,10 +285,8 @@ class ArduCopterProcess:
                 self._proc.kill()
                 code = self._proc.wait()
             self._proc = None
-        for s in [*self._listeners, self.json_socket]:
-            if s is not None:
-                s.close()
-        self._listeners.clear()
+        if self.json_socket is not None:
+            self.json_socket.close()
         self.json_socket = None
         if self._log_file is not None:
             self._log_file.close()
@@ -315,6 +321,8 @@ class ArduPilotSitl:
         Ask ArduPilot not to pace its frame time to the physics step.
     on_step : callable, optional
         Receives a :class:`sitl.json_bridge.StepRecord` after every physics step (world log truth).
+    on_mavlink : callable(t, "in"|"out", bytes), optional
+        Raw MAVLink both ways through the relay, stamped with the physics time (world log); namespace only.
     """
 
     def __init__(
@@ -324,8 +332,13 @@ class ArduPilotSitl:
         esc: EscRange = DEFAULT_ESC,
         no_time_sync: bool = False,
         on_step: Callable[[StepRecord], None] | None = None,
+        on_mavlink: Callable[[float, str, bytes], None] | None = None,
     ) -> None:
-        self.process = ArduCopterProcess(options)
+        tap = None
+        if on_mavlink is not None:
+            def tap(direction: str, data: bytes) -> None:
+                on_mavlink(self.bridge.timestamp, direction, data)
+        self.process = ArduCopterProcess(options, on_mavlink=tap)
         self.bridge = JsonBridge(physics, esc=esc, no_time_sync=no_time_sync, on_step=on_step)
         self.server: JsonBridgeServer | None = None
 

@@ -9,12 +9,13 @@ which, inside the new namespace:
    launcher over a Unix socket (``SCM_RIGHTS``), so the JSON bridge keeps running in the harness process
    while its socket lives next to arducopter;
 3. starts arducopter;
-4. relays MAVLink: the launcher created listening sockets on the *outer* 127.0.0.1 (a socket stays in the
-   namespace it was created in) and passed them in; every connection accepted there is piped to the same port
-   on the namespace's loopback, where arducopter listens;
+4. on ``connect PORT`` from the launcher, opens a TCP connection to arducopter's MAVLink port on the
+   namespace's 127.0.0.1 and hands that descriptor out too (a socket stays in the namespace it was created
+   in), so the launcher relays MAVLink between its own loopback and arducopter, and can log every byte;
 5. stops arducopter when the launcher goes away (its control socket closes) and exits with arducopter's code.
 
-Run as ``python -m sitl.ardupilot.netns --ctl-fd N --udp-port P [--relay FD:PORT ...] -- arducopter ARGS``.
+Run as ``python -m sitl.ardupilot.netns --ctl-fd N --udp-port P -- arducopter ARGS`` with a ``SOCK_SEQPACKET``
+Unix socket as ``N``.
 """
 
 from __future__ import annotations
@@ -23,14 +24,13 @@ import argparse
 import array
 import fcntl
 import os
+import select
 import shutil
 import signal
 import socket
 import struct
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 SIOCGIFFLAGS = 0x8913
@@ -95,64 +95,17 @@ def send_fd(ctl: socket.socket, tag: bytes, fd: int) -> None:
 def recv_fd(ctl: socket.socket, timeout: float) -> tuple[bytes, int]:
     """Receive one (tag, descriptor) sent with :func:`send_fd`."""
     ctl.settimeout(timeout)
-    msg, fds, _, _ = socket.recv_fds(ctl, 64, 1)
+    msg, fds, _, _ = socket.recv_fds(ctl, 512, 1)
+    if not msg:
+        raise ConnectionError("netns helper closed its control socket (did it fail? see arducopter.log)")
     if not fds:
-        raise ConnectionError(f"netns helper sent {msg!r} without a descriptor (helper failed?)")
+        raise ConnectionError(f"netns helper: {msg.decode(errors='replace')}")
     return msg, fds[0]
 
 
 # --------------------------------------------------------------------------------------------------------------
 # the helper (runs inside the namespace)
 # --------------------------------------------------------------------------------------------------------------
-
-
-def _pump(src: socket.socket, dst: socket.socket) -> None:
-    try:
-        while data := src.recv(65536):
-            dst.sendall(data)
-    except OSError:
-        pass
-    finally:
-        for s in (src, dst):
-            try:
-                s.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-
-
-def _serve_connection(client: socket.socket, port: int, stop: threading.Event) -> None:
-    deadline = time.monotonic() + 60.0
-    while True:
-        try:
-            inner = socket.create_connection(("127.0.0.1", port), timeout=5)
-            break
-        except OSError:
-            if stop.is_set() or time.monotonic() > deadline:
-                client.close()
-                return
-            time.sleep(0.1)
-    inner.settimeout(None)
-    for s in (client, inner):
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    t = threading.Thread(target=_pump, args=(inner, client), daemon=True)
-    t.start()
-    _pump(client, inner)
-    t.join()
-    client.close()
-    inner.close()
-
-
-def _relay(listener: socket.socket, port: int, stop: threading.Event) -> None:
-    listener.settimeout(0.5)
-    while not stop.is_set():
-        try:
-            client, _ = listener.accept()
-        except TimeoutError:
-            continue
-        except OSError:
-            return
-        client.settimeout(None)
-        threading.Thread(target=_serve_connection, args=(client, port, stop), daemon=True).start()
 
 
 def _terminate(proc: subprocess.Popen) -> None:
@@ -166,12 +119,25 @@ def _terminate(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
+def _answer(ctl: socket.socket, request: bytes) -> None:
+    """``connect PORT``: a TCP connection to 127.0.0.1:PORT in here, handed out; ``err REASON`` if refused."""
+    words = request.split()
+    if len(words) != 2 or words[0] != b"connect" or not words[1].isdigit():
+        ctl.send(b"err bad request " + request[:60])
+        return
+    try:
+        conn = socket.create_connection(("127.0.0.1", int(words[1])), timeout=2.0)
+    except OSError as exc:
+        ctl.send(f"err {exc}".encode())
+        return
+    send_fd(ctl, b"ok", conn.fileno())
+    conn.close()
+
+
 def helper_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m sitl.ardupilot.netns")
-    parser.add_argument("--ctl-fd", type=int, required=True, help="Unix socket to the launcher")
+    parser.add_argument("--ctl-fd", type=int, required=True, help="SOCK_SEQPACKET Unix socket to the launcher")
     parser.add_argument("--udp-port", type=int, required=True, help="SIM_JSON port to bind on 127.0.0.1")
-    parser.add_argument("--relay", action="append", default=[], metavar="FD:PORT",
-                        help="outer listening socket FD to relay to 127.0.0.1:PORT inside")
     parser.add_argument("command", nargs=argparse.REMAINDER, help="-- arducopter and its arguments")
     args = parser.parse_args(argv)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
@@ -189,26 +155,21 @@ def helper_main(argv: list[str]) -> int:
     send_fd(ctl, b"udp", udp.fileno())
     udp.close()
 
-    stop = threading.Event()
-    for spec in args.relay:
-        fd_text, port_text = spec.split(":")
-        listener = socket.socket(fileno=int(fd_text))
-        threading.Thread(target=_relay, args=(listener, int(port_text), stop), daemon=True).start()
-
     proc = subprocess.Popen(command)
     signal.signal(signal.SIGTERM, lambda *_: _terminate(proc))
-    ctl.settimeout(0.2)
     try:
         while proc.poll() is None:
-            try:
-                if ctl.recv(1) == b"":
-                    break  # launcher gone
-            except TimeoutError:
+            ready, _, _ = select.select([ctl], [], [], 0.2)
+            if not ready:
                 continue
+            try:
+                request = ctl.recv(256)
             except OSError:
                 break
+            if not request:
+                break  # the launcher is gone
+            _answer(ctl, request)
     finally:
-        stop.set()
         _terminate(proc)
     return proc.returncode if proc.returncode is not None else 1
 

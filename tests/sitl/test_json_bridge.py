@@ -301,7 +301,7 @@ def test_frame_count_going_back_resets_the_physics(server, client):
     assert server.bridge.stats.resets == 1
     assert raw.startswith(b"\n{")  # a new ArduPilot has an empty buffer: a new session
     assert restarted["timestamp"] == pytest.approx(1 / RATE, abs=1e-15)
-    assert restarted["position"][2] == pytest.approx(-0.176, abs=0.01)  # back on its legs at home
+    assert restarted["position"][2] == pytest.approx(0.0, abs=0.01)  # back on its legs at home (resting CG)
     assert np.allclose(restarted["velocity"], 0.0, atol=0.01)
     assert np.allclose(restarted["position"][:2], 0.0, atol=1e-3)
 
@@ -327,7 +327,7 @@ def test_32_channel_packets_fly_the_same_motors(server, client):
     for _ in range(RATE // 2):
         _, s32 = client.exchange(FULL, channels=32)
     assert server.bridge.stats.channels == 32
-    assert s32["position"][2] < -0.176 - 0.3  # lifted off
+    assert s32["position"][2] < -0.3  # lifted off
 
 
 def test_copies_queued_before_an_answer_get_one_reply():
@@ -353,7 +353,7 @@ def test_copies_queued_before_an_answer_get_one_reply():
 def test_idle_stays_on_the_ground_and_full_throttle_climbs(client, server):
     for _ in range(2 * RATE):
         _, idle = client.exchange(IDLE)
-    assert idle["position"][2] == pytest.approx(-0.176, abs=0.01)
+    assert idle["position"][2] == pytest.approx(0.0, abs=0.01)  # home is the resting CG
     assert np.allclose(idle["velocity"], 0.0, atol=0.01)
     assert idle["accel_body"] == pytest.approx([0.0, 0.0, -G], abs=0.05)  # an accelerometer at rest: -g up
     assert idle["quaternion"] == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=1e-3)
