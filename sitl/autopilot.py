@@ -275,8 +275,11 @@ class Autopilot:
         return [n, e, -alt_rel]
 
     def global_of(self, n: float, e: float, d: float) -> tuple[float, float, float]:
+        fm = self.fm
         lat0, lon0, alt0 = self.home
-        return (lat0 + math.degrees(n / self.fm._k_north), lon0 + math.degrees(e / self.fm._k_east), alt0 - d)
+        lat = lat0 + math.degrees(n / fm._k_north)
+        scale = fm._k_east * math.cos(math.radians(0.5 * (lat + lat0))) / fm._cos0
+        return (lat, lon0 + math.degrees(e / scale), alt0 - d)
 
     def item_target(self, it: MissionItem) -> list[float]:
         """NED target of a mission item; lat/lon 0 means 'here', alt 0 on a waypoint means 'current'."""

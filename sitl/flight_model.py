@@ -31,7 +31,6 @@ from pathlib import Path
 
 import jsbsim
 import numpy as np
-import pymap3d
 
 FT = 0.3048
 LBF = 4.4482216152605
@@ -152,7 +151,7 @@ class Battery:
 
 @dataclass(frozen=True)
 class FlightState:
-    """Snapshot of the airframe (truth).  SI units; NED about home; body axes forward-right-down.
+    """Snapshot of the airframe (truth).  SI units; NED about home (:meth:`FlightModel.local_ned`); body FRD.
 
     ``quaternion`` is (w, x, y, z) rotating body to NED; ``specific_force_body`` is what an ideal
     accelerometer at the CG reads (m/s², about (0, 0, -9.8) at rest); ``gyro_body`` is (p, q, r) rad/s.
@@ -227,7 +226,8 @@ class FlightModel:
         n_rad = a / math.sqrt(1 - e2 * s * s)
         m_rad = n_rad * (1 - e2) / (1 - e2 * s * s)
         self._k_north = m_rad + alt
-        self._k_east = (n_rad + alt) * math.cos(math.radians(lat))
+        self._cos0 = math.cos(math.radians(lat))
+        self._k_east = (n_rad + alt) * self._cos0
         self.fdm = None
         self.reset()
 
@@ -307,10 +307,16 @@ class FlightModel:
 
     # -- state --------------------------------------------------------------------------------------------
     def local_ned(self, lat_rad: float, lon_rad: float, alt_m: float) -> tuple[float, float, float]:
-        """Fast first-order NED (m) about home; differs from pymap3d by < 1 cm within 2 km."""
+        """NED (m) about home in ArduPilot's flat-Earth convention (``Location::get_distance_NED``).
+
+        North and east from the latitude/longitude differences (longitude scaled at the mean latitude), down
+        from the altitude difference.  Within 1 km of home it differs from pymap3d's tangent-plane NED by less
+        than 0.1 % horizontally; vertically it ignores the Earth's curvature, as ArduPilot does.
+        """
         lat0, lon0, alt0 = self.home
-        return ((lat_rad - math.radians(lat0)) * self._k_north,
-                (lon_rad - math.radians(lon0)) * self._k_east,
+        lat0r = math.radians(lat0)
+        return ((lat_rad - lat0r) * self._k_north,
+                (lon_rad - math.radians(lon0)) * self._k_east * math.cos(0.5 * (lat_rad + lat0r)) / self._cos0,
                 alt0 - alt_m)
 
     def state(self) -> FlightState:
@@ -319,7 +325,7 @@ class FlightModel:
         lat = f["position/lat-geod-deg"]
         lon = f["position/long-gc-deg"]
         alt = f["position/h-sl-meters"]
-        n, e, d = pymap3d.geodetic2ned(lat, lon, alt, *self.home)
+        n, e, d = self.local_ned(math.radians(lat), math.radians(lon), alt)
         roll, pitch, yaw = f["attitude/phi-rad"], f["attitude/theta-rad"], f["attitude/psi-rad"]
         sf = (f["accelerations/a-pilot-x-ft_sec2"] * FT, f["accelerations/a-pilot-y-ft_sec2"] * FT,
               f["accelerations/a-pilot-z-ft_sec2"] * FT)
