@@ -1,0 +1,29 @@
+"""End to end: the onboard mission flown by the harness against the SITL (JSBSim F450 + ArduCopter-like
+autopilot over MAVLink) and the RF emulator's virtual Pluto, with the real SRS receiver."""
+
+from __future__ import annotations
+
+import pytest
+
+from onboard.flight import FlightResult
+from onboard.log import iter_topic
+
+runner = pytest.importorskip("tools.runner")
+scenario_mod = pytest.importorskip("tools.scenario")
+
+
+@pytest.mark.slow
+def test_ci_smoke_mission_flies_to_the_end(tmp_path):
+    sc = scenario_mod.load("ci_smoke")
+    run = runner.run(sc, tmp_path, progress=False, log_iq=False)
+    res = FlightResult.from_dict(run.flight_result)
+    assert res.phase == "DONE" and res.reason == "complete"
+    assert res.mission_time_s is not None and 60 < res.mission_time_s < sc.time_limit_s
+    assert all(e.found and e.n_measurements > 50 for e in res.estimates.values())
+    assert res.measurements_untagged == 0
+    # flight.mcap carries the same result and the mission's phases
+    (_, logged), = list(iter_topic(tmp_path / "flight.mcap", "/result"))
+    assert logged["phase"] == "DONE" and set(logged["estimates"]) == set(res.estimates)
+    phases = [m["phase"] for _, m in iter_topic(tmp_path / "flight.mcap", "/mission/state")]
+    for p in ("TAKEOFF", "CENTRE", "PERIMETER", "REFINE", "RTL", "DONE"):
+        assert p in phases
