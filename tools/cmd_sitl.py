@@ -33,6 +33,13 @@ def _hostport(text: str) -> tuple[str, int]:
 
 
 def main(argv: list[str]) -> int:
+    # --autopilot ardupilot [--arducopter PATH]: a real arducopter flies the F450 (tools/cmd_sitl_ardupilot.py)
+    from tools.cmd_sitl_ardupilot import main as ardupilot_main
+    from tools.cmd_sitl_ardupilot import split_autopilot
+
+    autopilot, argv = split_autopilot(argv)
+    if autopilot == "ardupilot":
+        return ardupilot_main(argv)
     parser = argparse.ArgumentParser(prog="hil sitl", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--home", type=_home, required=True, help="LAT,LON,ALT of the take-off point (m AMSL)")
