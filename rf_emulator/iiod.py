@@ -148,10 +148,14 @@ class _RxStream:
         self.producer: threading.Thread | None = None
         self.generation = 0
         self.stats = StreamStats()
+        self.ended: str | None = None  # why the device stopped giving buffers, once it has
+        self._end_final = False  # the world ended (not a device error): no new buffer either
 
     # ---- membership ------------------------------------------------------------------------------------------
     def open(self, reader: _Reader) -> int:
         with self.cond:
+            if self.ended is not None and not self._end_final and not self.readers:
+                self.ended = None  # a device error ended the last stream; a new buffer starts afresh
             self.readers.add(reader)
             self._reconfigure()
         return 0
@@ -256,11 +260,14 @@ class _RxStream:
                     return
             try:
                 buf = self._capture(mask, samples)
-            except Exception as exc:  # noqa: BLE001 - a failing device ends the stream, not the server
-                log.error("iiod: real-time capture on %s failed: %s", self.dev.name, exc)
+            except BaseException as exc:  # a failing device, or the world ending, ends the stream, not the server
+                if isinstance(exc, KeyboardInterrupt | SystemExit):
+                    raise
+                log.log(logging.ERROR if isinstance(exc, Exception) else logging.INFO,
+                        "iiod: real-time stream of %s ended: %s", self.dev.name, exc)
                 with self.cond:
-                    for r in self.readers:
-                        r.error = -errno.EIO
+                    self.ended = f"{type(exc).__name__}: {exc}"
+                    self._end_final = not isinstance(exc, Exception)
                     self.cond.notify_all()
                 return
             behind = time.monotonic() - (next_due + period)
@@ -283,8 +290,12 @@ class _RxStream:
         deadline = time.monotonic() + timeout
         with self.cond:
             reader.pending = None
+            reader.error = 0
             self.waiting.add(reader)
             while True:
+                if self.ended is not None:
+                    self.waiting.discard(reader)
+                    raise IioError(errno.ESHUTDOWN, self.ended)
                 if reader.error:
                     raise IioError(-reader.error)
                 if reader.pending is not None:
@@ -309,6 +320,14 @@ class _RxStream:
                         except Exception as exc:  # noqa: BLE001
                             log.error("iiod: capture on %s failed: %s", self.dev.name, exc)
                             buf, err = None, errno.EIO
+                        except BaseException as exc:
+                            if isinstance(exc, KeyboardInterrupt | SystemExit):
+                                raise
+                            # the world ended (the harness's SimulationOver): no more buffers, for anyone
+                            self.ended = f"{type(exc).__name__}: {exc}"
+                            self._end_final = True
+                            log.info("iiod: stream of %s ended: %s", self.dev.name, self.ended)
+                            buf, err = None, errno.ESHUTDOWN
                         finally:
                             self.cond.acquire()
                             self.refilling = False

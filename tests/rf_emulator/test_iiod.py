@@ -40,7 +40,8 @@ class ScriptedPluto:
     VirtualPluto contract (ValueError on nonsense).
     """
 
-    def __init__(self, timeline=None, fail_after: int | None = None):
+    def __init__(self, timeline=None, fail_after: int | None = None, fail_at: tuple[int, ...] = (),
+                 world_ends_after: int | None = None):
         self.timeline = timeline or StepTimeline()
         self._rate = 3_840_000
         self.rx_lo = 866_000_000
@@ -54,6 +55,9 @@ class ScriptedPluto:
         self.captures = 0
         self.destroyed = 0
         self.fail_after = fail_after
+        self.fail_at = set(fail_at)
+        self.world_ends_after = world_ends_after
+        self.attempts = 0
 
     @property
     def sample_rate(self):
@@ -69,13 +73,20 @@ class ScriptedPluto:
         self.destroyed += 1
 
     def rx(self):
-        if self.fail_after is not None and self.captures >= self.fail_after:
+        self.attempts += 1
+        if self.world_ends_after is not None and self.captures >= self.world_ends_after:
+            raise WorldOver("time limit")
+        if self.fail_after is not None and self.captures >= self.fail_after or self.attempts - 1 in self.fail_at:
             raise RuntimeError("scripted failure")
         n = self.rx_buffer_size
         self.timeline.next_capture(n / self._rate)
         out = [expected_channel(self.captures, c, n) for c in self.rx_enabled_channels]
         self.captures += 1
         return out
+
+
+class WorldOver(BaseException):  # noqa: N818 - like the harness's SimulationOver
+    """The harness ends the world from inside rx() with a BaseException."""
 
 
 def expected_channel(k: int, c: int, n: int) -> np.ndarray:
@@ -456,6 +467,35 @@ def test_failing_device_reports_eio_and_server_survives(device):
         assert c.cmd("OPEN cf-ad9361-lpc 32 0000000f") == 0
         read_buffer(c, "cf-ad9361-lpc", 256)
         assert c.cmd("READBUF cf-ad9361-lpc 256") == -5
+        assert c.read_attr("READ ad9361-phy OUTPUT altvoltage0 frequency") == "866000000"
+        c.close()
+
+
+def test_a_transient_device_error_costs_one_buffer(device):
+    device.fail_at = {1}
+    with IiodServer(device, port=0) as srv:
+        c = Raw(srv.port)
+        assert c.cmd("OPEN cf-ad9361-lpc 32 0000000f") == 0
+        read_buffer(c, "cf-ad9361-lpc", 256)
+        assert c.cmd("READBUF cf-ad9361-lpc 256") == -5
+        _, data, _ = read_buffer(c, "cf-ad9361-lpc", 256)
+        x = np.frombuffer(data, "<i2").reshape(32, 4)
+        assert np.array_equal(x[:, 0] + 1j * x[:, 1], expected_channel(1, 0, 32))
+        c.close()
+
+
+def test_the_world_ending_ends_the_stream_not_the_server():
+    dev = ScriptedPluto(world_ends_after=2)
+    with IiodServer(dev, port=0) as srv:
+        c = Raw(srv.port)
+        assert c.cmd("OPEN cf-ad9361-lpc 32 0000000f") == 0
+        read_buffer(c, "cf-ad9361-lpc", 512)
+        assert c.cmd("READBUF cf-ad9361-lpc 256") == -108  # ESHUTDOWN
+        assert c.cmd("READBUF cf-ad9361-lpc 256") == -108
+        assert dev.attempts == 3  # no capture attempted once the world is over
+        assert c.cmd("CLOSE cf-ad9361-lpc") == 0
+        assert c.cmd("OPEN cf-ad9361-lpc 32 0000000f") == 0
+        assert c.cmd("READBUF cf-ad9361-lpc 256") == -108
         assert c.read_attr("READ ad9361-phy OUTPUT altvoltage0 frequency") == "866000000"
         c.close()
 
