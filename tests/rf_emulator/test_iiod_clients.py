@@ -180,3 +180,34 @@ def test_a_streaming_client_and_an_attribute_client_at_once(served):
         assert p.stdout.decode().strip() == "3840000"
     t.join(30)
     assert not errors, errors
+
+
+def test_onboard_chain_measures_the_same_over_iiod_as_in_process():
+    """ci_smoke's UEs through pyadi-iio and the onboard receiver: the same measurements, bit for bit."""
+    receiver = pytest.importorskip("onboard.dsp.receiver")
+    from onboard.nr import SrsConfig
+    from tools.cmd_pluto_server import build_device
+    from tools.scenario import load
+
+    sc = load("ci_smoke")
+    ues = [receiver.UeSrs(u.id, SrsConfig(**dict(u.srs))) for u in sc.ues]
+    cfg = SdrConfig(rx_lo=sc.gnb.carrier_hz, rx_buffer_size=38_400, rx_hardwaregain=50.0)
+
+    def measure(sdr) -> list:
+        configure(sdr, cfg)
+        rx = receiver.SrsReceiver(ues, cfg.sample_rate, sc.gnb.n_rb)
+        out = []
+        for k in range(3):
+            out += rx.process(sdr.rx(), capture_time=1.0 * k)
+        return out
+
+    local = measure(build_device(sc))
+    with IiodServer(build_device(sc), port=0) as srv:
+        sdr = open_sdr(srv.uri)
+        remote = measure(sdr)
+        sdr.rx_destroy_buffer()
+        del sdr
+        gc.collect()
+    assert {m.ue_id for m in local} == {u.id for u in sc.ues}  # both UEs detected and identified
+    assert len(remote) == len(local) > 0
+    assert remote == local
