@@ -188,6 +188,7 @@ class Autopilot:
         self.sensors = sensors
         self.params = params
         self.events: deque = deque()  # ("statustext", sev, text) | ("mission_reached", seq) | ("mode", name)
+        self.history: deque = deque(maxlen=200)  # (t, kind, value): recent texts, modes, reached items
         g = fm.getter
         self._p, self._q, self._r = g("velocities/p-rad_sec"), g("velocities/q-rad_sec"), g("velocities/r-rad_sec")
         self._phi, self._theta, self._psi = g("attitude/phi-rad"), g("attitude/theta-rad"), g("attitude/psi-rad")
@@ -262,6 +263,7 @@ class Autopilot:
 
     def text(self, severity: int, msg: str):
         self.events.append(("statustext", severity, msg))
+        self.history.append((round(self.t, 4), "statustext", msg))
 
     def set_gcs_heartbeat(self):
         self.last_gcs_hb = self.t
@@ -366,6 +368,7 @@ class Autopilot:
         elif name == "LAND":
             self.tgt_pos = [self.pos[0], self.pos[1], self.pos[2]]
         self.events.append(("mode", name))
+        self.history.append((round(self.t, 4), "mode", name))
         if reason:
             self.text(SEV_WARNING, reason)
         return ACCEPTED, None
@@ -523,6 +526,7 @@ class Autopilot:
         if self.mission_reached_sent != seq:
             self.mission_reached_sent = seq
             self.events.append(("mission_reached", seq))
+            self.history.append((round(self.t, 4), "mission_reached", seq))
             self.text(SEV_INFO, f"Reached command #{seq}")
 
     def _item_done(self, sent: bool = False):
@@ -703,16 +707,18 @@ class Autopilot:
             amax = self.accel_xy * (2.0 if mode == "BRAKE" else 1.0) * dt
             dvx, dvy = vdx - self.v_des[0], vdy - self.v_des[1]
             dvn = math.hypot(dvx, dvy)
-            if dvn > amax:
+            shaping = dvn > amax  # demand still ramping: hold the integrator (anti wind-up)
+            if shaping:
                 dvx, dvy = dvx * amax / dvn, dvy * amax / dvn
             self.v_des[0] += dvx
             self.v_des[1] += dvy
             kv, ki = self.params["PSC_VELXY_P"], self.params["PSC_VELXY_I"]
             evx, evy = self.v_des[0] - vel[0], self.v_des[1] - vel[1]
-            self.iv[0] = max(-2.0, min(2.0, self.iv[0] + ki * evx * dt))
-            self.iv[1] = max(-2.0, min(2.0, self.iv[1] + ki * evy * dt))
-            ax = kv * evx + self.iv[0]
-            ay = kv * evy + self.iv[1]
+            if not shaping:
+                self.iv[0] = max(-2.0, min(2.0, self.iv[0] + ki * evx * dt))
+                self.iv[1] = max(-2.0, min(2.0, self.iv[1] + ki * evy * dt))
+            ax = kv * evx + self.iv[0] + dvx / dt  # acceleration feed-forward, as AC_PosControl
+            ay = kv * evy + self.iv[1] + dvy / dt
             alim = G * math.tan(self.angle_max)
             an = math.hypot(ax, ay)
             if an > alim:
