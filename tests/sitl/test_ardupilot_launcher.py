@@ -243,3 +243,18 @@ def test_options_are_checked_and_make_the_command_line(tmp_path):
         ArduCopterOptions(binary=binary, isolation="vpn")
     with pytest.raises(FileNotFoundError, match="defaults"):
         ArduCopterOptions(binary=binary, defaults=(tmp_path / "missing.parm",))
+
+
+@pytest.mark.slow
+def test_ardupilot_vehicle_has_the_builtin_vehicles_interface(stand_in, monkeypatch):
+    from sitl.ardupilot.vehicle import ArduPilotVehicle
+
+    monkeypatch.setenv("ARDUCOPTER", str(stand_in))
+    with ArduPilotVehicle(HOME[:3], np.random.default_rng(1), instance=_free_instance()) as vehicle:
+        vehicle.advance_to(0.5)
+        assert vehicle.time == pytest.approx(0.5, abs=1 / 1200 + 1e-12)
+        truth = vehicle.truth()
+        assert truth.t == vehicle.time and truth.on_ground and not truth.armed
+        assert truth.lat == pytest.approx(HOME[0], abs=1e-7) and truth.lon == pytest.approx(HOME[1], abs=1e-7)
+        host, port = vehicle.addresses["tcp"]
+        assert _report(f"tcp:{host}:{port}")["replies"] == 600
