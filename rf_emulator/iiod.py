@@ -32,8 +32,9 @@ Streaming (``READBUF``), one kernel buffer = one ``device.rx()`` capture of ``sa
 
 * **lockstep** (default): each refill asks the device for its next capture, which in the harness asks the
   harness clock for the next capture instant (``timeline.next_capture``); nothing moves between READBUFs.
-* **real time**: a producer thread per open device captures at the sample rate, paced by the wall clock, into a
-  ring of ``BUFFERS_COUNT`` kernel buffers; when the ring is full the new buffer is dropped (counted in
+* **real time**: a producer thread per open device captures at the sample rate, paced by the wall clock (by the
+  server, or by the harness's real-time timeline when the device has one), into a ring of ``BUFFERS_COUNT`` kernel
+  buffers; when the ring is full the new buffer is dropped (counted in
   :attr:`IiodServer.stats`), as the AD9361's DMA drops samples when the host does not keep up.
 
 Several clients run at once, each on its own thread; clients that read the same device concurrently share each
@@ -248,12 +249,13 @@ class _RxStream:
         if not mask or not samples:
             return
         next_due = time.monotonic()
+        pace = self.server.pace
         while not self.server.stopping.is_set():
             with self.server.device_lock:
                 period = samples / float(self.server.device.sample_rate)
             next_due += period
             wait = next_due - time.monotonic()
-            if wait > 0 and self.server.stopping.wait(wait):
+            if pace and wait > 0 and self.server.stopping.wait(wait):
                 return
             with self.cond:
                 if self.generation != generation:
@@ -271,7 +273,7 @@ class _RxStream:
                     self.cond.notify_all()
                 return
             behind = time.monotonic() - (next_due + period)
-            if behind > 0:  # capture slower than real time: skip the periods it cannot make
+            if pace and behind > 0:  # capture slower than real time: skip the periods it cannot make
                 skipped = int(behind // period) + 1
                 next_due += skipped * period
                 self.stats.overruns += skipped
@@ -708,14 +710,21 @@ class IiodServer:
     realtime : bool — stream at the sample rate into a ring of BUFFERS_COUNT buffers (else lockstep).
     stall_timeout_s : float — a client silent this long in the middle of a command, or not reading what it is
         sent, is dropped.
+    pace : bool, optional — in real time, whether the server paces captures at the sample rate itself. By
+        default it does unless the device's timeline is already paced by the wall clock (it has ``sim_now``,
+        as the harness's ``RealtimeTimeline``, whose ``next_capture`` waits for the world): then captures
+        follow one another as the timeline allows.
     context : IioContext, optional — defaults to :func:`rf_emulator.iio_context.pluto_context` over ``device``.
 
     Use ``start()``/``stop()`` or as a context manager; ``stats`` counts captures, drops and dropped clients.
     """
 
     def __init__(self, device, host: str = "127.0.0.1", port: int = 30431, *, realtime: bool = False,
-                 stall_timeout_s: float = 5.0, context: IioContext | None = None):
+                 stall_timeout_s: float = 5.0, context: IioContext | None = None, pace: bool | None = None):
         self.device = device
+        if pace is None:
+            pace = not hasattr(getattr(device, "timeline", None), "sim_now")
+        self.pace = bool(pace)
         self.host = host
         self._requested_port = int(port)
         self.realtime = bool(realtime)

@@ -521,6 +521,42 @@ def test_realtime_ring_drops_when_the_client_is_slow():
     assert ks[1] == ks[0] + 1 and ks[2] > ks[1] + 5
 
 
+class PacedTimeline(StepTimeline):
+    """Like the harness's RealtimeTimeline: next_capture waits (wall clock) for the capture's end."""
+
+    def __init__(self):
+        super().__init__()
+        self.wall0 = time.monotonic()
+
+    def sim_now(self) -> float:
+        return time.monotonic() - self.wall0
+
+    def next_capture(self, duration_s: float) -> float:
+        t = max(self.t, self.sim_now())
+        self.t = t
+        start = super().next_capture(duration_s)
+        while self.sim_now() < start + duration_s:
+            time.sleep(0.002)
+        return start
+
+
+def test_realtime_with_a_self_paced_timeline_is_not_paced_twice():
+    dev = ScriptedPluto(PacedTimeline())
+    with IiodServer(dev, port=0, realtime=True) as srv:
+        assert not srv.pace
+        c = Raw(srv.port)
+        assert c.cmd("OPEN cf-ad9361-lpc 76800 00000003") == 0  # 20 ms buffers
+        t0 = time.monotonic()
+        for _ in range(6):
+            read_buffer(c, "cf-ad9361-lpc", 76800 * 4)
+        elapsed = time.monotonic() - t0
+        c.close()
+    starts = [t for t, _ in dev.timeline.calls]
+    # one capture right after the other (the timeline loses what falls between), not one per two periods
+    assert np.all(np.diff(starts[:6]) < 0.035)
+    assert elapsed < 0.25  # ~6 periods (0.12 s), not 12
+
+
 def test_pack_samples_matches_a_plain_loop():
     rng = np.random.default_rng(1)
     b = [rng.integers(-2100, 2100, 50) + 1j * rng.integers(-2100, 2100, 50) for _ in range(2)]
