@@ -176,7 +176,19 @@ def _draw_map(ax, run: dict[str, Any]) -> None:
     handles, labels = ax.get_legend_handles_labels()
     uniq = dict(zip(labels, handles))
     ax.legend(uniq.values(), uniq.keys(), loc="upper right", fontsize=7)
-    ax.set_aspect("equal", adjustable="datalim")
+    # frame the area, the track and the UEs (a distant gNB would shrink everything else to a dot)
+    pts = [tr[:, :2]] if len(tr) else []
+    pts += [np.array([[u["true"]["east"], u["true"]["north"]] for u in s.get("ues", [])]).reshape(-1, 2)]
+    for u in s.get("ues", []):
+        for e in (u.get("estimates") or {}).values():
+            pts.append(np.array([[e["east"], e["north"]]]))
+    allp = np.concatenate(pts) if pts else np.zeros((0, 2))
+    if len(allp):
+        lo, hi = allp.min(axis=0), allp.max(axis=0)
+        pad = 0.1 * float(max(hi - lo)) + 5.0
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.grid(alpha=0.3)

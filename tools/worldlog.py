@@ -213,8 +213,24 @@ def _plain(o: Any) -> Any:
     return o
 
 
+def _default(o: Any) -> Any:
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating | np.ndarray):
+        return _plain(o)
+    if isinstance(o, bytes | bytearray):
+        return bytes(o).hex()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
 def _dumps(data: Any) -> bytes:
-    return json.dumps(_plain(data), separators=(",", ":"), sort_keys=False, allow_nan=False).encode()
+    """Compact JSON; non-finite floats become null (JSON has no NaN), numpy values plain numbers."""
+    try:
+        return json.dumps(data, separators=(",", ":"), allow_nan=False, default=_default).encode()
+    except ValueError:  # a NaN or infinity somewhere: take the slow path that replaces them
+        return json.dumps(_plain(data), separators=(",", ":"), allow_nan=False).encode()
 
 
 class WorldLog:
