@@ -655,7 +655,9 @@ class MavlinkEndpoint:
 
     def _command(self, link, msg, cmd, p, ints, frame):
         ap = self.ap
-        if not all(math.isfinite(x) for x in p):
+        # NaN means "unchanged" for DO_REPOSITION's speed and yaw; everywhere else a NaN is refused
+        checked = p[4:] if cmd == M.MAV_CMD_DO_REPOSITION else p
+        if not all(math.isfinite(x) for x in checked):
             self._ack(link, msg, cmd, DENIED)
             return
         res, text = UNSUPPORTED, None
@@ -775,7 +777,7 @@ class MavlinkEndpoint:
                 return FAILED, None
         rel = alt - ap.home[2] if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT) else alt
         n, e, d = ap.ned_of(lat, lon, rel)
-        if p[0] > 0:
+        if math.isfinite(p[0]) and p[0] > 0:
             ap.change_speed(p[0])
         yaw = math.radians(p[3]) if math.isfinite(p[3]) and p[3] != 0 else None
         return ap.goto(n, e, d, yaw)
@@ -903,7 +905,7 @@ class MavlinkEndpoint:
     def _on_mission_request_list(self, link, msg):
         mtype = getattr(msg, "mission_type", 0)
         n = len(self.ap.mission) if mtype == M.MAV_MISSION_TYPE_MISSION else 0
-        self._send(link, link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype, 0))
+        self._send(link, link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype))
 
     def _on_mission_request_int(self, link, msg, legacy=False):
         ms = self.ap.mission

@@ -24,6 +24,7 @@ class LockstepClient:
         self.heartbeat = heartbeat
         self.t = vehicle.time
         self.log = []
+        self.inbox = []  # received but not yet examined by wait()
         self._last_hb = -1.0
 
     def step(self, dt: float = 0.1):
@@ -40,23 +41,29 @@ class LockstepClient:
             if m.get_type() != "BAD_DATA":
                 out.append(m)
         self.log.extend(out)
+        self.inbox.extend(out)
         return out
 
     def run(self, seconds: float, dt: float = 0.1):
+        self.inbox.clear()
         out = []
         end = self.t + seconds
         while self.t < end - 1e-9:
             out += self.step(dt)
+        self.inbox.clear()
         return out
 
     def wait(self, pred, timeout: float, dt: float = 0.1):
         """Step until ``pred(msg)`` is true for a received message (returned) or ``timeout`` sim-s pass."""
         end = self.t + timeout
-        while self.t < end:
-            for m in self.step(dt):
+        while True:
+            while self.inbox:
+                m = self.inbox.pop(0)
                 if pred(m):
                     return m
-        return None
+            if self.t >= end:
+                return None
+            self.step(dt)
 
     def wait_type(self, mtype: str, timeout: float = 5.0, cond=None):
         return self.wait(lambda m: m.get_type() == mtype and (cond is None or cond(m)), timeout)
