@@ -39,7 +39,7 @@ class CommandState:
 
     command: int
     params: tuple
-    sent_t: float
+    sent_t: float | None
     attempts: int = 1
     status: str = "pending"
     result: int | None = None
@@ -259,7 +259,7 @@ class Vehicle:
         if self.on_send is not None:
             self.on_send(msg)
 
-    def command(self, command: int, *params: float, now: float) -> CommandState:
+    def command(self, command: int, *params: float, now: float | None) -> CommandState:
         """Send COMMAND_LONG (up to 7 params); its ACK is matched by command id in :meth:`poll`."""
         p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
         c = CommandState(command, p, now)
@@ -363,7 +363,9 @@ class Vehicle:
             self.request_streams(now)
         f = self.mission.flight
         for c in self.commands.values():
-            if c.status in ("pending",) and now - c.sent_t >= f.command_timeout_s:
+            if c.sent_t is None:  # sent before vehicle time was known
+                c.sent_t = now
+            if c.status == "pending" and now - c.sent_t >= f.command_timeout_s:
                 if c.attempts > f.command_retries:
                     c.status = "timeout"
                     continue

@@ -16,6 +16,7 @@ import socket
 from dataclasses import dataclass
 
 import numpy as np
+import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 GUIDED, RTL, LAND, LOITER = 4, 6, 9, 5
@@ -57,12 +58,14 @@ class ScriptedCopter:
         self.mode_log: list[tuple[float, int]] = []
         self.ever_disarmed_early = False
 
-    # geodesy (flat earth is plenty for tests over 100 m)
+    # geodesy: ENU about (lat0, lon0) on WGS-84, as the onboard side does it
     def latlon(self, e, n):
-        return self.lat0 + n / 111_132.0, self.lon0 + e / (111_320.0 * math.cos(math.radians(self.lat0)))
+        lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, self.lat0, self.lon0, 0.0)
+        return float(lat), float(lon)
 
     def enu(self, lat, lon):
-        return (lon - self.lon0) * 111_320.0 * math.cos(math.radians(self.lat0)), (lat - self.lat0) * 111_132.0
+        e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, self.lat0, self.lon0, 0.0)
+        return float(e), float(n)
 
     def link_up(self) -> bool:
         return not any(a <= self.t < b for a, b in self.outages)
