@@ -64,6 +64,8 @@ VERSION_REPLY = b"0.24.lawnhil\n"
 MAX_LINE = 1024  # iiod reads commands into a 1 KiB line buffer
 MAX_BAD_LINES = 8  # consecutive unparsable commands before the client is dropped
 MAX_ATTR_WRITE = 1 << 20
+MAX_KERNEL_BUFFER_BYTES = 1 << 28  # 256 MiB: far beyond the Pluto's CMA pool, bounds what one OPEN may ask
+MAX_CLIENTS = 64
 
 _HELP = (
     "Available commands:\n\n"
@@ -205,11 +207,21 @@ class _RxStream:
         idx = [(chans.index(c // 2)) * 2 + c % 2 for c in comps]
         dev = self.server.device
         raw = None
+        # In lockstep (and when the server paces) a capture holds the device: attribute writes wait for it, so
+        # they land between buffers. A timeline that waits for the wall clock would hold it for a whole buffer:
+        # then attribute access goes on during the capture, as on the hardware.
+        hold = not self.server.realtime or self.server.pace
         with self.server.device_lock:
             if list(dev.rx_enabled_channels) != chans or int(dev.rx_buffer_size) != samples:
                 dev.rx_destroy_buffer()
                 dev.rx_enabled_channels = chans
                 dev.rx_buffer_size = samples
+            if hold:
+                if callable(getattr(dev, "capture", None)):
+                    raw, _ = dev.capture()
+                else:
+                    data = dev.rx()
+        if not hold:
             if callable(getattr(dev, "capture", None)):
                 raw, _ = dev.capture()
             else:
@@ -540,6 +552,8 @@ class _Client:
         mask &= scan_bits
         if n <= 0 or mask == 0:
             return -errno.EINVAL
+        if n * 2 * bin(mask).count("1") > MAX_KERNEL_BUFFER_BYTES:
+            return -errno.ENOMEM  # more than the Pluto's DMA buffers can hold
         if dev.id in self.opened or dev.id in self.writers:
             return -errno.EBUSY
         if dev.name == "cf-ad9361-lpc":
@@ -732,6 +746,7 @@ class IiodServer:
         self.device_lock = threading.RLock()
         self.context = context or pluto_context(device, uri=f"ip:{host}:{port}")
         self.stopping = threading.Event()
+        self.max_clients = MAX_CLIENTS
         self.stats = {"clients": 0, "dropped_clients": 0}
         self._streams: dict[str, _RxStream] = {}
         self._sock: socket.socket | None = None
@@ -823,6 +838,12 @@ class IiodServer:
                 continue
             except OSError:
                 break
+            with self._lock:
+                full = len(self._clients) >= self.max_clients
+            if full:
+                log.warning("iiod: refusing %s:%d, already %d clients", addr[0], addr[1], self.max_clients)
+                conn.close()
+                continue
             conn.settimeout(self.stall_timeout_s)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             client = _Client(self, conn, f"{addr[0]}:{addr[1]}")

@@ -330,6 +330,7 @@ def test_open_errors(client):
     assert client.cmd("OPEN cf-ad9361-lpc 0 0000000f") == -EINVAL
     assert client.cmd("OPEN cf-ad9361-lpc 16 00000000") == -EINVAL
     assert client.cmd("OPEN cf-ad9361-lpc 16 0000000f CYCLIC") == -EINVAL
+    assert client.cmd("OPEN cf-ad9361-lpc 100000000 0000000f") == -12  # ENOMEM: 800 MB of DMA buffer
     assert client.cmd("OPEN cf-ad9361-lpc 16 0000000f") == 0
     assert client.cmd("OPEN cf-ad9361-lpc 16 0000000f") == -EBUSY
     assert client.cmd("SET cf-ad9361-lpc BUFFERS_COUNT 8") == -EBUSY
@@ -423,6 +424,20 @@ def test_client_not_reading_its_buffer_is_dropped(server):
     assert b.cmd("TIMEOUT 1000") == 0
     b.close()
     a.close()
+
+
+def test_connections_beyond_the_limit_are_refused(server):
+    server.max_clients = 2
+    a, b = Raw(server.port), Raw(server.port)
+    assert a.cmd("TIMEOUT 100") == 0 and b.cmd("TIMEOUT 100") == 0
+    c = Raw(server.port)
+    assert c.closed()
+    a.close()
+    time.sleep(0.3)
+    d = Raw(server.port)
+    assert d.cmd("TIMEOUT 100") == 0
+    b.close()
+    d.close()
 
 
 def test_several_clients_at_once(server, device):
