@@ -31,7 +31,6 @@ PWM to motors (:func:`pwm_to_motors`): ArduCopter's quad-X order, SERVO1 front-r
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import socket
@@ -198,15 +197,15 @@ DEFAULT_ESC = EscRange()
 """PWM 1000..2000 µs, as in ``sitl/ardupilot/f450_quadx.parm``."""
 
 
-def pwm_to_motors(pwm: Sequence[int], esc: EscRange = DEFAULT_ESC, motors: int = 4) -> np.ndarray:
+def pwm_to_motors(pwm: Sequence[int], esc: EscRange = DEFAULT_ESC, motors: int = 4) -> tuple[float, ...]:
     """Throttle 0..1 of the first ``motors`` servo outputs, in ArduCopter motor order.
 
     PWM at or below ``esc.pwm_min`` (including 0, "no pulse") is 0; at or above ``esc.pwm_max`` it is 1.
     """
     if len(pwm) < motors:
         raise ValueError(f"need {motors} PWM channels for the motors, got {len(pwm)}")
-    raw = np.asarray(pwm[:motors], dtype=float)
-    return np.clip((raw - esc.pwm_min) / (esc.pwm_max - esc.pwm_min), 0.0, 1.0)
+    lo, span = esc.pwm_min, esc.pwm_max - esc.pwm_min
+    return tuple(min(1.0, max(0.0, (pwm[i] - lo) / span)) for i in range(motors))
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -216,35 +215,35 @@ def pwm_to_motors(pwm: Sequence[int], esc: EscRange = DEFAULT_ESC, motors: int =
 
 @dataclass(frozen=True)
 class PhysicsState:
-    """What SIM_JSON needs of the vehicle after a step, in ArduPilot's frames.
+    """What SIM_JSON needs of the vehicle after a step, in ArduPilot's frames (tuples of float).
 
     Attributes
     ----------
-    gyro : (3,) array
+    gyro : (3,) floats
         Body angular rate, rad/s, body FRD (roll, pitch, yaw rate).
-    accel_body : (3,) array
-        Specific force (what an accelerometer measures), m/s², body FRD; ``[0, 0, -g]`` at rest level.
-    position : (3,) array
+    accel_body : (3,) floats
+        Specific force (what an accelerometer measures), m/s², body FRD; ``(0, 0, -g)`` at rest level.
+    position : (3,) floats
         Position of the vehicle, m, NED relative to home.
-    velocity : (3,) array
+    velocity : (3,) floats
         Velocity, m/s, NED.
-    quaternion : (4,) array
-        Attitude ``[w, x, y, z]``, rotating body FRD vectors into NED.
+    quaternion : (4,) floats
+        Attitude ``(w, x, y, z)``, rotating body FRD vectors into NED.
     """
 
-    gyro: np.ndarray
-    accel_body: np.ndarray
-    position: np.ndarray
-    velocity: np.ndarray
-    quaternion: np.ndarray
+    gyro: tuple[float, float, float]
+    accel_body: tuple[float, float, float]
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
 
     def __post_init__(self) -> None:
         for name, size in (("gyro", 3), ("accel_body", 3), ("position", 3), ("velocity", 3), ("quaternion", 4)):
-            value = np.asarray(getattr(self, name), dtype=float)
-            if value.shape != (size,):
-                raise ValueError(f"PhysicsState.{name} must have shape ({size},), got {value.shape}")
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"PhysicsState.{name} is not finite: {value.tolist()}")
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != size:
+                raise ValueError(f"PhysicsState.{name} must have {size} components, got {len(value)}")
+            if not all(math.isfinite(v) for v in value):
+                raise ValueError(f"PhysicsState.{name} is not finite: {list(value)}")
             object.__setattr__(self, name, value)
 
 
@@ -255,7 +254,7 @@ class Physics(Protocol):
         """Put the vehicle back at rest at home; return its state at time 0."""
         ...
 
-    def step(self, dt: float, motors: np.ndarray) -> PhysicsState:
+    def step(self, dt: float, motors: Sequence[float]) -> PhysicsState:
         """Advance by ``dt`` seconds with ``motors`` (throttle 0..1, ArduCopter motor order); return the state."""
         ...
 
@@ -265,34 +264,30 @@ class Physics(Protocol):
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _vec(values: np.ndarray) -> list[float]:
-    return [float(v) for v in values]
-
-
 def format_reply(timestamp: float, state: PhysicsState, no_time_sync: bool = False) -> bytes:
     """One SIM_JSON reply line (without framing newlines): compact JSON, ASCII.
+
+    The same text ``json.dumps(..., separators=(",", ":"))`` gives (shortest round-trip float repr), written
+    out directly because it runs once per physics step.
 
     Parameters
     ----------
     timestamp : float
         Physics time, s (absolute, not the step).
     state : PhysicsState
-        The vehicle after the step.
+        The vehicle after the step (finite by construction).
     no_time_sync : bool
         Ask ArduPilot not to pace its frame time to the physics' step (``"no_time_sync":1``).
     """
     if not math.isfinite(timestamp) or timestamp < 0:
         raise ValueError(f"timestamp must be finite and >= 0 s, got {timestamp!r}")
-    doc: dict[str, object] = {
-        "timestamp": float(timestamp),
-        "imu": {"gyro": _vec(state.gyro), "accel_body": _vec(state.accel_body)},
-        "position": _vec(state.position),
-        "velocity": _vec(state.velocity),
-        "quaternion": _vec(state.quaternion),
-    }
-    if no_time_sync:
-        doc["no_time_sync"] = 1
-    return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("ascii")
+    g, a, p, v, q = state.gyro, state.accel_body, state.position, state.velocity, state.quaternion
+    r = float.__repr__
+    line = (f'{{"timestamp":{r(float(timestamp))},"imu":{{"gyro":[{r(g[0])},{r(g[1])},{r(g[2])}],'
+            f'"accel_body":[{r(a[0])},{r(a[1])},{r(a[2])}]}},"position":[{r(p[0])},{r(p[1])},{r(p[2])}],'
+            f'"velocity":[{r(v[0])},{r(v[1])},{r(v[2])}],"quaternion":[{r(q[0])},{r(q[1])},{r(q[2])},{r(q[3])}]')
+    line += ',"no_time_sync":1}' if no_time_sync else "}"
+    return line.encode("ascii")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -321,7 +316,7 @@ class StepRecord:
     timestamp: float
     frame_count: int
     pwm: tuple[int, ...]
-    motors: np.ndarray
+    motors: tuple[float, ...]
     state: PhysicsState
 
 
@@ -610,14 +605,14 @@ class FlightModelPhysics:
         self._bind()  # reset() builds a new JSBSim instance
         return self.state()
 
-    def step(self, dt: float, motors: np.ndarray) -> PhysicsState:
+    def step(self, dt: float, motors: Sequence[float]) -> PhysicsState:
         if not 0.0 < dt <= 0.1:
             raise ValueError(f"physics step must be in (0, 0.1] s, got {dt}")
         fm = self.fm
         if dt != fm.dt:
             fm.dt = dt
             fm.fdm.set_dt(dt)
-        fm.step((float(motors[0]), float(motors[1]), float(motors[2]), float(motors[3])))
+        fm.step(motors)
         return self.state()
 
     def state(self) -> PhysicsState:
@@ -625,9 +620,9 @@ class FlightModelPhysics:
 
         roll, pitch, yaw = (f() for f in self._euler)
         return PhysicsState(
-            gyro=np.array([f() for f in self._pqr]),
-            accel_body=np.array([f() * FT for f in self._acc]),
-            position=np.array(self.fm.local_ned(self._lat(), self._lon(), self._alt())),
-            velocity=np.array([f() * FT for f in self._vel]),
-            quaternion=np.array(euler_to_quaternion(roll, pitch, yaw)),
+            gyro=tuple(f() for f in self._pqr),
+            accel_body=tuple(f() * FT for f in self._acc),
+            position=self.fm.local_ned(self._lat(), self._lon(), self._alt()),
+            velocity=tuple(f() * FT for f in self._vel),
+            quaternion=euler_to_quaternion(roll, pitch, yaw),
         )

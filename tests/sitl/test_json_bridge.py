@@ -248,10 +248,23 @@ def test_reply_is_compact_json_that_ardupilots_scanner_reads():
     assert ardupilot_parse(json.dumps(doc)) is None
 
 
+def test_reply_text_is_what_a_json_encoder_writes():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v = rng.standard_normal(16) * 10.0 ** rng.integers(-12, 8, 16)
+        state = PhysicsState(gyro=v[0:3], accel_body=v[3:6], position=v[6:9], velocity=v[9:12], quaternion=v[12:16])
+        t = float(rng.uniform(0, 1e5))
+        doc = {"timestamp": t, "imu": {"gyro": list(v[0:3]), "accel_body": list(v[3:6])}, "position": list(v[6:9]),
+               "velocity": list(v[9:12]), "quaternion": list(v[12:16])}
+        expect = json.dumps(json.loads(json.dumps(doc, default=float)), separators=(",", ":"))
+        assert format_reply(t, state).decode() == expect
+        assert json.loads(format_reply(t, state, no_time_sync=True))["no_time_sync"] == 1
+
+
 def test_non_finite_state_is_refused_naming_the_field():
     with pytest.raises(ValueError, match="velocity is not finite"):
         _state(velocity=[0.0, math.nan, 0.0])
-    with pytest.raises(ValueError, match="quaternion must have shape"):
+    with pytest.raises(ValueError, match="quaternion must have 4 components"):
         _state(quaternion=[1.0, 0.0, 0.0])
 
 
