@@ -1,0 +1,149 @@
+"""UE identification from the de-spread SRS channel (paper §IV-B, §IV-C, §IV-D; Algorithm 1).
+
+At a known timing the half-symbol window gives, on the subband's comb bins, c[m] = Y[m] S*[m] =
+Σ_{u,p} a_{p,u} e^{j2π m f_{p,u}} with f_{p,u} = η_u/8 − ε_{p,u}/L. Matching Pursuit over the (oversampled) DFT
+dictionary extracts the components one by one, with parabolic interpolation of the peak, until the BIC
+
+    BIC(i) = 2 i log M + M log( (1/M) Σ_m |c^(i)[m]|² )
+
+stops decreasing. Each frequency is mapped to the nearest cyclic shift assigned in the subband (the paper's
+η̂ = ⌊U mod(f + 1/(2U), 1)⌋ for uniformly spaced shifts), which with the subband gives the UE; ε̂ = −L·(f − η̂/8).
+All functions work on a batch of windows at once (rows).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Components:
+    """Matching Pursuit output for B rows and up to I components each (padded with NaN / 0).
+
+    Attributes
+    ----------
+    freq : numpy.ndarray
+        (B, I) normalised frequencies f̂ in [0, 1).
+    amp : numpy.ndarray
+        (B, I) complex amplitudes â.
+    count : numpy.ndarray
+        (B,) number of components the BIC supports (0: the detection is a false positive).
+    bic : numpy.ndarray
+        (B, I + 1) BIC after 0..I components (NaN beyond the stopping point).
+    """
+
+    freq: np.ndarray
+    amp: np.ndarray
+    count: np.ndarray
+    bic: np.ndarray
+
+
+def despread(spectrum: np.ndarray, base: np.ndarray, big_l: int) -> np.ndarray:
+    """c[m] = Y[m] r̄*[m] · √M / L: for an SRS of mean power A² per sample, |c[m]| = A (so γ̂ = 20 log10 |â| is the
+    UE's received SRS power in dB of the sample unit²)."""
+    m_sc = spectrum.shape[-1]
+    return spectrum * np.conj(base) * (np.sqrt(m_sc) / big_l)
+
+
+_ATOM_GRID = 8192
+_ATOMS: dict[int, np.ndarray] = {}
+
+
+def _atoms(m_sc: int) -> np.ndarray:
+    """Table of dictionary atoms e^{j2π m f}, f = g / 8192 (timing resolution L/8192 of a sample)."""
+    if m_sc not in _ATOMS:
+        g = np.arange(_ATOM_GRID) / _ATOM_GRID
+        _ATOMS[m_sc] = np.exp(2j * np.pi * np.outer(g, np.arange(m_sc)))
+    return _ATOMS[m_sc]
+
+
+def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample: int = 2) -> Components:
+    """Algorithm 1 on each row of ``c`` (B, M): strongest DFT-dictionary component first, BIC stopping.
+
+    Parameters
+    ----------
+    c : numpy.ndarray
+        (B, M) de-spread channel per row.
+    big_l : int
+        Half-symbol length L: the dictionary is the L-point DFT, refined by ``oversample`` and a parabolic fit of
+        the peak magnitude (frequencies then snap to a grid of 1/8192).
+    max_components : int
+        Upper bound on the iterations.
+
+    Notes
+    -----
+    With â = (1/M) Σ c^{(i−1)}[m] e^{−j2πm f̂} the residual energy drops by exactly M |â|², which the BIC uses.
+    """
+    c = np.atleast_2d(np.asarray(c, dtype=complex))
+    b, m_sc = c.shape
+    n_fft = big_l * oversample
+    table = _atoms(m_sc)
+    freq = np.full((b, max_components), np.nan)
+    amp = np.zeros((b, max_components), dtype=complex)
+    bic = np.full((b, max_components + 1), np.nan)
+    log_m = np.log(m_sc)
+    rows = np.arange(b)
+    res = c.copy()
+    energy = np.sum(c.real**2 + c.imag**2, axis=1)
+    prev = m_sc * np.log(np.maximum(energy / m_sc, 1e-300))
+    bic[:, 0] = prev
+    count = np.zeros(b, dtype=np.int64)
+    for i in range(1, max_components + 1):
+        if rows.size == 0:
+            break
+        spec = np.fft.fft(res, n=n_fft, axis=1)
+        power = spec.real**2 + spec.imag**2
+        k = np.argmax(power, axis=1)
+        r = np.arange(rows.size)
+        left = np.sqrt(power[r, k - 1])  # k − 1 = −1 wraps, as it should
+        centre = np.sqrt(power[r, k])
+        right = np.sqrt(power[r, (k + 1) % n_fft])
+        denom = left - 2 * centre + right
+        with np.errstate(divide="ignore", invalid="ignore"):
+            shift = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
+        g = np.rint((k + np.clip(shift, -0.5, 0.5)) * (_ATOM_GRID / n_fft)).astype(np.int64) % _ATOM_GRID
+        atoms = table[g]
+        a_hat = np.einsum("ij,ij->i", res, np.conj(atoms)) / m_sc
+        energy = np.maximum(energy - m_sc * (a_hat.real**2 + a_hat.imag**2), 1e-300 * m_sc)
+        new_bic = 2 * i * log_m + m_sc * np.log(energy / m_sc)
+        better = new_bic < prev
+        keep = rows[better]
+        freq[keep, i - 1] = g[better] / _ATOM_GRID
+        amp[keep, i - 1] = a_hat[better]
+        bic[keep, i] = new_bic[better]
+        count[keep] = i
+        res = res[better] - a_hat[better, None] * atoms[better]
+        energy, prev, rows = energy[better], new_bic[better], keep
+    return Components(freq=freq, amp=amp, count=count, bic=bic)
+
+
+def assign_shifts(freq: np.ndarray, shifts: np.ndarray, n_cs_max: int, big_l: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest assigned cyclic shift for each component, and its timing offset.
+
+    Parameters
+    ----------
+    freq : numpy.ndarray
+        (B, I) component frequencies (NaN where absent).
+    shifts : numpy.ndarray
+        (B, U) cyclic shifts assigned in each row's subband (NaN padding for fewer).
+    n_cs_max : int
+        n_cs^max (8 for K_TC = 2): shift η sits at f = η / n_cs_max.
+    big_l : int
+        L, to express the offset in samples.
+
+    Returns
+    -------
+    slot, epsilon : numpy.ndarray
+        (B, I) index into the row's ``shifts`` (−1 where absent) and ε̂ = −L (f − η̂/n_cs_max) in samples
+        (positive: the component arrives after the window start).
+    """
+    d = freq[:, :, None] - shifts[:, None, :] / n_cs_max
+    d = (d + 0.5) % 1.0 - 0.5
+    dist = np.where(np.isnan(d), np.inf, np.abs(d))
+    slot = np.argmin(dist, axis=2)
+    chosen = np.take_along_axis(d, slot[:, :, None], axis=2)[:, :, 0]
+    absent = np.isnan(freq)
+    slot = np.where(absent, -1, slot)
+    return slot, -big_l * chosen

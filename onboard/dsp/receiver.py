@@ -1,0 +1,485 @@
+"""`SrsReceiver`: rx() buffers in, per-UE per-antenna per-occasion `Measurement`s out (paper §IV-A to §IV-D).
+
+Per antenna and per subband the receiver is either *acquiring* — the streaming metric M[n] on the channelised
+subband (:mod:`.channelise`, :mod:`.sync`) until a peak passes M_th and the detection is confirmed by the BIC —
+or *tracking* — only the predicted SRS windows are examined (:mod:`.track`): the half-symbol comb spectra give the
+subband metric (SNR) and the phase of P (the frequency offset, removed before identification), then Matching
+Pursuit identifies the UEs (:mod:`.identify`). All windows of a buffer are processed as one batch.
+
+Stream continuity: consecutive ``process`` calls whose ``capture_time`` continues the previous buffer (within
+half a sample) form one stream and an SRS straddling two buffers is still found; any jump is a gap after which
+every track re-acquires.
+
+Logging hooks: ``receiver.events`` collects :class:`SyncEvent` records (``acquired``, ``rejected``, ``lost``,
+``gap``) — drain them with :meth:`SrsReceiver.pop_events` — and ``on_event`` (constructor argument) is called with
+each one as it happens; ``receiver.stats`` counts buffers, samples, occasions, detections, rejections,
+acquisitions, losses, gaps and measurements.
+"""
+
+from __future__ import annotations
+
+import operator
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
+
+from .channelise import BandFilter, Subband, build_subbands
+from .identify import assign_shifts, matching_pursuit
+from .sync import cfo_from_p, find_first, snr_from_metric
+from .track import Tracker
+
+_ORDER = operator.attrgetter("sample_index", "antenna", "subband", "ue_id")
+
+
+@dataclass(frozen=True)
+class UeSrs:
+    """A UE the mission listens for: its id and its SRS resource."""
+
+    ue_id: str
+    srs: SrsConfig
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One UE seen on one antenna at one SRS occasion.
+
+    Attributes
+    ----------
+    capture_time : float
+        Vehicle time (s) of the SRS occasion: the buffer's capture time + sample_index / sample_rate.
+    sample_index : int
+        Window start (the tracked reference arrival of the SRS symbol's useful part) relative to the first sample
+        of the buffer of this ``process`` call; negative if the SRS began in the previous buffer.
+    antenna, subband : int
+        Antenna (buffer) index and subband number (ascending frequency).
+    ue_id : str
+    eta : int
+        Estimated cyclic shift η̂ (equals the UE's n_cs when identified correctly).
+    gamma_db : float
+        γ̂ = 20 log10 |â| of the UE's strongest component; |â|² is its received SRS mean power in sample units²
+        (12-bit counts²), so γ̂ is comparable across occasions and antennas (paper §IV-B, §IV-D).
+    epsilon : float
+        ε̂ in samples: arrival of that component relative to ``sample_index`` (positive = later).
+    snr_db : float
+        Subband SNR estimate √M/(1−√M) at this occasion (paper §IV-A), in dB; shared by the subband's UEs.
+    """
+
+    capture_time: float
+    sample_index: int
+    antenna: int
+    subband: int
+    ue_id: str
+    eta: int
+    gamma_db: float
+    epsilon: float
+    snr_db: float
+
+
+@dataclass(frozen=True)
+class SyncEvent:
+    """A synchronisation event for the flight log.
+
+    ``kind`` is ``acquired`` (coarse sync confirmed by identification), ``rejected`` (a metric peak the BIC did
+    not support), ``lost`` (track lost after too many missed occasions) or ``gap`` (discontinuous capture time:
+    all tracks reset; antenna and subband are −1). ``metric`` is the smoothed M at the peak (acquired/rejected).
+    """
+
+    kind: str
+    capture_time: float
+    antenna: int
+    subband: int
+    sample_index: int
+    metric: float = float("nan")
+    snr_db: float = float("nan")
+    cfo_hz: float = float("nan")
+
+
+@dataclass
+class _Lane:
+    """State of one (antenna, subband)."""
+
+    tracker: Tracker
+    acq_pos: int = 0  # absolute window position from which acquisition resumes
+    cfo_hz: float = 0.0
+
+
+@dataclass
+class _Batch:
+    """Per-row results of :meth:`SrsReceiver._process_windows`."""
+
+    count: np.ndarray  # components the BIC supports (0: rejected)
+    eps_ref: np.ndarray  # ε̂ of the strongest component (fine-sync reference)
+    cfo: np.ndarray  # Hz
+    snr_db: np.ndarray
+    metric: np.ndarray
+    best: np.ndarray  # (B, U): strongest component index per assigned shift, −1 if none
+    gamma: np.ndarray  # (B, I) dB
+    eps: np.ndarray  # (B, I) samples
+
+
+class SrsReceiver:
+    """The onboard SRS chain: channelise → sync → identify → track.
+
+    Parameters
+    ----------
+    ues : sequence of UeSrs
+        The mission's UEs and their SRS configurations (K_TC = 2, no hopping; see
+        :func:`~onboard.dsp.channelise.build_subbands` for what is accepted).
+    sample_rate : float
+        Samples per second of the buffers (3.84 MS/s: 128-point FFT at 30 kHz).
+    n_rb_grid : int
+        Grid width in RBs, centred on the LO: subcarrier k at (k − 6·n_rb_grid)·Δf.
+    m_th : float
+        Detection threshold M_th on the smoothed metric (paper: 0.6).
+    delta : float
+        Derivative margin δ of the detection rule.
+    beta, beta_rate : float
+        Fine-synchronisation gains (:class:`~onboard.dsp.track.Tracker`).
+    max_misses : int
+        Missed occasions before a track is lost.
+    max_components : int | None
+        Matching Pursuit iterations per window (default 2·U_b + 2 for the largest subband).
+    oversample : int
+        Dictionary oversampling of the L-point DFT.
+    numtaps : int | None
+        Length of the acquisition band filter (default ≈ 0.38·N, odd).
+    on_event : callable | None
+        Called with each :class:`SyncEvent`.
+    """
+
+    def __init__(
+        self,
+        ues: Sequence[UeSrs],
+        sample_rate: float,
+        n_rb_grid: int,
+        m_th: float = 0.6,
+        delta: float = 1e-3,
+        beta: float = 0.5,
+        beta_rate: float = 0.05,
+        max_misses: int = 8,
+        max_components: int | None = None,
+        oversample: int = 2,
+        numtaps: int | None = None,
+        on_event: Callable[[SyncEvent], None] | None = None,
+    ) -> None:
+        if not 0.0 < m_th < 1.0:
+            raise ValueError(f"m_th = {m_th}: the threshold M_th must be in (0, 1) (paper §IV-A)")
+        if delta < 0:
+            raise ValueError(f"delta = {delta}: δ must be >= 0 (paper §IV-A)")
+        if oversample < 1:
+            raise ValueError(f"oversample = {oversample}: must be >= 1")
+        ues = list(ues)
+        self.ues = ues
+        self.sample_rate = float(sample_rate)
+        self.n_rb_grid = int(n_rb_grid)
+        self.m_th = float(m_th)
+        self.delta = float(delta)
+        self.oversample = int(oversample)
+        self.mu = ues[0].srs.mu if ues else 1
+        self.subbands: list[Subband] = build_subbands([(u.ue_id, u.srs) for u in ues], sample_rate, n_rb_grid)
+        self.fft_size = fft_size_for(sample_rate, self.mu)
+        if 12 * self.n_rb_grid >= self.fft_size:
+            raise ValueError(f"n_rb_grid = {n_rb_grid} does not fit the {self.fft_size}-point FFT")
+        self.half = self.fft_size // 2  # L
+        self.slot_samples = samples_per_slot(self.fft_size, self.mu)
+        if numtaps is None:
+            numtaps = 2 * round(0.19 * self.fft_size) + 1
+        self.filters = [BandFilter(sb, sample_rate, self.mu, numtaps) for sb in self.subbands]
+        u_max = max(len(sb.shifts) for sb in self.subbands)
+        self.max_components = int(max_components) if max_components is not None else 2 * u_max + 2
+        self._beta, self._beta_rate, self._max_misses = beta, beta_rate, max_misses
+        Tracker(period=1.0, beta=beta, beta_rate=beta_rate, max_misses=max_misses)  # validate the gains now
+        self._shift_table = np.full((len(self.subbands), u_max), np.nan)
+        for sb in self.subbands:
+            self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
+        n = np.arange(self.half)
+        self._mix = np.stack([np.exp(-2j * np.pi * sb.k0_baseband * n / self.fft_size) for sb in self.subbands])
+        self._half_sign = np.array([(-1.0) ** (sb.k0_baseband % 2) for sb in self.subbands])
+        self._despread = np.stack([np.conj(sb.base) * (np.sqrt(sb.m_sc) / self.half) for sb in self.subbands])
+        self.on_event = on_event
+        self.events: deque[SyncEvent] = deque(maxlen=100_000)
+        self.stats: dict[str, int] = dict.fromkeys(
+            ("buffers", "samples", "occasions", "detections", "rejections", "acquisitions", "losses", "gaps",
+             "measurements"), 0)  # fmt: skip
+        self._n_ant: int | None = None
+        self._next_time: float | None = None
+        self._reset_stream(0.0)
+
+    # ------------------------------------------------------------------ public
+    def pop_events(self) -> list[SyncEvent]:
+        """Return and clear the collected sync events."""
+        out = list(self.events)
+        self.events.clear()
+        return out
+
+    def locked(self, antenna: int, subband: int) -> bool:
+        """Whether (antenna, subband) is currently tracking."""
+        return self._lanes[antenna][subband].tracker.locked if self._lanes else False
+
+    def cfo_hz(self, antenna: int, subband: int) -> float:
+        """Last frequency-offset estimate (Hz) of (antenna, subband)."""
+        return self._lanes[antenna][subband].cfo_hz
+
+    def process(self, buffers: list[np.ndarray], capture_time: float) -> list[Measurement]:
+        """Feed one rx() result: one complex array per antenna, all of equal length; ``capture_time`` is the
+        vehicle time (s) of their first sample. Returns the measurements of every SRS occasion completed."""
+        if not isinstance(buffers, (list, tuple)) or not buffers:
+            raise ValueError("buffers must be a non-empty list of per-antenna complex arrays")
+        arrays = [np.asarray(b) for b in buffers]
+        n = len(arrays[0])
+        if any(a.ndim != 1 or len(a) != n for a in arrays):
+            raise ValueError(f"all buffers must be 1-D of equal length, got shapes {[a.shape for a in arrays]}")
+        if self._n_ant is None:
+            self._n_ant = len(arrays)
+        elif len(arrays) != self._n_ant:
+            raise ValueError(f"got {len(arrays)} antennas, the stream started with {self._n_ant}")
+        self.stats["buffers"] += 1
+        self.stats["samples"] += n
+        capture_time = float(capture_time)
+        if self._next_time is None or abs(capture_time - self._next_time) > 0.5 / self.sample_rate:
+            if self._next_time is not None:
+                self._emit(SyncEvent("gap", capture_time, -1, -1, 0))
+                self.stats["gaps"] += 1
+            self._reset_stream(capture_time)
+        buf_start = self._stream_pos
+        self._buf_start, self._buf_time = buf_start, capture_time
+        ext_start = buf_start - len(self._history[0])
+        ext = np.empty((self._n_ant, n + len(self._history[0])), dtype=complex)
+        for a in range(self._n_ant):
+            ext[a, : len(self._history[a])] = self._history[a]
+            ext[a, len(self._history[a]) :] = arrays[a]
+        out = self._run(ext, ext_start)
+        self._stream_pos = buf_start + n
+        self._next_time = capture_time + n / self.sample_rate
+        self._trim_history(ext, ext_start)
+        self.stats["measurements"] += len(out)
+        out.sort(key=_ORDER)
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _reset_stream(self, capture_time: float) -> None:
+        self._stream_pos = 0
+        n_ant = self._n_ant or 0
+        self._history = [np.zeros(0, dtype=complex) for _ in range(max(n_ant, 1))]
+        self._lanes = [
+            [
+                _Lane(Tracker(period=sb.periodicity * self.slot_samples, beta=self._beta, beta_rate=self._beta_rate,
+                              max_misses=self._max_misses))  # fmt: skip
+                for sb in self.subbands
+            ]
+            for _ in range(n_ant)
+        ]
+
+    def _emit(self, event: SyncEvent) -> None:
+        self.events.append(event)
+        if self.on_event is not None:
+            self.on_event(event)
+
+    def _time_of(self, index: int) -> float:
+        return self._buf_time + (index - self._buf_start) / self.sample_rate
+
+    def _segment_bounds(self, window: int) -> tuple[int, int]:
+        """Absolute [lo, hi) samples needed to process the occasion whose reference window starts at ``window``."""
+        lo = window - self._cp_half
+        return lo, lo + 2 * self.half
+
+    @property
+    def _cp_half(self) -> int:
+        return self.subbands[0].cp // 2
+
+    def _run(self, ext: np.ndarray, ext_start: int) -> list[Measurement]:
+        ext_end = ext_start + ext.shape[1]
+        out: list[Measurement] = []
+        for _round in range(64):  # bounded: each round either finishes or changes a lane's mode
+            # acquisition on every lane that is not tracking
+            for a in range(self._n_ant):
+                for sb in self.subbands:
+                    lane = self._lanes[a][sb.index]
+                    while not lane.tracker.locked:
+                        if not self._acquire(a, sb, lane, ext, ext_start, out):
+                            break
+            # tracking: every predicted window that fits, all lanes in one batch
+            lanes, wins = [], []
+            for a in range(self._n_ant):
+                for sb in self.subbands:
+                    tr = self._lanes[a][sb.index].tracker
+                    while tr.locked and self._segment_bounds(tr.window())[0] < ext_start:
+                        self._miss(a, sb.index, tr.window())  # samples no longer held: count as missed
+                    if not tr.locked:
+                        continue
+                    step = tr.period + tr.rate
+                    last_lo = ext_end - 2 * self.half + self._cp_half  # latest window whose samples are all held
+                    count = int(np.floor((last_lo - tr.position + 0.5) / step)) + 1
+                    if count <= 0:
+                        continue
+                    w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
+                    w = w[w - self._cp_half + 2 * self.half <= ext_end]
+                    if w.size:
+                        lanes.append((a, sb.index, w.size))
+                        wins.append(w)
+            if not wins:
+                return out
+            win = np.concatenate(wins)
+            ant = np.concatenate([np.full(n, a, dtype=np.int64) for a, _, n in lanes])
+            sbi = np.concatenate([np.full(n, b, dtype=np.int64) for _, b, n in lanes])
+            res = self._process_windows(ext, ext_start, ant, sbi, win)
+            lost_any = False
+            first = 0
+            for a, b, n in lanes:
+                lane = self._lanes[a][b]
+                sl = slice(first, first + n)
+                first += n
+                accepted = res.count[sl] > 0
+                arrivals = np.where(accepted, win[sl] + res.eps_ref[sl], np.nan).tolist()
+                used = lane.tracker.run(arrivals)
+                self.stats["occasions"] += used
+                self.stats["detections"] += int(np.count_nonzero(accepted[:used]))
+                if used < n or not lane.tracker.locked:
+                    w_lost = int(win[sl][used - 1])
+                    self.stats["losses"] += 1
+                    self._emit(SyncEvent("lost", self._time_of(w_lost), a, b, w_lost - self._buf_start))
+                    lane.acq_pos = w_lost + self.half
+                    lost_any = True
+                if np.any(accepted[:used]):
+                    lane.cfo_hz = float(res.cfo[sl][0])
+                rows = np.flatnonzero(accepted[:used]) + sl.start
+                self._measurements_rows(a, self.subbands[b], win, rows, res, out)
+            if not lost_any:
+                return out
+        return out
+
+    def _miss(self, a: int, b: int, w: int) -> bool:
+        """An occasion of a tracked lane without accepted detection; False if the track is now lost."""
+        lane = self._lanes[a][b]
+        self.stats["occasions"] += 1
+        if lane.tracker.update(None):
+            return True
+        self.stats["losses"] += 1
+        self._emit(SyncEvent("lost", self._time_of(w), a, b, w - self._buf_start))
+        lane.acq_pos = w + self.half
+        return False
+
+    def _acquire(self, a: int, sb: Subband, lane: _Lane, ext: np.ndarray, ext_start: int, out: list) -> bool:
+        """Search lane (a, sb) from its resume position; on a confirmed detection start the track.
+        Returns True if the lane's state changed such that searching again may find more."""
+        filt = self.filters[sb.index]
+        lo = max(lane.acq_pos - filt.delay, ext_start)  # raw sample feeding the first window position
+        seg = ext[a, lo - ext_start :]
+        z = filt.apply(seg)  # z[i] ↔ raw lo + i + delay
+        if len(z) == 0:
+            return False
+        base = lo + filt.delay
+        det, nxt = find_first(z, self.half, sb.cp, self.m_th, self.delta, start=max(lane.acq_pos - base, 0))
+        lane.acq_pos = base + nxt
+        if det is None:
+            return False
+        window = base + det.index + (sb.cp + 1) // 2  # plateau centre + CP/2 → useful-part start
+        lo_w, hi_w = self._segment_bounds(window)
+        ext_end = ext_start + ext.shape[1]
+        if hi_w > ext_end or lo_w < ext_start:  # not all samples yet: resume at this peak next time
+            lane.acq_pos = base + det.index - sb.cp
+            return False
+        one = np.array([a], dtype=np.int64), np.array([sb.index], dtype=np.int64), np.array([window], dtype=np.int64)
+        res = self._process_windows(ext, ext_start, *one)
+        t = self._time_of(window)
+        if res.count[0] == 0:
+            self.stats["rejections"] += 1
+            self._emit(SyncEvent("rejected", t, a, sb.index, window - self._buf_start, metric=det.metric))
+            lane.acq_pos = window + self.half
+            return True
+        self.stats["acquisitions"] += 1
+        self.stats["detections"] += 1
+        self.stats["occasions"] += 1
+        lane.cfo_hz = float(res.cfo[0])
+        lane.tracker.start(window + float(res.eps_ref[0]))
+        self._emit(SyncEvent("acquired", t, a, sb.index, window - self._buf_start, metric=det.metric,
+                             snr_db=float(res.snr_db[0]), cfo_hz=lane.cfo_hz))  # fmt: skip
+        self._measurements(a, sb, window, res, 0, out)
+        return True
+
+    def _process_windows(
+        self, ext: np.ndarray, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray
+    ) -> _Batch:
+        """Metric, CFO, de-spreading, Matching Pursuit and UE assignment for a batch of rows (antenna, subband,
+        window start); rows of one lane share its frequency-offset estimate (the phase of their summed P)."""
+        n_rows = len(win)
+        big_l, h = self.half, self._cp_half
+        seg = ext[ant[:, None], (win - h - ext_start)[:, None] + np.arange(2 * big_l)[None, :]]
+        m_sc = self.subbands[0].m_sc
+        # comb bins of both half-symbols: mix k0 to DC, L-point DFT, bins κ[m] = m (pocketfft: no BLAS threads)
+        spec = np.fft.fft(seg.reshape(n_rows, 2, big_l) * self._mix[sbi][:, None, :], axis=2)[:, :, :m_sc]
+        s1, s2 = spec[:, 0], spec[:, 1] * self._half_sign[sbi][:, None]
+        p = np.einsum("ij,ij->i", s1, np.conj(s2))
+        r = 0.5 * (np.einsum("ij,ij->i", s1, np.conj(s1)).real + np.einsum("ij,ij->i", s2, np.conj(s2)).real)
+        # one frequency offset per lane: the phase of its summed P over the batch
+        lane_key = ant * len(self.subbands) + sbi
+        n_lanes = self._n_ant * len(self.subbands)
+        total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
+            lane_key, weights=p.imag, minlength=n_lanes
+        )
+        lane_cfo = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
+        derot = np.exp(-2j * np.pi * np.outer(lane_cfo, np.arange(big_l)) / self.sample_rate)
+        cfo = lane_cfo[lane_key]
+        y = np.fft.fft(seg[:, h : h + big_l] * (self._mix[sbi] * derot[lane_key]), axis=1)[:, :m_sc]
+        c = y * self._despread[sbi]  # de-spread c[m] of the identification window [w, w + L)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            metric = np.where(r > 0, (p.real**2 + p.imag**2) / (r * r), 0.0)
+            snr_db = 10 * np.log10(snr_from_metric(metric))
+        comp = matching_pursuit(c, big_l, self.max_components, self.oversample)
+        slot, eps = assign_shifts(comp.freq, self._shift_table[sbi], self.subbands[0].n_cs_max, big_l)
+        with np.errstate(divide="ignore"):
+            gamma = 20 * np.log10(np.abs(comp.amp))
+        u_max = self._shift_table.shape[1]
+        best = np.full((n_rows, u_max), -1, dtype=np.int64)
+        for s_ in range(u_max):
+            score = np.where(slot == s_, np.abs(comp.amp), -1.0)
+            j = np.argmax(score, axis=1)
+            best[:, s_] = np.where(score[np.arange(n_rows), j] >= 0, j, -1)
+        return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
+                      gamma=gamma, eps=eps)  # fmt: skip
+
+    def _measurements(self, a: int, sb: Subband, window: int, res: _Batch, i: int, out: list) -> None:
+        self._measurements_rows(a, sb, np.array([window]), np.array([0]), res, out, row_offset=i)
+
+    def _measurements_rows(
+        self, a: int, sb: Subband, win: np.ndarray, rows: np.ndarray, res: _Batch, out: list, row_offset: int = 0
+    ) -> None:
+        """Append a Measurement per identified UE for each accepted row of one lane."""
+        if rows.size == 0:
+            return
+        r = rows + row_offset
+        idx = (win[rows] - self._buf_start).tolist()
+        times = (self._buf_time + (win[rows] - self._buf_start) / self.sample_rate).tolist()
+        snr = res.snr_db[r].tolist()
+        for s_ in range(len(sb.shifts)):
+            j = res.best[r, s_]
+            ok = j >= 0
+            if not np.any(ok):
+                continue
+            jj = np.where(ok, j, 0)
+            gam = res.gamma[r, jj].tolist()
+            eps = res.eps[r, jj].tolist()
+            ue_id, eta, b = sb.ue_ids[s_], sb.shifts[s_], sb.index
+            out.extend(
+                Measurement(times[q], idx[q], a, b, ue_id, eta, gam[q], eps[q], snr[q])
+                for q in np.flatnonzero(ok).tolist()
+            )
+
+    def _trim_history(self, ext: np.ndarray, ext_start: int) -> None:
+        """Keep the samples a pending window or the acquisition search still needs."""
+        ext_end = ext_start + ext.shape[1]
+        keep_from = ext_end - (2 * self.half + self.subbands[0].cp + 4)
+        for a in range(self._n_ant):
+            for sb in self.subbands:
+                lane = self._lanes[a][sb.index]
+                if lane.tracker.locked:
+                    lo, _ = self._segment_bounds(lane.tracker.window())
+                    keep_from = min(keep_from, lo)
+                else:
+                    keep_from = min(keep_from, lane.acq_pos - self.filters[sb.index].delay)
+        keep_from = max(keep_from, ext_start, ext_end - 4 * self.slot_samples * 64)
+        self._history = [ext[a, keep_from - ext_start :].copy() for a in range(self._n_ant)]
