@@ -596,46 +596,64 @@ class RfScene:
                 np.multiply(self._pool[offs[a, b] : offs[a, b] + (e - s)], turns[a, b], out=y[a, s:e])
 
     # ------------------------------------------------------------------ report
+    def channel_response(self, t_s: float, pose: UavPose) -> dict:
+        """Per UE id: (2, M) complex channel on its SRS subcarriers at ``t_s`` (amplitude ratio rx/tx, √W per √W),
+        with large-scale loss, antennas and multipath; the phase reference is the UE's transmitted symbol and the
+        delay reference its direct path to the UAV centre (the common arrival delay is excluded)."""
+        pos = pose.position_enu[None, :]
+        ant_pos, ant_axes = self._antenna_world(pos, pose.rotation[None])
+        out = {}
+        for st in self._states:
+            out[st.ue.ue_id] = self._response(st, t_s, pos, ant_pos, ant_axes)[0]
+        return out
+
+    def _response(self, st: _UeState, t_s, pos, ant_pos, ant_axes):
+        ls = self._large_scale(st, np.array([t_s]), pos)
+        los = bool(ls["los"][0])
+        ue_pos = ls["ue_pos"]
+        length, g, phase0 = self._paths(st, los, ue_pos, ant_pos, ant_axes)
+        amp_ls = 10 ** (-(ls["pathloss_db"][0] + ls["shadowing_db"][0] + ls["o2i_db"][0]) / 20)
+        f_u = self.carrier_hz + st.ue.cfo_hz
+        f_sc = (st.cfg.subcarriers(0) - st.n_sc // 2) * subcarrier_spacing(st.cfg.mu)
+        a = amp_ls * g[0] * np.exp(1j * (phase0 - 2 * np.pi * f_u * length[0] / ch.C))  # (2, P)
+        tau_c = float(np.linalg.norm(pos[0] - ue_pos[0])) / ch.C
+        excess = length[0] / ch.C - tau_c  # (2, P)
+        h = np.einsum("ap,apk->ak", a, np.exp(-2j * np.pi * excess[:, :, None] * f_sc[None, None, :]))
+        return h, ls, length, ue_pos
+
     def link_report(self, t_s: float, pose: UavPose) -> list[dict]:
         """Per UE per antenna: propagation truth at ``t_s`` for the world log and checks.
 
-        Keys: ue_id, antenna, los, pathloss_db, shadowing_db, o2i_db, distance_m, delay_s (arrival of the direct
-        path relative to the gNB's slot grid: (d_UAV − d_gNB)/c plus the drift error), doppler_hz (direct path),
-        mean_rx_power_dbm (P_tx − PL − SF − O2I, isotropic antennas, no fading), rx_power_dbm (SRS power actually
-        received: mean over its subcarriers of |H|², antennas and fading included), snr_db (rx_power over the noise
-        in the SRS subband, 12·m_SRS·Δf).
+        Keys: ue_id, antenna, los, pathloss_db (also as path_loss_db, the world log's name), shadowing_db,
+        o2i_db, distance_m, delay_s (arrival of the direct path relative to the gNB's slot grid: (d_UAV − d_gNB)/c
+        plus the drift error), doppler_hz (direct path), mean_rx_power_dbm (P_tx − PL − SF − O2I: isotropic
+        antennas, no fading), rx_power_dbm (SRS power actually received: P_tx · mean |H|² over its subcarriers,
+        antennas and fading included), snr_db (rx_power over the noise k·T0·F in the SRS subband 12·m_SRS·Δf —
+        the receiver's √M/(1−√M) convention).
         """
         out = []
         pos = pose.position_enu[None, :]
-        rot = pose.rotation[None]
-        ant_pos, ant_axes = self._antenna_world(pos, rot)
+        ant_pos, ant_axes = self._antenna_world(pos, pose.rotation[None])
         for st in self._states:
-            ls = self._large_scale(st, np.array([t_s]), pos)
+            h, ls, length, ue_pos = self._response(st, t_s, pos, ant_pos, ant_axes)
             los = bool(ls["los"][0])
-            ue_pos = ls["ue_pos"]
-            length, g, phase0 = self._paths(st, los, ue_pos, ant_pos, ant_axes)
-            amp_ls = 10 ** (-(ls["pathloss_db"][0] + ls["shadowing_db"][0] + ls["o2i_db"][0]) / 20)
             f_u = self.carrier_hz + st.ue.cfo_hz
             df = subcarrier_spacing(st.cfg.mu)
-            f_sc = (st.cfg.subcarriers(0) - st.n_sc // 2) * df
-            a = amp_ls * g[0] * np.exp(1j * (phase0 - 2 * np.pi * f_u * length[0] / ch.C))  # (2, P)
             d_gnb = float(np.linalg.norm(self.gnb - ue_pos[0]))
             b_sub = N_SC_RB * st.cfg.m_srs_b * df
             noise_dbm = 10 * math.log10(self.noise_power_w(b_sub)) + 30
             p_tx = st.ue.tx_power_dbm
+            pl, sf, o2i = (float(ls[k][0]) for k in ("pathloss_db", "shadowing_db", "o2i_db"))
             for ant in range(2):
-                hs = np.exp(-2j * np.pi * np.outer(length[0, ant] / ch.C, f_sc))  # (P, n_sc)
-                hfa = a[ant] @ hs
-                p_rx = p_tx + 10 * math.log10(float(np.mean(np.abs(hfa) ** 2)) + 1e-30)
+                p_rx = p_tx + 10 * math.log10(float(np.mean(np.abs(h[ant]) ** 2)) + 1e-30)
                 u_dir = (ant_pos[0, ant] - ue_pos[0]) / length[0, ant, 0]
                 out.append({
                     "ue_id": st.ue.ue_id, "antenna": ant, "los": los,
-                    "pathloss_db": float(ls["pathloss_db"][0]), "shadowing_db": float(ls["shadowing_db"][0]),
-                    "o2i_db": float(ls["o2i_db"][0]), "distance_m": float(length[0, ant, 0]),
+                    "pathloss_db": pl, "path_loss_db": pl, "shadowing_db": sf, "o2i_db": o2i,
+                    "distance_m": float(length[0, ant, 0]),
                     "delay_s": float(length[0, ant, 0] / ch.C - d_gnb / ch.C + st.ue.timing_error_s(t_s)),
                     "doppler_hz": float(-np.dot(pose.velocity_enu - st.ue.velocity(t_s), u_dir) * f_u / ch.C),
-                    "mean_rx_power_dbm": float(p_tx - ls["pathloss_db"][0] - ls["shadowing_db"][0]
-                                               - ls["o2i_db"][0]),
+                    "mean_rx_power_dbm": p_tx - pl - sf - o2i,
                     "rx_power_dbm": float(p_rx), "snr_db": float(p_rx - noise_dbm),
                 })  # fmt: skip
         return out

@@ -1,0 +1,137 @@
+"""TR 38.901 propagation (rf_emulator.channel) and mean received power / shadowing through RfScene's link report."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.nr import SrsConfig
+from rf_emulator import channel as ch
+from rf_emulator.antenna import Dipole, UavAntennas, dipole_field
+from rf_emulator.scene import Environment, RfScene, UavPose
+from rf_emulator.ue import Ue
+
+FC = 2.4e9
+
+
+def test_pathloss_matches_table_7_4_1_1_by_hand():
+    # UMa LOS before the breakpoint: 28 + 22 log10(d3D) + 20 log10(fc/GHz)
+    d2, h_bs, h_ut = 100.0, 25.0, 1.5
+    d3 = math.hypot(d2, h_bs - h_ut)
+    assert ch.pathloss_38901("UMa", True, d2, d3, h_bs, h_ut, FC) == pytest.approx(
+        28 + 22 * math.log10(d3) + 20 * math.log10(2.4), abs=1e-9)
+    # UMa NLOS: max(LOS, 13.54 + 39.08 log10 d3D + 20 log10 fc − 0.6 (h_UT − 1.5))
+    nlos = 13.54 + 39.08 * math.log10(d3) + 20 * math.log10(2.4)
+    assert ch.pathloss_38901("UMa", False, d2, d3, h_bs, h_ut, FC) == pytest.approx(nlos, abs=1e-9)
+    # UMi NLOS: 35.3 log10 d3D + 22.4 + 21.3 log10 fc
+    assert ch.pathloss_38901("UMi", False, d2, d3, h_bs, h_ut, FC) == pytest.approx(
+        35.3 * math.log10(d3) + 22.4 + 21.3 * math.log10(2.4), abs=1e-9)
+    # RMa LOS PL1 at 866 MHz with h = 5 m
+    fc = 0.866
+    pl1 = (20 * math.log10(40 * math.pi * d3 * fc / 3) + min(0.03 * 5**1.72, 10) * math.log10(d3)
+           - min(0.044 * 5**1.72, 14.77) + 0.002 * math.log10(5) * d3)  # fmt: skip
+    assert ch.pathloss_38901("RMa", True, d2, d3, h_bs, h_ut, 866e6) == pytest.approx(pl1, abs=1e-9)
+
+
+@pytest.mark.parametrize("model", ["RMa", "UMa", "UMi"])
+def test_pathloss_continuous_at_breakpoint_and_nlos_not_below_los(model):
+    h_bs, h_ut = 25.0, 1.5
+    d_bp = ch.breakpoint_distance(model, h_bs, h_ut, FC)
+    below = ch.pathloss_38901(model, True, d_bp * 0.9999, math.hypot(d_bp * 0.9999, 23.5), h_bs, h_ut, FC)
+    above = ch.pathloss_38901(model, True, d_bp * 1.0001, math.hypot(d_bp * 1.0001, 23.5), h_bs, h_ut, FC)
+    assert above == pytest.approx(below, abs=0.05)
+    for d in (20.0, 80.0, 300.0, 2000.0):
+        d3 = math.hypot(d, 23.5)
+        assert ch.pathloss_38901(model, False, d, d3, h_bs, h_ut, FC) >= ch.pathloss_38901(
+            model, True, d, d3, h_bs, h_ut, FC)
+    with pytest.raises(ValueError, match="model"):
+        ch.pathloss_38901("SMa", True, 10, 20, 25, 1.5, FC)
+
+
+def test_los_probability_table_7_4_2_1():
+    assert ch.los_probability("UMa", 10.0) == 1.0
+    d = 100.0
+    assert ch.los_probability("UMa", d) == pytest.approx(18 / d + math.exp(-d / 63) * (1 - 18 / d))
+    assert ch.los_probability("UMi", d) == pytest.approx(18 / d + math.exp(-d / 36) * (1 - 18 / d))
+    assert ch.los_probability("RMa", d) == pytest.approx(math.exp(-(d - 10) / 1000))
+
+
+def _ring_scene(model, los, n_ue=1, shadowing=False, multipath=True, seed=0, fc=FC):
+    rng = np.random.default_rng(seed)
+    ues = [Ue(i, SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1), position_enu=[0.0, 0.0, 1.5], drift_ppm=0.0,
+              antenna=Dipole(isotropic=True)) for i in range(n_ue)]  # fmt: skip
+    env = Environment(model=model, los="los" if los else "nlos", shadowing=shadowing, multipath=multipath)
+    return RfScene(ues, [1000.0, 0, 25], env, carrier_hz=fc, rng=rng, uav_antennas=UavAntennas.isotropic(),
+                   noise="off")
+
+
+@pytest.mark.parametrize("model", ["RMa", "UMa", "UMi"])
+@pytest.mark.parametrize("los", [True, False])
+def test_mean_received_power_follows_the_model_within_half_a_db(model, los):
+    """Mean over many UAV positions (fading averaged) of the received SRS power against P_tx − PL(d)."""
+    rng = np.random.default_rng(5)
+    for d2 in (40.0, 150.0, 600.0):
+        scene = _ring_scene(model, los, n_ue=4, seed=int(d2))
+        p = []
+        for _ in range(150):
+            az = rng.uniform(0, 2 * np.pi)
+            pose = UavPose(position_enu=[d2 * np.cos(az), d2 * np.sin(az), 25.0], yaw=rng.uniform(0, 6.28))
+            p += [10 ** (lk["rx_power_dbm"] / 10) for lk in scene.link_report(0.0, pose)]
+        measured = 10 * np.log10(np.mean(p))
+        d3 = math.hypot(d2, 25.0 - 1.5 - 0.15)
+        expected = 10.0 - ch.pathloss_38901(model, los, d2, d3, 25.0, 1.5, FC)
+        assert measured == pytest.approx(expected, abs=0.5), (model, los, d2)
+
+
+@pytest.mark.parametrize("model,los", [("UMa", False), ("UMi", True)])
+def test_shadowing_sigma_and_decorrelation_distance_recovered(model, los):
+    sigma = ch.shadow_sigma_db(model, los)
+    d_cor = ch.sf_decorrelation_m(model, los)
+    scene = _ring_scene(model, los, n_ue=40, shadowing=True, multipath=False, seed=3)
+    step = d_cor / 5
+    xs = np.arange(0, 25 * d_cor, step)
+    sf = np.array([[lk["shadowing_db"] for lk in scene.link_report(0.0, UavPose(position_enu=[x, 500.0, 25.0]))
+                    if lk["antenna"] == 0] for x in xs]).T  # (ue, position)  # fmt: skip
+    assert np.std(sf) == pytest.approx(sigma, rel=0.08)
+    # autocorrelation exp(−Δ/d_cor): read d_cor off the lag where it falls to 1/e (averaged over UEs)
+    z = sf - sf.mean(axis=1, keepdims=True)
+    rho = np.array([np.mean(z[:, : len(xs) - k] * z[:, k:]) for k in range(0, 12)]) / np.mean(z * z)
+    k = np.nonzero(rho < np.exp(-1))[0][0]
+    frac = (rho[k - 1] - np.exp(-1)) / (rho[k - 1] - rho[k])
+    d_est = (k - 1 + frac) * step
+    assert d_est == pytest.approx(d_cor, rel=0.2)
+    # spatially consistent: coming back to a place gives the same value
+    again = scene.link_report(7.0, UavPose(position_enu=[xs[17], 500.0, 25.0]))[0]["shadowing_db"]
+    assert again == pytest.approx(sf[0, 17])
+
+
+def test_o2i_car_loss_statistics():
+    rng = np.random.default_rng(1)
+    loss = np.array([ch.o2i_car_loss_db(rng) for _ in range(4000)])
+    assert np.mean(loss) == pytest.approx(9.0 + 0.0, abs=0.4)  # clipping at 0 dB moves the mean by < 0.1 dB
+    assert np.std(loss) == pytest.approx(5.0, abs=0.4)
+
+
+def test_building_blocks_los_geometry():
+    bld = ch.Building(((10, -5), (20, -5), (20, 5), (10, 5)), height_m=15.0)
+    ue = np.array([0.0, 0.0, 1.5])
+    assert ch.los_blocked(ue, np.array([40.0, 0.0, 25.0]), (bld,))  # through the block at ~8-15 m height
+    assert not ch.los_blocked(ue, np.array([40.0, 0.0, 80.0]), (bld,))  # over the roof
+    assert not ch.los_blocked(ue, np.array([0.0, 40.0, 25.0]), (bld,))  # beside it
+
+
+def test_thermal_noise_ktb():
+    # −174 dBm/Hz + 10 log10(1.44 MHz) + 7 dB
+    p = 10 * math.log10(ch.thermal_noise_w(1.44e6, 7.0)) + 30
+    assert p == pytest.approx(-174 + 10 * math.log10(1.44e6) + 7, abs=0.05)
+
+
+def test_half_wave_dipole_pattern():
+    axis = np.array([0.0, 0.0, 1.0])
+    f, pol = dipole_field(axis, np.array([[1.0, 0, 0], [0, 0, 1.0], [np.sqrt(0.5), 0, np.sqrt(0.5)]]))
+    assert f[0] ** 2 == pytest.approx(1.64)  # 2.15 dBi broadside
+    assert f[1] == pytest.approx(0.0, abs=1e-6)  # null along the axis
+    assert f[2] ** 2 == pytest.approx(1.64 * math.cos(math.pi / 2 * math.sqrt(0.5)) ** 2 / 0.5)
+    assert np.allclose(pol[0], [0, 0, 1])
