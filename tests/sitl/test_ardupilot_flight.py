@@ -58,6 +58,7 @@ class Gcs:
         self.last: dict[str, object] = {}
         self.texts: list[str] = []
         self.reached: list[int] = []
+        self.mission_msgs: list = []
 
     def pump(self, wall: float = 0.05) -> None:
         deadline = time.monotonic() + wall
@@ -71,6 +72,8 @@ class Gcs:
                 self.texts.append(msg.text)
             elif kind == "MISSION_ITEM_REACHED":
                 self.reached.append(msg.seq)
+            elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
+                self.mission_msgs.append(msg)
             if time.monotonic() > deadline:
                 return
 
@@ -191,12 +194,11 @@ def test_guided_goto_a_point(flight):
 
 def _upload_mission(gcs: Gcs, items: list[tuple[int, float, float, float]]) -> None:
     mav = gcs.mavutil.mavlink
+    gcs.mission_msgs.clear()
     gcs.conn.mav.mission_count_send(1, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
     sent: set[int] = set()
     while True:
-        msg = gcs.wait("mission request/ack", lambda: gcs.conn.recv_match(
-            type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True, timeout=0.5),
-            sim_timeout=20)
+        msg = gcs.wait("mission request/ack", lambda: gcs.mission_msgs and gcs.mission_msgs.pop(0), sim_timeout=20)
         if msg.get_type() == "MISSION_ACK":
             assert msg.type == mav.MAV_MISSION_ACCEPTED, f"mission refused: {msg.type}"
             assert sent == set(range(len(items)))
