@@ -96,7 +96,7 @@ def test_shadowing_sigma_and_decorrelation_distance_recovered(model, los):
                     if lk["antenna"] == 0] for x in xs]).T  # (ue, position)  # fmt: skip
     assert np.std(sf) == pytest.approx(sigma, rel=0.08)
     # autocorrelation exp(−Δ/d_cor): read d_cor off the lag where it falls to 1/e (averaged over UEs)
-    z = sf - sf.mean(axis=1, keepdims=True)
+    z = sf  # zero mean by construction: no per-line mean removal (it biases short lines)
     rho = np.array([np.mean(z[:, : len(xs) - k] * z[:, k:]) for k in range(0, 12)]) / np.mean(z * z)
     k = np.nonzero(rho < np.exp(-1))[0][0]
     frac = (rho[k - 1] - np.exp(-1)) / (rho[k - 1] - rho[k])
