@@ -162,6 +162,7 @@ class LockstepTimeline:
     rng : generator for the buffer-loss fault (the ``faults`` stream)
     on_truth : called with each :class:`TruthSample` recorded (world log)
     on_capture : called with each :class:`Capture` once the world stands at its end (world log, progress)
+    relay : a :class:`MavlinkRelay` to pump around each vehicle step (MAVLink outage faults), or None
 
     Captures start every ``radio.capture_interval_s`` (never sooner than the previous one ended: 0 means
     continuous). With ``faults.sdr_buffer_loss`` = p, each capture is lost with probability p: the world moves on
@@ -170,8 +171,10 @@ class LockstepTimeline:
 
     def __init__(self, scenario: Scenario, vehicle: Any, rng: np.random.Generator | None = None,
                  on_truth: Callable[[TruthSample], None] | None = None,
-                 on_capture: Callable[[Capture], None] | None = None, truth_rate_hz: float = TRUTH_RATE_HZ):
+                 on_capture: Callable[[Capture], None] | None = None, truth_rate_hz: float = TRUTH_RATE_HZ,
+                 relay: MavlinkRelay | None = None):
         self.scenario = scenario
+        self.relay = relay
         self.vehicle = vehicle
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.on_truth = on_truth
@@ -204,11 +207,16 @@ class LockstepTimeline:
             self.over = (f"sim time {t:.1f} s passed the scenario's time_limit_s {self.scenario.time_limit_s:g} s "
                          "before the mission ended")
             raise SimulationOver(self.over)
+        relay = self.relay
         while self.t < t - 1e-9:
             k = math.floor(self.t / self.truth_dt + 1e-9) + 1
             step = min(t, k * self.truth_dt)
+            if relay is not None:
+                relay.pump(self.t)
             self.vehicle.advance_to(step)
             self.t = step
+            if relay is not None:
+                relay.pump(step)
             self._record()
 
     def next_capture(self, duration_s: float) -> float:
@@ -300,6 +308,91 @@ class RealtimeTimeline(LockstepTimeline):
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the MAVLink link between onboard and the vehicle, with outages
+
+
+class MavlinkRelay:
+    """A TCP relay between the onboard stack and the vehicle's MAVLink port that drops the link in outages.
+
+    Onboard connects to :attr:`url`; the relay connects on to the vehicle. :meth:`pump` moves whatever has arrived
+    each way (non-blocking) and, while sim time ``t`` lies in one of ``outages`` ((start s, duration s) pairs,
+    ``faults.mavlink_outages``), throws it away instead: the link is down both ways, as when a telemetry radio
+    drops. The lockstep clock pumps before the vehicle steps and after each step, so delivery stays in the same
+    order as without the relay and runs stay deterministic.
+    """
+
+    def __init__(self, upstream: tuple[str, int], outages: tuple[tuple[float, float], ...] = ()):
+        import socket
+
+        self._socket = socket
+        self.upstream = upstream
+        self.outages = tuple(outages)
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listener.bind(("127.0.0.1", 0))
+        self.listener.listen(1)
+        self.listener.setblocking(False)
+        self.url = f"tcp:127.0.0.1:{self.listener.getsockname()[1]}"
+        self.down = None  # onboard side
+        self.up = None  # vehicle side
+        self.dropped = {"to_vehicle": 0, "from_vehicle": 0}
+        self.forwarded = {"to_vehicle": 0, "from_vehicle": 0}
+
+    def in_outage(self, t: float) -> bool:
+        return any(start <= t < start + dur for start, dur in self.outages)
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self.listener.accept()
+        except (BlockingIOError, OSError):
+            return
+        conn.setblocking(False)
+        up = self._socket.create_connection(self.upstream, timeout=5)
+        up.setblocking(False)
+        for s in (conn, up):
+            s.setsockopt(self._socket.IPPROTO_TCP, self._socket.TCP_NODELAY, 1)
+        if self.down is not None:  # onboard reconnected: the old pair is dead
+            self.down.close()
+            self.up.close()
+        self.down, self.up = conn, up
+
+    def _move(self, src, dst, key: str, t: float) -> None:
+        while True:
+            try:
+                data = src.recv(1 << 16)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if not data:
+                return
+            if self.in_outage(t):
+                self.dropped[key] += len(data)
+                continue
+            self.forwarded[key] += len(data)
+            dst.setblocking(True)
+            try:
+                dst.sendall(data)
+            except OSError:
+                return
+            finally:
+                dst.setblocking(False)
+
+    def pump(self, t: float) -> None:
+        """Move what has arrived each way at sim time ``t`` (dropping it during an outage)."""
+        self._accept()
+        if self.down is None:
+            return
+        self._move(self.down, self.up, "to_vehicle", t)
+        self._move(self.up, self.down, "from_vehicle", t)
+
+    def close(self) -> None:
+        for s in (self.down, self.up, self.listener):
+            if s is not None:
+                s.close()
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -426,7 +519,11 @@ class World:
                                      on_mavlink=self._on_mavlink if self.log is not None else None)
         host, port = self.vehicle.addresses["tcp"]
         self.mavlink_url = f"tcp:{host}:{port}"
-        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture}
+        self.relay = None
+        if scenario.faults.mavlink_outages:
+            self.relay = MavlinkRelay((host, port), scenario.faults.mavlink_outages)
+            self.mavlink_url = self.relay.url
+        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture, "relay": self.relay}
         if realtime:
             self.timeline: LockstepTimeline = RealtimeTimeline(scenario, self.vehicle, self.streams["faults"],
                                                                speedup=speedup, **kw)
@@ -508,6 +605,11 @@ class World:
     def close(self) -> None:
         if isinstance(self.timeline, RealtimeTimeline):
             self.timeline.stop()
+        if self.relay is not None:
+            if self.log is not None:
+                self.log.log(f"MAVLink relay: forwarded {self.relay.forwarded}, dropped in outages "
+                             f"{self.relay.dropped} (bytes)", self.timeline.t)
+            self.relay.close()
         self.vehicle.close()
         if self.log is not None:
             self.log.log(f"world closed at t = {self.timeline.t:.3f} s", self.timeline.t)
