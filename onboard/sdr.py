@@ -17,13 +17,14 @@ gain, two RX channels; 3.84 MS/s is the smallest rate with whole-sample cyclic p
 
 from __future__ import annotations
 
+import atexit
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RecordedSdr", "ReplayMismatch", "SdrConfig", "configure", "open_sdr", "sdr_settings"]
+__all__ = ["RecordedSdr", "ReplayMismatch", "SdrConfig", "close_sdr", "configure", "open_sdr", "sdr_settings"]
 
 GAIN_MODES = ("manual", "fast_attack", "slow_attack", "hybrid")
 
@@ -86,9 +87,35 @@ def open_sdr(source):
     if text.startswith("ip:"):
         import adi  # pyadi-iio, over libiio 0.24's network backend
 
-        return adi.ad9361(uri=text)
+        sdr = adi.ad9361(uri=text)
+        _OPENED.append(sdr)
+        return sdr
     raise ValueError(f"open_sdr: {text!r} is not an SDR source; use ip:HOST[:PORT] (a Pluto or the harness's "
                      "virtual Pluto), mcap:PATH or PATH.mcap (a recorded flight), or pass the SDR object itself")
+
+
+# pyadi-iio SDRs opened here. pylibiio 0.25 frees an iio.Buffer with a pointer into its context: when the two die
+# in the same garbage cycle (the context first), iio_buffer_destroy → network_close reads freed memory and the
+# process segfaults (measured: exit status 139 on every exit of a process whose SDR sat in a reference cycle; the
+# pyadi-iio source notes the same in compat.py). So the SDRs are held here and their buffers released at exit,
+# while every context is still alive; close_sdr() releases one earlier.
+_OPENED: list = []
+
+
+def close_sdr(sdr) -> None:
+    """Release an SDR: its receive buffer now (while its libiio context lives), then forget it."""
+    try:
+        sdr.rx_destroy_buffer()
+    except Exception:  # noqa: BLE001 - a server gone away: nothing left to release
+        pass
+    if any(s is sdr for s in _OPENED):
+        _OPENED[:] = [s for s in _OPENED if s is not sdr]
+
+
+@atexit.register
+def _release_opened() -> None:
+    for sdr in list(_OPENED):
+        close_sdr(sdr)
 
 
 def configure(sdr, cfg: SdrConfig) -> None:
