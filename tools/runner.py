@@ -38,10 +38,15 @@ import numpy as np
 from tools import scenario as scenario_mod
 from tools.scenario import Scenario, ScenarioError
 
-#: A measurement labelled with a UE whose true link SNR at that capture (best antenna) was below this cannot have
-#: come from it: the sync metric cannot pass M_th = 0.6 (SNR ≈ 5 dB, §IV-A) that far below the noise. Such
-#: measurements are counted as identification errors of that UE.
+#: Identification errors (summary.json): a measurement labelled with UE u is counted as misidentified when u's
+#: true link at that capture and antenna could not have produced it — its SNR was below MISID_SNR_DB (the sync
+#: metric cannot pass M_th = 0.6, SNR ≈ 5 dB, §IV-A, that far below the noise), or the measured γ exceeds what u's
+#: true received power predicts by more than MISID_EXCESS_DB (the energy came from another UE). The prediction is
+#: γ = P_rx + offset, the offset (receive gain and scaling) being the median over the run's measurements.
 MISID_SNR_DB = -5.0
+MISID_EXCESS_DB = 20.0
+#: A UE counts as identified when it was found and at most this fraction of its measurements were misidentified.
+MISID_MAX_FRACTION = 0.05
 
 #: Keys of summary.json that depend on the wall clock (left out when runs are compared for determinism).
 WALL_KEYS = ("wall_time_s", "realtime_factor", "out_dir")
@@ -131,7 +136,8 @@ def _xy(d: dict | None) -> tuple[float, float] | None:
     return float(d["east"]), float(d["north"])
 
 
-def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[float, float]]] | None = None,
+def summarise(scenario: Scenario, result: dict, *,
+              links: dict[str, dict[int, list[tuple[float, float, float]]]] | None = None,
               measurements: list[dict] | None = None, sim_time_s: float, wall_time_s: float, clock: str,
               onboard: str, completed: bool, out_dir: Path | None = None, note: str = "") -> dict[str, Any]:
     """summary.json of a run.
@@ -139,14 +145,14 @@ def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[f
     Parameters
     ----------
     result : ``FlightResult.to_dict()`` (estimates about the mission origin, with lat/lon)
-    links : per UE id, the (capture start s, best-antenna SNR dB) of every capture, from the world's link
-        reports; a measurement labelled with a UE whose SNR was below :data:`MISID_SNR_DB` is an identification
-        error
+    links : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) at every capture, from the
+        world's link reports (``World.link_tracks``), for identification errors (:data:`MISID_SNR_DB`)
     measurements : the flight log's measurement rows (t, ue_id, antenna, gamma_db, ...)
 
     Errors are horizontal (the estimators are 2-D, §IV-E), in the scenario's ENU frame, against the UE's true
-    position at the estimate's time. A UE is *identified* when it was found and its estimate lies closer to its
-    own true position than to any other UE's.
+    position at the estimate's time. A UE is *identified* when it was found and at most
+    :data:`MISID_MAX_FRACTION` of its measurements were misidentified; ``nearest_ue`` says whose true position
+    its estimate is closest to.
     """
     from tools.world import enu_to_geodetic, geodetic_to_enu
 
@@ -170,6 +176,7 @@ def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[f
         return None if xy is None else (xy[0] + mission_origin[0], xy[1] + mission_origin[1])
 
     t_end = float(result.get("t_end") or sim_time_s)
+    misid_counts = identification_errors(rows, links) if links is not None else {}
     ues_out = []
     for ue in scenario.ues:
         est = estimates.get(ue.id) or {}
@@ -187,24 +194,14 @@ def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[f
             if name == "path_loss" and est.get("cov") is not None:
                 entry["cov"] = est["cov"]
             out_est[name] = entry
-        # identification: found, and its estimate closer to itself than to any other UE
-        identified = False
+        nearest = None
         steer = out_est.get("mean_shift") or out_est.get("path_loss")
-        if est.get("found") and steer is not None:
-            d_self = steer["error_m"]
-            d_other = min((math.hypot(steer["east"] - o.position_at(t_est)[0], steer["north"] - o.position_at(t_est)[1])
-                           for o in scenario.ues if o.id != ue.id), default=math.inf)
-            identified = d_self < d_other
-        misid = 0
-        if links is not None:
-            snr_track = links.get(ue.id, [])
-            times = [t for t, _ in snr_track]
-            import bisect
-
-            for r in per_ue_rows.get(ue.id, []):
-                i = bisect.bisect_right(times, float(r["t"])) - 1
-                if i >= 0 and snr_track[i][1] < MISID_SNR_DB:
-                    misid += 1
+        if steer is not None:
+            nearest = min(scenario.ues, key=lambda o: math.hypot(steer["east"] - o.position_at(t_est)[0],
+                                                                 steer["north"] - o.position_at(t_est)[1])).id
+        misid = misid_counts.get(ue.id, 0)
+        n_rows = len(per_ue_rows.get(ue.id, []))
+        identified = bool(est.get("found")) and misid <= MISID_MAX_FRACTION * max(n_rows, 1)
         ues_out.append({
             "id": ue.id,
             "placement": ue.placement,
@@ -213,8 +210,9 @@ def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[f
             "identified": identified,
             "measurements": int(est.get("n_measurements", 0)),
             "measurements_used": int(est.get("n_valid", 0)),
-            "measurement_rows": len(per_ue_rows.get(ue.id, [])),
+            "measurement_rows": n_rows,
             "identification_errors": misid,
+            "nearest_ue": nearest,
             "estimates": out_est,
         })
     unknown = sorted(set(per_ue_rows) - {u.id for u in scenario.ues})
@@ -256,6 +254,31 @@ def summarise(scenario: Scenario, result: dict, *, links: dict[str, list[tuple[f
     if out_dir is not None:
         summary["out_dir"] = str(out_dir)
     return summary
+
+
+def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tuple[float, float, float]]]]
+                          ) -> dict[str, int]:
+    """Misidentified measurements per UE id (see :data:`MISID_SNR_DB` and :data:`MISID_EXCESS_DB`)."""
+    import bisect
+
+    def truth(r):
+        track = links.get(str(r.get("ue_id")), {}).get(int(r.get("antenna", 0)))
+        if not track:
+            return None
+        i = bisect.bisect_right([x[0] for x in track], float(r["t"])) - 1
+        return track[i] if i >= 0 else None
+
+    pairs = [(r, truth(r)) for r in rows]
+    audible = [float(r["gamma_db"]) - tr[2] for r, tr in pairs if tr is not None and tr[1] >= MISID_SNR_DB]
+    offset = float(np.median(audible)) if audible else 0.0
+    out: dict[str, int] = {}
+    for r, tr in pairs:
+        if tr is None:
+            continue
+        if tr[1] < MISID_SNR_DB or float(r["gamma_db"]) - tr[2] - offset > MISID_EXCESS_DB:
+            uid = str(r.get("ue_id"))
+            out[uid] = out.get(uid, 0) + 1
+    return out
 
 
 def comparable(summary: dict) -> dict:
@@ -337,7 +360,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     rows, logged = _flight_rows(out_dir / "flight.mcap")
     if flight_result is None:
         flight_result = logged or {}
-    summary = summarise(scenario, flight_result, links=world.snr_tracks, measurements=rows,
+    summary = summarise(scenario, flight_result, links=world.link_tracks, measurements=rows,
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
                         out_dir=out_dir, note=note)

@@ -489,7 +489,8 @@ class World:
     ----------
     scenario, streams, scene, vehicle, timeline, pluto, log (``tools.worldlog.WorldLog`` or None)
     mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``)
-    snr_tracks : per UE id, (capture start s, best-antenna SNR dB) of every capture (for identification errors)
+    link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) of every capture, from
+        the scene's link reports (for identification errors)
     realtime : whether the clock is paced to the wall clock
     """
 
@@ -501,7 +502,7 @@ class World:
         self.realtime = realtime
         self.streams = streams(scenario)
         self.log = WorldLog(log_path) if log_path is not None else None
-        self.snr_tracks: dict[str, list[tuple[float, float]]] = {u.id: [] for u in scenario.ues}
+        self.link_tracks: dict[str, dict[int, list[tuple[float, float, float]]]] = {u.id: {} for u in scenario.ues}
         self._user_on_capture = on_capture
         self._parser = None
         self.mavlink_counts = {"in": 0, "out": 0}
@@ -561,12 +562,9 @@ class World:
         t = cap.t_start
         pose = self.timeline.pose(t)
         links = self.scene.link_report(t, pose)
-        best: dict[str, float] = {}
         for lk in links:
-            uid = str(lk["ue_id"])
-            best[uid] = max(best.get(uid, -math.inf), float(lk["snr_db"]))
-        for uid, snr in best.items():
-            self.snr_tracks.setdefault(uid, []).append((t, snr))
+            per_ant = self.link_tracks.setdefault(str(lk["ue_id"]), {})
+            per_ant.setdefault(int(lk["antenna"]), []).append((t, float(lk["snr_db"]), float(lk["rx_power_dbm"])))
         if self.log is not None:
             p = pose.position_enu
             self.log.write("/captures", {"index": cap.index, "t_start": t, "duration_s": cap.duration_s,

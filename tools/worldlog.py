@@ -420,3 +420,16 @@ def metadata(path: str | Path) -> dict[str, dict[str, str]]:
     with open(path, "rb") as f:
         reader = make_reader(f)
         return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+
+
+def link_tracks(path: str | Path) -> dict[str, dict[int, list[tuple[float, float, float]]]]:
+    """Per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) from the ``/links`` topic."""
+    out: dict[str, dict[int, list[tuple[float, float, float]]]] = {}
+    for _, _, m in iter_topic(path, "/links"):
+        t = float(m["t"])
+        for lk in m.get("links", []):
+            snr = lk.get("snr_db")
+            rx = lk.get("rx_power_dbm")
+            out.setdefault(str(lk["ue_id"]), {}).setdefault(int(lk["antenna"]), []).append(
+                (t, -math.inf if snr is None else float(snr), -math.inf if rx is None else float(rx)))
+    return out
