@@ -600,7 +600,7 @@ class Autopilot:
             self.land_t = 0.0
 
     def _failsafes(self):
-        p = self.params
+        p = self.params.values
         b = self.fm.battery
         self.batt_filt += (b.voltage - self.batt_filt) * min(1.0, 0.02 / 1.0)
         remaining_mah = p["BATT_CAPACITY"] - b.consumed_mah
@@ -646,6 +646,7 @@ class Autopilot:
     # ------------------------------------------------------------------ the 50 Hz outer loop
     def _outer(self):
         dt = 8 * self.dt
+        pv = self.params.values
         self._update_estimate()
         sens = self.sensors
         if self.t >= sens.next_gnss_t:
@@ -663,7 +664,7 @@ class Autopilot:
             self.land_rate = None
             return
         if self.landed:
-            if self.t - self.armed_idle_t >= self.params["DISARM_DELAY"] > 0 and self.mode != "AUTO":
+            if self.t - self.armed_idle_t >= pv["DISARM_DELAY"] > 0 and self.mode != "AUTO":
                 self.disarm(reason="auto disarm")
             self._reset_integrators()
             return
@@ -693,7 +694,7 @@ class Autopilot:
             tp = self.tgt_pos
             ex, ey = tp[0] - pos[0], tp[1] - pos[1]
             dist = math.hypot(ex, ey)
-            kp = self.params["PSC_POSXY_P"]
+            kp = pv["PSC_POSXY_P"]
             speed = self.speed_xy if mode != "BRAKE" else 0.0
             lim = self.wp_speed if mode in ("LOITER", "BRAKE", "LAND") else speed
             vs = min(lim, _sqrt_ctrl(dist, kp, self.accel_xy)) if dist > 1e-6 else 0.0
@@ -712,7 +713,7 @@ class Autopilot:
                 dvx, dvy = dvx * amax / dvn, dvy * amax / dvn
             self.v_des[0] += dvx
             self.v_des[1] += dvy
-            kv, ki = self.params["PSC_VELXY_P"], self.params["PSC_VELXY_I"]
+            kv, ki = pv["PSC_VELXY_P"], pv["PSC_VELXY_I"]
             evx, evy = self.v_des[0] - vel[0], self.v_des[1] - vel[1]
             if not shaping:
                 self.iv[0] = max(-2.0, min(2.0, self.iv[0] + ki * evx * dt))
@@ -724,7 +725,7 @@ class Autopilot:
             if an > alim:
                 ax, ay = ax * alim / an, ay * alim / an
             # yaw: face the direction of travel on long legs (WP_YAW_BEHAVIOR)
-            if mode in ("AUTO", "RTL", "GUIDED") and self.params["WP_YAW_BEHAVIOR"] and tv is None \
+            if mode in ("AUTO", "RTL", "GUIDED") and pv["WP_YAW_BEHAVIOR"] and tv is None \
                     and not getattr(self, "yaw_fixed", False):
                 tp = self.tgt_pos
                 if math.hypot(tp[0] - pos[0], tp[1] - pos[1]) > 3.0 and not (mode == "RTL"):
@@ -742,13 +743,13 @@ class Autopilot:
             vzd = tv[2]
         else:
             ez = self.tgt_pos[2] - pos[2]
-            vzd = _sqrt_ctrl(ez, self.params["PSC_POSZ_P"], 2.5)
+            vzd = _sqrt_ctrl(ez, pv["PSC_POSZ_P"], 2.5)
             vzd = max(-self.speed_up, min(self.speed_dn, vzd))
         dvz = max(-2.5 * dt, min(2.5 * dt, vzd - self.v_des[2]))
         self.v_des[2] += dvz
         ez_v = vel[2] - self.v_des[2]
-        self.iz = max(-0.2, min(0.2, self.iz + self.params["PSC_VELZ_I"] * ez_v * dt * self.hover_T))
-        az = self.params["PSC_VELZ_P"] * (self.v_des[2] - vel[2])  # down-positive acceleration demand
+        self.iz = max(-0.2, min(0.2, self.iz + pv["PSC_VELZ_I"] * ez_v * dt * self.hover_T))
+        az = pv["PSC_VELZ_P"] * (self.v_des[2] - vel[2])  # down-positive acceleration demand
         tilt = max(0.5, math.cos(self._phi()) * math.cos(self._theta()))
         T = (self.hover_T * (1.0 - az / G) + self.iz) / tilt
         self.thrust = max(self.spin_min_T, min(0.95, T))
@@ -775,8 +776,10 @@ class Autopilot:
         gn = self.sensors.gyro_noise()
         p, q, r = self._p() + gn[0], self._q() + gn[1], self._r() + gn[2]
         lim = self.angle_max
-        rd = max(-lim, min(lim, self.roll_d))
-        pd = max(-lim, min(lim, self.pitch_d))
+        rd = self.roll_d
+        rd = rd if -lim <= rd <= lim else (lim if rd > 0 else -lim)
+        pd = self.pitch_d
+        pd = pd if -lim <= pd <= lim else (lim if pd > 0 else -lim)
         ka = self.k_ang
         phid = ka[0] * (rd - phi)
         thetad = ka[1] * (pd - theta)
@@ -784,7 +787,8 @@ class Autopilot:
             psid = self.yaw_rate_cmd
             self.tgt_yaw = psi
         else:
-            psid = max(-1.0, min(1.0, ka[2] * _wrap_pi(self.tgt_yaw - psi)))
+            psid = ka[2] * _wrap_pi(self.tgt_yaw - psi)
+            psid = psid if -1.0 <= psid <= 1.0 else (1.0 if psid > 0 else -1.0)
         sphi, cphi = math.sin(phi), math.cos(phi)
         sth, cth = math.sin(theta), math.cos(theta)
         p_d = phid - sth * psid
@@ -793,9 +797,10 @@ class Autopilot:
         kp, ki, kd = self.k_rate_p, self.k_rate_i, self.k_rate_d
         ir = self.ir
         ep, eq, er = p_d - p, q_d - q, r_d - r
-        ir[0] = max(-0.2, min(0.2, ir[0] + ki[0] * ep * dt))
-        ir[1] = max(-0.2, min(0.2, ir[1] + ki[1] * eq * dt))
-        ir[2] = max(-0.2, min(0.2, ir[2] + ki[2] * er * dt))
+        i0, i1, i2 = ir[0] + ki[0] * ep * dt, ir[1] + ki[1] * eq * dt, ir[2] + ki[2] * er * dt
+        ir[0] = i0 if -0.2 <= i0 <= 0.2 else (0.2 if i0 > 0 else -0.2)
+        ir[1] = i1 if -0.2 <= i1 <= 0.2 else (0.2 if i1 > 0 else -0.2)
+        ir[2] = i2 if -0.2 <= i2 <= 0.2 else (0.2 if i2 > 0 else -0.2)
         # derivative on measurement, 20 Hz low-pass
         dl = self.dlp
         dl[0] += 0.27 * ((p - self.prev_rate[0]) / dt - dl[0])
@@ -804,7 +809,7 @@ class Autopilot:
         ur = kp[0] * ep + ir[0] - kd[0] * dl[0]
         up = kp[1] * eq + ir[1] - kd[1] * dl[1]
         uy = kp[2] * er + ir[2]
-        uy = max(-0.15, min(0.15, uy))
+        uy = uy if -0.15 <= uy <= 0.15 else (0.15 if uy > 0 else -0.15)
         T = self.thrust
         # quad-X in thrust space, motor order 1 FR(CCW) 2 BL(CCW) 3 FL(CW) 4 BR(CW)
         hr, hp, hy = 0.5 * ur, 0.5 * up, 0.5 * uy
@@ -828,5 +833,8 @@ class Autopilot:
             t4 += shift
         c = 1.0 / self.v_ratio
         sq = math.sqrt
-        return (min(1.0, sq(max(0.0, t1)) * c), min(1.0, sq(max(0.0, t2)) * c), min(1.0, sq(max(0.0, t3)) * c),
-                min(1.0, sq(max(0.0, t4)) * c))
+        d1 = sq(t1) * c if t1 > 0.0 else 0.0
+        d2 = sq(t2) * c if t2 > 0.0 else 0.0
+        d3 = sq(t3) * c if t3 > 0.0 else 0.0
+        d4 = sq(t4) * c if t4 > 0.0 else 0.0
+        return (d1 if d1 < 1.0 else 1.0, d2 if d2 < 1.0 else 1.0, d3 if d3 < 1.0 else 1.0, d4 if d4 < 1.0 else 1.0)

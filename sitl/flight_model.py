@@ -290,11 +290,11 @@ class FlightModel:
         """Advance one step (``dt`` = 1/400 s) with ESC commands ``throttles[4]`` in 0..1 (clipped)."""
         s = self._set
         m1, m2, m3, m4 = throttles
-        s[0](min(1.0, max(0.0, m1)))
-        s[1](min(1.0, max(0.0, m2)))
-        s[2](min(1.0, max(0.0, m3)))
-        s[3](min(1.0, max(0.0, m4)))
-        self.throttles = (m1, m2, m3, m4)
+        s[0](m1 if 0.0 <= m1 <= 1.0 else (0.0 if not m1 > 0.0 else 1.0))  # NaN → 0
+        s[1](m2 if 0.0 <= m2 <= 1.0 else (0.0 if not m2 > 0.0 else 1.0))
+        s[2](m3 if 0.0 <= m3 <= 1.0 else (0.0 if not m3 > 0.0 else 1.0))
+        s[3](m4 if 0.0 <= m4 <= 1.0 else (0.0 if not m4 > 0.0 else 1.0))
+        self.throttles = throttles
         self.fdm.run()
         self._n += 1
         self.t = self._n * self.dt

@@ -122,6 +122,7 @@ class MavlinkEndpoint:
         self.tcp_clients: list[tuple[socket.socket, Link, bytearray]] = []
         self.udp_socks: list[tuple[socket.socket, dict]] = []
         self.mission_upload: dict | None = None
+        self._wake = 0.0  # service() has nothing to do before this sim time (reset by any input)
         self.stats = {"in": 0, "out": 0, "bad": 0}
         self.closed = False
         if tcp_port is not None:
@@ -164,6 +165,7 @@ class MavlinkEndpoint:
             except OSError:
                 pass
         link = Link(f"udp:{addr[0]}:{addr[1]}", sender, self.sysid)
+        self._wake = 0.0
         self._apply_group_params(link)
         peers[addr] = link
         self.links.append(link)
@@ -204,6 +206,7 @@ class MavlinkEndpoint:
                 link = Link(f"tcp:{addr[0]}:{addr[1]}", lambda b, out=out: self._queue_tcp(out, b), self.sysid)
                 self._apply_group_params(link)
                 self.tcp_clients.append((conn, link, out))
+                self._wake = 0.0
                 self.links.append(link)
             for conn, link, _out in list(self.tcp_clients):
                 while not link.closed:
@@ -261,6 +264,7 @@ class MavlinkEndpoint:
                 self.stats["bad"] += 1
                 continue
             self.stats["in"] += 1
+            self._wake = 0.0
             if self.on_mavlink:
                 self.on_mavlink(self.t, "in", bytes(msg.get_msgbuf()))
             try:
@@ -298,6 +302,8 @@ class MavlinkEndpoint:
         """Send autopilot events, the 1 Hz heartbeat and every stream message due at sim time ``t``."""
         self.t = t
         ap = self.ap
+        if t < self._wake and not ap.events:
+            return
         while ap.events:
             ev = ap.events.popleft()
             kind = ev[0]
@@ -324,6 +330,17 @@ class MavlinkEndpoint:
                             self._send(link, b(self, link))
             for _ in range(min(len(link.param_queue), 10)):
                 self._send(link, self._msg_param_value(link, link.param_queue.popleft()))
+        wake = self.next_heartbeat
+        for link in self.links:
+            if link.param_queue:
+                wake = 0.0
+            for mid in link.intervals:
+                d = link.next_due.get(mid, 0.0)
+                if d < wake:
+                    wake = d
+        if self.mission_upload:
+            wake = min(wake, self.mission_upload["t"] + 1.0 + 1e-6)
+        self._wake = wake
         if self.mission_upload and t - self.mission_upload["t"] > 1.0:
             up = self.mission_upload
             if up["tries"] >= 5:
@@ -337,6 +354,7 @@ class MavlinkEndpoint:
         self.flush()
 
     def _on_param(self, name: str, value: float):
+        self._wake = 0.0
         if name.startswith("MAV1_"):
             ids = STREAM_GROUPS.get(name[5:], (0, ()))[1]
             for link in self.links:
