@@ -108,11 +108,15 @@ class MavlinkEndpoint:
         Address to bind (default 127.0.0.1).
     on_mavlink : callable(t, "in"|"out", bytes), optional
         Called with every raw MAVLink packet received or sent.
+    epoch_unix_s : int
+        Unix time of sim time 0 for SYSTEM_TIME (a scenario constant; never the wall clock).
     """
 
     def __init__(self, autopilot: Autopilot, *, tcp_port: int | None = 5760, udp_ports=(), udp_out=(),
-                 bind: str = "127.0.0.1", on_mavlink: Callable[[float, str, bytes], None] | None = None):
+                 bind: str = "127.0.0.1", on_mavlink: Callable[[float, str, bytes], None] | None = None,
+                 epoch_unix_s: int = EPOCH_UNIX_S):
         self.ap = autopilot
+        self.epoch_unix_s = int(epoch_unix_s)
         self.on_mavlink = on_mavlink
         self.links: list[Link] = []
         self.t = 0.0
@@ -462,7 +466,7 @@ class MavlinkEndpoint:
                                               M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
 
     def _msg_system_time(self, link):
-        return link.mav.system_time_encode(int(EPOCH_UNIX_S * 1_000_000 + round(self.t * 1e6)), self._tboot())
+        return link.mav.system_time_encode(int(self.epoch_unix_s * 1_000_000 + round(self.t * 1e6)), self._tboot())
 
     def _msg_home_position(self, link):
         lat, lon, alt = self.ap.home
@@ -495,9 +499,17 @@ class MavlinkEndpoint:
         return link.mav.mission_current_encode(seq, total, mstate, 1 if ap.mode == "AUTO" else 0)
 
     def _msg_raw_imu(self, link):
+        """RAW_IMU as ArduPilot scales it: specific force in milli-g, rates in mrad/s, field in milligauss."""
         ap = self.ap
-        return link.mav.raw_imu_encode(int(self.t * 1e6), 0, 0, -1000, _i16(ap._p() * 1000), _i16(ap._q() * 1000),
-                                       _i16(ap._r() * 1000), 0, 0, 0)
+        if not hasattr(self, "_acc"):
+            g = ap.fm.getter
+            self._acc = tuple(g(f"accelerations/a-pilot-{a}-ft_sec2") for a in "xyz")
+        k = 0.3048 * 1000.0 / 9.80665
+        ax, ay, az = (f() * k for f in self._acc)
+        psi = ap._psi()
+        return link.mav.raw_imu_encode(int(self.t * 1e6), _i16(ax), _i16(ay), _i16(az), _i16(ap._p() * 1000),
+                                       _i16(ap._q() * 1000), _i16(ap._r() * 1000), _i16(220 * math.cos(psi)),
+                                       _i16(-220 * math.sin(psi)), 420)
 
     def _msg_scaled_pressure(self, link):
         alt = self.ap.global_of(*self.ap.pos)[2]

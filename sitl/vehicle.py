@@ -23,7 +23,7 @@ import numpy as np
 
 from .autopilot import Autopilot, Params
 from .flight_model import BatteryConfig, FlightModel, Wind
-from .mavlink_endpoint import MavlinkEndpoint
+from .mavlink_endpoint import EPOCH_UNIX_S, MavlinkEndpoint
 from .sensors import SensorConfig, Sensors
 
 
@@ -72,19 +72,22 @@ class SitlVehicle:
         Local address to bind, default 127.0.0.1.
     on_mavlink : callable(t, "in"|"out", bytes), optional
         Raw MAVLink packets both ways, for the world log.
+    epoch_unix_s : int
+        Unix time of sim time 0, reported in SYSTEM_TIME (default 1 765 000 000, fixed for determinism).
     """
 
     def __init__(self, home, rng: np.random.Generator, *, wind: Wind | None = None,
                  battery: BatteryConfig | None = None, params: dict | None = None,
                  sensors: SensorConfig | None = None, tcp_port: int | None = 5760, udp_ports=(), udp_out=(),
-                 bind: str = "127.0.0.1", on_mavlink: Callable[[float, str, bytes], None] | None = None):
+                 bind: str = "127.0.0.1", on_mavlink: Callable[[float, str, bytes], None] | None = None,
+                 epoch_unix_s: int = EPOCH_UNIX_S):
         rng_fm, rng_sens = rng.spawn(2)
         self.flight_model = FlightModel(home, rng_fm, wind=wind, battery=battery)
         self.sensors = Sensors(sensors or SensorConfig(), rng_sens)
         self.params = Params(params)
         self.autopilot = Autopilot(self.flight_model, self.sensors, self.params)
         self.endpoint = MavlinkEndpoint(self.autopilot, tcp_port=tcp_port, udp_ports=udp_ports, udp_out=udp_out,
-                                        bind=bind, on_mavlink=on_mavlink)
+                                        bind=bind, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)
         self.home = self.flight_model.home
 
     @property

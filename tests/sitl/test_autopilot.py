@@ -161,3 +161,26 @@ def test_params_refuse_unknown_and_out_of_range():
     assert p.set("SR0_POSITION", 3)[0] and p["MAV1_POSITION"] == 3
     with pytest.raises(ValueError, match="ANGLE_MAX"):
         Params({"ANGLE_MAX": 99999})
+
+
+def test_brake_stops_and_loiter_holds():
+    v = vehicle()
+    ap = airborne(v, alt=12.0, t_climb=10.0)
+    ap.goto(200.0, 0.0, -12.0)
+    v.advance_to(v.time + 10.0)
+    assert v.truth().velocity_ned[0] > 4.5
+    assert ap.set_mode("BRAKE")[0] == ACCEPTED
+    n0 = v.truth().position_ned[0]
+    v.advance_to(v.time + 6.0)
+    tr = v.truth()
+    assert math.hypot(*tr.velocity_ned[:2]) < 0.3
+    assert 0.0 < tr.position_ned[0] - n0 < 12.0  # stopped within about v²/(2·2·WPNAV_ACCEL) plus lag
+    assert ap.set_mode("LOITER")[0] == ACCEPTED
+    p0 = v.truth().position_ned
+    v.advance_to(v.time + 10.0)
+    p1 = v.truth().position_ned
+    assert math.dist(p0, p1) < 0.5
+    assert ap.set_mode("ALT_HOLD")[0] == ACCEPTED  # accepted for RC-less rehearsal: holds altitude
+    v.advance_to(v.time + 5.0)
+    assert abs(-v.truth().position_ned[2] - 12.0) < 0.3
+    assert ap.set_mode("CIRCLE")[0] == 3  # not implemented: MAV_RESULT_UNSUPPORTED

@@ -229,3 +229,17 @@ def test_several_tcp_clients_and_udp_transports():
             cl.close()
     finally:
         v.close()
+
+
+def test_raw_imu_and_system_time_are_simulation_values(client, vehicle):
+    client.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_RAW_SENSORS, 2, 1)
+    client.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTRA3, 2, 1)
+    client.step()
+    msgs = client.run(3.0)
+    imu = [m for m in msgs if m.get_type() == "RAW_IMU"][-1]
+    assert imu.zacc == pytest.approx(-1000, abs=20) and abs(imu.xacc) < 20  # -1 g at rest
+    st = [m for m in msgs if m.get_type() == "SYSTEM_TIME"][-1]
+    assert (st.time_unix_usec - 1_765_000_000_000_000) / 1000 == pytest.approx(st.time_boot_ms, abs=1)
+    assert st.time_boot_ms / 1000 == pytest.approx(vehicle.time, abs=0.6)
+    bs = [m for m in msgs if m.get_type() == "BATTERY_STATUS"][-1]
+    assert bs.voltages[0] == pytest.approx(vehicle.truth().battery_voltage * 1000, abs=30) and bs.battery_remaining > 95
