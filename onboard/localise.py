@@ -171,6 +171,7 @@ def fit_path_loss(
     f_scale_db: float = 3.0,
     bounds_xy: tuple[tuple[float, float], tuple[float, float]] | None = None,
     exponent_bounds: tuple[float, float] = (1.0, 8.0),
+    max_nfev: int = 60,
 ) -> PathLossFit:
     """Robust fit of γ_dB[r] = P₀ − 10·n·log₁₀‖p_r − m‖ with m = (x, y, ue_height) unknown in x, y.
 
@@ -185,6 +186,7 @@ def fit_path_loss(
     start : (2,) initial (east, north) m
     loss, f_scale_db : scipy ``least_squares`` robust loss and its scale (dB)
     bounds_xy : ((e_min, e_max), (n_min, n_max)) m, or None
+    max_nfev : cap on model evaluations (keeps the per-turn work bounded on data the model does not fit)
     """
     pos = np.asarray(positions, dtype=float)
     g = np.asarray(gamma_db, dtype=float)
@@ -216,7 +218,7 @@ def fit_path_loss(
 
     res = least_squares(
         resid, theta0, jac=jac, bounds=(lo, hi), loss=loss, f_scale=f_scale_db, x_scale="jac",
-        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,
+        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=max_nfev,
     )  # fmt: skip
     theta = res.x
     r = res.fun
@@ -335,7 +337,7 @@ class Localiser:
     def __init__(self, config):
         self.config = config
         self.samples: dict[str, _UeSamples] = defaultdict(_UeSamples)
-        self._cache: dict[str, tuple[int, UeEstimate]] = {}
+        self._cache: dict[str, tuple[int, UeEstimate, bool]] = {}
         a = config.area
         e = [p[0] for p in a.polygon_enu]
         n = [p[1] for p in a.polygon_enu]
@@ -380,12 +382,15 @@ class Localiser:
         s = self.samples.get(ue_id) or _UeSamples()
         return np.asarray(s.t, float), np.asarray(s.gamma_db, float), np.asarray(s.pos, float).reshape(-1, 3)
 
-    def estimate(self, ue_id: str, t: float | None = None) -> UeEstimate:
-        """Both estimates of one UE from everything collected so far (cached until new samples arrive)."""
+    def estimate(self, ue_id: str, t: float | None = None, fit: bool = True) -> UeEstimate:
+        """Both estimates of one UE from everything collected so far (cached until new samples arrive).
+
+        ``fit=False`` runs only Algorithm 2 (cheap) and carries the last path-loss fit over unchanged.
+        """
         cfg = self.config
         n = self.n_measurements(ue_id)
         cached = self._cache.get(ue_id)
-        if cached is not None and cached[0] == n:
+        if cached is not None and cached[0] == n and (cached[2] or not fit):
             return cached[1]
         est = UeEstimate(ue_id, steer=cfg.localise.steer, n_measurements=n, t=t)
         if n >= cfg.localise.min_measurements:
@@ -399,7 +404,11 @@ class Localiser:
             est.n_valid = ms.n_valid
             est.mean_shift = (float(ms.position[0]), float(ms.position[1]))
             est.mean_shift_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.mean_shift))
-            if n >= max(8, lc.min_measurements):
+            if not fit and cached is not None:
+                old = cached[1]
+                est.path_loss, est.path_loss_latlon, est.cov = old.path_loss, old.path_loss_latlon, old.cov
+                est.p0_db, est.exponent, est.sigma_db = old.p0_db, old.exponent, old.sigma_db
+            elif fit and n >= max(8, lc.min_measurements):
                 try:
                     fit = fit_path_loss(
                         pos, g, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
@@ -411,7 +420,7 @@ class Localiser:
                     est.path_loss_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.path_loss))
                     est.cov = fit.position_cov.tolist()
                     est.p0_db, est.exponent, est.sigma_db = fit.p0_db, fit.exponent, fit.sigma_db
-        self._cache[ue_id] = (n, est)
+        self._cache[ue_id] = (n, est, fit)
         return est
 
     def estimates(self, t: float | None = None) -> dict[str, UeEstimate]:
@@ -423,6 +432,7 @@ class Localiser:
         out = {}
         for u in self.config.ues:
             c = self._cache.get(u.ue_id)
-            out[u.ue_id] = c[1] if c is not None else UeEstimate(u.ue_id, steer=self.config.localise.steer)
-            out[u.ue_id].n_measurements = self.n_measurements(u.ue_id) if c is None else c[1].n_measurements
+            out[u.ue_id] = c[1] if c is not None else UeEstimate(
+                u.ue_id, steer=self.config.localise.steer, n_measurements=self.n_measurements(u.ue_id)
+            )
         return out

@@ -266,15 +266,17 @@ class Mission:
             return
         e, n = self.v.enu[:2]
 
+        steer_fit = self.cfg.localise.steer == "path_loss"
+
         def dist(u):
-            p = self.loc.estimate(u, now).position
+            p = self.loc.estimate(u, now, fit=steer_fit).position
             return math.hypot(p[0] - e, p[1] - n)
 
         self._queue.sort(key=dist)
         u = self._queue.pop(0)
         self.refining = u
         self._refine_t0 = now
-        self._hex_centre = self.loc.estimate(u, now).position
+        self._hex_centre = self.loc.estimate(u, now, fit=steer_fit).position
         self._theta0 = math.atan2(n - self._hex_centre[1], e - self._hex_centre[0])
         self._k = 0
         self._last_update = now
@@ -291,7 +293,7 @@ class Mission:
         wp = hexagon(self._hex_centre, r.radius_m, self._theta0, self._k)
         reached = self._reached(*wp)
         if reached or now - self._last_update >= r.update_period_s:
-            est = self.loc.estimate(u, now)
+            est = self.loc.estimate(u, now, fit=self.cfg.localise.steer == "path_loss")
             if est.position is not None:
                 self._hex_centre = est.position  # the pattern follows the estimate
             self._last_update = now

@@ -246,7 +246,7 @@ class LocaliseConfig:
     fit_loss: str = "soft_l1"
     fit_f_scale_db: float = 3.0
     occasion_tolerance_s: float = 2.5e-4
-    update_period_s: float = 10.0
+    update_period_s: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -508,7 +508,7 @@ def _localise(t: _Table, area: AreaConfig) -> LocaliseConfig:
         fit_loss=t.string("fit_loss", "soft_l1", choices=("linear", "soft_l1", "huber", "cauchy", "arctan")),
         fit_f_scale_db=t.number("fit_f_scale_db", 3.0, lo=0.0, lo_open=True),
         occasion_tolerance_s=t.number("occasion_tolerance_s", 2.5e-4, lo=0.0),
-        update_period_s=t.number("update_period_s", 10.0, lo=0.0, why=" (vehicle time between estimate updates)"),
+        update_period_s=t.number("update_period_s", 20.0, lo=0.0, why=" (vehicle time between estimate updates)"),
     )
     t.finish()
     return c

@@ -310,7 +310,8 @@ class Vehicle:
         )  # fmt: skip
 
     def request_streams(self, now: float | None) -> None:
-        """Ask for the telemetry we use, both ways ArduPilot understands."""
+        """Ask for the telemetry we use: SET_MESSAGE_INTERVAL, and from the second request on also
+        REQUEST_DATA_STREAM (older ArduPilot)."""
         if self.target_system is None:
             return
         mc = self.mission.mavlink
@@ -327,8 +328,10 @@ class Vehicle:
                     0, 0, 0, 0, 0,
                 )
             )  # fmt: skip
+        # REQUEST_DATA_STREAM (whole stream groups, more traffic) only if SET_MESSAGE_INTERVAL did not do it
+        legacy = self._streams_requests >= 1
         for stream, rate in ((mav.MAV_DATA_STREAM_POSITION, mc.position_rate_hz),
-                             (mav.MAV_DATA_STREAM_EXTENDED_STATUS, mc.status_rate_hz)):  # fmt: skip
+                             (mav.MAV_DATA_STREAM_EXTENDED_STATUS, mc.status_rate_hz)) if legacy else ():  # fmt: skip
             self._send(
                 mav.MAVLink_request_data_stream_message(
                     self.target_system, self.target_component, stream, max(1, int(round(rate))), 1
