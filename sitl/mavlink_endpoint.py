@@ -70,6 +70,8 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
 GUIDED_LIKE = {"AUTO", "GUIDED", "LOITER", "RTL", "BRAKE"}
 MAX_OUT_BUFFER = 1 << 20
+MAX_UDP_PEERS = 16
+BANNER = ("ArduCopter V4.5.7 (lawn-hil SITL)", "JSBSim F450 lawn-hil", "Frame: QUAD/X")
 UINT16_MAX = 65535
 
 
@@ -230,7 +232,12 @@ class MavlinkEndpoint:
                     data, addr = sock.recvfrom(65536)
                 except (BlockingIOError, OSError):
                     break
-                link = peers.get(addr) or self._udp_link(sock, peers, addr)
+                link = peers.get(addr)
+                if link is None:
+                    if len(peers) >= MAX_UDP_PEERS:  # forget the oldest sender (a fuzzer must not exhaust us)
+                        old = next(iter(peers))
+                        self.links = [lk for lk in self.links if lk is not peers.pop(old)]
+                    link = self._udp_link(sock, peers, addr)
                 handled += self._feed(link, data)
         self.flush()
         return handled
@@ -652,6 +659,8 @@ class MavlinkEndpoint:
 
     # -- parameters
     def _on_param_request_list(self, link, msg):
+        for text in BANNER:  # ArduPilot sends its banner when a GCS fetches parameters
+            self._text(link, 6, text)
         link.param_queue.extend(self.ap.params.names)
 
     def _on_param_request_read(self, link, msg):

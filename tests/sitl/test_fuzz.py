@@ -112,3 +112,20 @@ def test_struct_garbage_is_only_logged():
         s.close()
     finally:
         v.close()
+
+
+def test_many_udp_senders_do_not_grow_the_link_table():
+    from sitl.mavlink_endpoint import MAX_UDP_PEERS
+
+    v = SitlVehicle(HOME, np.random.default_rng(1), tcp_port=None, udp_ports=[0])
+    try:
+        addr = v.addresses["udp"][0]
+        socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3 * MAX_UDP_PEERS)]
+        for i, s in enumerate(socks):
+            s.sendto(bytes([0xFD, 9, 0, 0, i % 256]) + b"junk", addr)
+            v.advance_to(0.01 * (i + 1))
+        assert len(v.endpoint.links) == MAX_UDP_PEERS
+        for s in socks:
+            s.close()
+    finally:
+        v.close()
