@@ -198,6 +198,9 @@ class SrsReceiver:
             self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
         n = np.arange(self.half)
         self._mix = np.stack([np.exp(-2j * np.pi * sb.k0_baseband * n / self.fft_size) for sb in self.subbands])
+        self._band_mask = np.zeros((len(self.subbands), self.fft_size))
+        for sb in self.subbands:  # comb tones and the bins between them: 2·M bins, M·K_TC·Δf of noise bandwidth
+            self._band_mask[sb.index, (sb.k0_baseband - 1 + np.arange(sb.k_tc * sb.m_sc)) % self.fft_size] = 1.0
         self._half_sign = np.array([(-1.0) ** (sb.k0_baseband % 2) for sb in self.subbands])
         self._despread = np.stack([np.conj(sb.base) * (np.sqrt(sb.m_sc) / self.half) for sb in self.subbands])
         self.on_event = on_event
@@ -384,7 +387,7 @@ class SrsReceiver:
             lane.acq_pos = base + det.index - sb.cp
             return False
         one = np.array([a], dtype=np.int64), np.array([sb.index], dtype=np.int64), np.array([window], dtype=np.int64)
-        res = self._process_windows(ext, ext_start, *one)
+        res = self._process_windows(ext, ext_start, *one, fresh=True)
         t = self._time_of(window)
         if res.count[0] == 0:
             self.stats["rejections"] += 1
@@ -402,28 +405,39 @@ class SrsReceiver:
         return True
 
     def _process_windows(
-        self, ext: np.ndarray, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray
-    ) -> _Batch:
+        self, ext: np.ndarray, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
+        fresh: bool = False,
+    ) -> _Batch:  # fmt: skip
         """Metric, CFO, de-spreading, Matching Pursuit and UE assignment for a batch of rows (antenna, subband,
         window start); rows of one lane share its frequency-offset estimate (the phase of their summed P)."""
         n_rows = len(win)
         big_l, h = self.half, self._cp_half
         seg = ext[ant[:, None], (win - h - ext_start)[:, None] + np.arange(2 * big_l)[None, :]]
         m_sc = self.subbands[0].m_sc
-        # comb bins of both half-symbols: mix k0 to DC, L-point DFT, bins κ[m] = m (pocketfft: no BLAS threads)
-        spec = np.fft.fft(seg.reshape(n_rows, 2, big_l) * self._mix[sbi][:, None, :], axis=2)[:, :, :m_sc]
-        s1, s2 = spec[:, 0], spec[:, 1] * self._half_sign[sbi][:, None]
-        p = np.einsum("ij,ij->i", s1, np.conj(s2))
-        r = 0.5 * (np.einsum("ij,ij->i", s1, np.conj(s1)).real + np.einsum("ij,ij->i", s2, np.conj(s2)).real)
-        # one frequency offset per lane: the phase of its summed P over the batch
         lane_key = ant * len(self.subbands) + sbi
         n_lanes = self._n_ant * len(self.subbands)
+        # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
+        if fresh:  # acquisition: no prior, the estimate is unambiguous within ±fs/(2L)
+            prior = np.zeros(n_lanes)
+        else:
+            prior = np.array([lane.cfo_hz for lanes in self._lanes for lane in lanes])
+        n = np.arange(2 * big_l)
+        seg = seg * np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
+        # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
+        # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
+        seg = np.fft.ifft(np.fft.fft(seg, axis=1) * self._band_mask[sbi], axis=1)
+        s1, s2 = seg[:, :big_l], seg[:, big_l:] * self._half_sign[sbi][:, None]
+        p = np.einsum("ij,ij->i", s1, np.conj(s2))
+        r = 0.5 * (np.einsum("ij,ij->i", s1, np.conj(s1)).real + np.einsum("ij,ij->i", s2, np.conj(s2)).real)
+        # residual offset per lane: the phase of its summed P over the batch
         total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
             lane_key, weights=p.imag, minlength=n_lanes
         )
-        lane_cfo = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
-        derot = np.exp(-2j * np.pi * np.outer(lane_cfo, np.arange(big_l)) / self.sample_rate)
-        cfo = lane_cfo[lane_key]
+        residual = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
+        derot = np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
+        span = self.sample_rate / big_l  # keep the offset within the metric's unambiguous ±fs/(2L)
+        cfo = ((prior + residual + span / 2) % span - span / 2)[lane_key]
+        # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
         y = np.fft.fft(seg[:, h : h + big_l] * (self._mix[sbi] * derot[lane_key]), axis=1)[:, :m_sc]
         c = y * self._despread[sbi]  # de-spread c[m] of the identification window [w, w + L)
         with np.errstate(divide="ignore", invalid="ignore"):
