@@ -235,8 +235,8 @@ class MavlinkEndpoint:
                 link = peers.get(addr)
                 if link is None:
                     if len(peers) >= MAX_UDP_PEERS:  # forget the oldest sender (a fuzzer must not exhaust us)
-                        old = next(iter(peers))
-                        self.links = [lk for lk in self.links if lk is not peers.pop(old)]
+                        gone = peers.pop(next(iter(peers)))
+                        self.links = [lk for lk in self.links if lk is not gone]
                     link = self._udp_link(sock, peers, addr)
                 handled += self._feed(link, data)
         self.flush()
