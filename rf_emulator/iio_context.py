@@ -576,7 +576,7 @@ def pluto_context(device, uri: str = "ip:127.0.0.1", description: str | None = N
         "uri": uri,
         "ip,ip-addr": uri.split(":")[1] if uri.startswith("ip:") else "127.0.0.1",
     }
-    return IioContext("network", desc, attrs, [phy, dds, adc])
+    return IioContext("local", desc, attrs, [phy, dds, adc])  # iiod sends its local context
 
 
 RX_PORTS = ("A_BALANCED", "B_BALANCED", "C_BALANCED", "A_N", "A_P", "B_N", "B_P", "C_N", "C_P",

@@ -878,8 +878,8 @@ class IiodServer:
         return self.stream(self.context.find_device("cf-ad9361-lpc").id).stats
 
     def buffer_timeout(self, client_timeout_ms: int) -> float:
-        base = client_timeout_ms / 1000 if client_timeout_ms > 0 else 0
-        return max(base, self.stall_timeout_s, 5.0)
+        """How long a real-time refill may wait for the ring (s): the client's TIMEOUT, 0 = forever (iiod's)."""
+        return client_timeout_ms / 1000 if client_timeout_ms > 0 else 86400.0
 
     def xml(self) -> str:
         with self.device_lock:

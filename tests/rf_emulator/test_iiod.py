@@ -572,6 +572,19 @@ def test_realtime_with_a_self_paced_timeline_is_not_paced_twice():
     assert elapsed < 0.25  # ~6 periods (0.12 s), not 12
 
 
+def test_realtime_refill_times_out_after_the_clients_timeout():
+    dev = ScriptedPluto()
+    dev.sample_rate = 2_500_000
+    with IiodServer(dev, port=0, realtime=True) as srv:
+        c = Raw(srv.port)
+        assert c.cmd("TIMEOUT 100") == 0
+        assert c.cmd("OPEN cf-ad9361-lpc 2500000 00000003") == 0  # one-second kernel buffers
+        t0 = time.monotonic()
+        assert c.cmd("READBUF cf-ad9361-lpc 10000000") == -110  # ETIMEDOUT
+        assert 0.08 < time.monotonic() - t0 < 0.6
+        c.close()
+
+
 def test_pack_samples_matches_a_plain_loop():
     rng = np.random.default_rng(1)
     b = [rng.integers(-2100, 2100, 50) + 1j * rng.integers(-2100, 2100, 50) for _ in range(2)]
