@@ -298,7 +298,12 @@ class MavlinkEndpoint:
 
     def _broadcast(self, builder):
         for link in self.links:
-            self._send(link, builder(link))
+            try:
+                msg = builder(link)
+            except Exception:
+                self.stats["bad"] += 1
+                continue
+            self._send(link, msg)
 
     def _text(self, link: Link | None, severity: int, text: str):
         def b(lk):
@@ -338,7 +343,12 @@ class MavlinkEndpoint:
                         nd[mid] = max(due + iv, t) if due > 0 else t + iv
                         b = self._builders.get(mid)
                         if b is not None:
-                            self._send(link, b(self, link))
+                            try:
+                                msg = b(self, link)
+                            except Exception:  # a state the builder cannot express must not stop the simulator
+                                self.stats["bad"] += 1
+                                continue
+                            self._send(link, msg)
             for _ in range(min(len(link.param_queue), 10)):
                 self._send(link, self._msg_param_value(link, link.param_queue.popleft()))
         wake = self.next_heartbeat
@@ -535,7 +545,8 @@ class MavlinkEndpoint:
         dist = math.hypot(tp[0] - ap.pos[0], tp[1] - ap.pos[1])
         bearing = int(math.degrees(math.atan2(tp[1] - ap.pos[1], tp[0] - ap.pos[0])))
         return link.mav.nav_controller_output_encode(math.degrees(ap.roll_d), math.degrees(ap.pitch_d),
-                                                     int(math.degrees(ap.tgt_yaw)), bearing, min(int(dist), 65535),
+                                                     int(math.degrees(_wrap(ap.tgt_yaw))), bearing,
+                                                     min(int(dist), 65535),
                                                      tp[2] - ap.pos[2], 0.0, 0.0)
 
     def _msg_position_target_global_int(self, link):
