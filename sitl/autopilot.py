@@ -60,7 +60,7 @@ PARAM_SPECS: dict[str, ParamSpec] = {
     "WPNAV_SPEED_DN": ParamSpec(150, 10, 500, False, "cm/s descent speed"),
     "WPNAV_ACCEL": ParamSpec(250, 50, 500, False, "cm/s/s horizontal acceleration"),
     "WPNAV_RADIUS": ParamSpec(200, 5, 1000, False, "cm waypoint radius"),
-    "WP_YAW_BEHAVIOR": ParamSpec(2, 0, 3, True, "0 never change yaw, else face the next waypoint"),
+    "WP_YAW_BEHAVIOR": ParamSpec(2, 0, 3, True, "0 never change yaw, 1/2 face the next waypoint, 3 not in RTL"),
     "RTL_ALT": ParamSpec(1500, 200, 300000, False, "cm RTL altitude above home"),
     "RTL_ALT_FINAL": ParamSpec(0, 0, 1000, False, "cm final altitude (0: land)"),
     "RTL_SPEED": ParamSpec(0, 0, 2000, False, "cm/s RTL speed (0: WPNAV_SPEED)"),
@@ -724,11 +724,12 @@ class Autopilot:
             an = math.hypot(ax, ay)
             if an > alim:
                 ax, ay = ax * alim / an, ay * alim / an
-            # yaw: face the direction of travel on long legs (WP_YAW_BEHAVIOR)
-            if mode in ("AUTO", "RTL", "GUIDED") and pv["WP_YAW_BEHAVIOR"] and tv is None \
-                    and not getattr(self, "yaw_fixed", False):
+            # yaw: face the next waypoint on long legs (WP_YAW_BEHAVIOR 1/2; 3: except in RTL)
+            yaw_beh = pv["WP_YAW_BEHAVIOR"]
+            if mode in ("AUTO", "RTL", "GUIDED") and yaw_beh and tv is None \
+                    and not (yaw_beh == 3 and mode == "RTL") and not getattr(self, "yaw_fixed", False):
                 tp = self.tgt_pos
-                if math.hypot(tp[0] - pos[0], tp[1] - pos[1]) > 3.0 and not (mode == "RTL"):
+                if math.hypot(tp[0] - pos[0], tp[1] - pos[1]) > 3.0:
                     self.tgt_yaw = math.atan2(tp[1] - pos[1], tp[0] - pos[0])
         cy, sy = math.cos(yaw), math.sin(yaw)
         a_fwd = ax * cy + ay * sy

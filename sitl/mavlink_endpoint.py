@@ -287,6 +287,8 @@ class MavlinkEndpoint:
         return n
 
     def _send(self, link: Link, msg):
+        if msg is None:  # nothing to report yet (e.g. HOME_POSITION before home is set)
+            return
         try:
             buf = link.send(msg)
         except Exception:
@@ -486,6 +488,8 @@ class MavlinkEndpoint:
         return link.mav.system_time_encode(int(self.epoch_unix_s * 1_000_000 + round(self.t * 1e6)), self._tboot())
 
     def _msg_home_position(self, link):
+        if not self.ap.home_set:
+            return None
         lat, lon, alt = self.ap.home
         return link.mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
                                              0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
