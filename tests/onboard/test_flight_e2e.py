@@ -3,6 +3,7 @@ autopilot over MAVLink) and the RF emulator's virtual Pluto, with the real SRS r
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from onboard.flight import FlightResult
@@ -27,3 +28,18 @@ def test_ci_smoke_mission_flies_to_the_end(tmp_path):
     phases = [m["phase"] for _, m in iter_topic(tmp_path / "flight.mcap", "/mission/state")]
     for p in ("TAKEOFF", "CENTRE", "PERIMETER", "REFINE", "RTL", "DONE"):
         assert p in phases
+
+
+@pytest.mark.slow
+def test_helifly_six_ues_all_found(tmp_path):
+    """The paper's field scene (§VI): six UEs in two subbands, three in a car — every one found and estimated."""
+    sc = scenario_mod.load("helifly_6ue")
+    run = runner.run(sc, tmp_path, progress=False, log_iq=False)
+    res = FlightResult.from_dict(run.flight_result)
+    assert res.phase == "DONE" and res.missing == []
+    assert len(res.estimates) == 6
+    for e in res.estimates.values():
+        assert e.found and e.n_measurements > 500 and e.mean_shift is not None and e.path_loss is not None
+        assert np.all(np.isfinite(e.cov))
+    assert res.mission_time_s <= 10.1 * 60  # the paper's longest flight
+    assert run.summary["n_found"] == 6
