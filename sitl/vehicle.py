@@ -84,7 +84,11 @@ class SitlVehicle:
         rng_fm, rng_sens = rng.spawn(2)
         self.flight_model = FlightModel(home, rng_fm, wind=wind, battery=battery)
         self.sensors = Sensors(sensors or SensorConfig(), rng_sens)
-        self.params = Params(params)
+        # battery parameters follow the pack unless given: per-cell thresholds as on a 4S setup
+        bc = self.flight_model.battery_config
+        defaults = {"BATT_CAPACITY": round(bc.capacity_mah), "BATT_ARM_VOLT": 3.55 * bc.cells,
+                    "BATT_LOW_VOLT": 3.5 * bc.cells, "BATT_CRT_VOLT": 3.35 * bc.cells}
+        self.params = Params({**defaults, **(params or {})})
         self.autopilot = Autopilot(self.flight_model, self.sensors, self.params)
         self.endpoint = MavlinkEndpoint(self.autopilot, tcp_port=tcp_port, udp_ports=udp_ports, udp_out=udp_out,
                                         bind=bind, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)

@@ -184,3 +184,12 @@ def test_brake_stops_and_loiter_holds():
     v.advance_to(v.time + 5.0)
     assert abs(-v.truth().position_ned[2] - 12.0) < 0.3
     assert ap.set_mode("CIRCLE")[0] == 3  # not implemented: MAV_RESULT_UNSUPPORTED
+
+
+@pytest.mark.parametrize("cells", [3, 6])
+def test_other_packs_fly_with_matching_battery_thresholds(cells):
+    v = vehicle(battery=BatteryConfig(cells=cells, capacity_mah=4000))
+    assert v.params["BATT_LOW_VOLT"] == pytest.approx(3.5 * cells) and v.params["BATT_CAPACITY"] == 4000
+    airborne(v, alt=8.0, t_climb=8.0)
+    assert -v.truth().position_ned[2] == pytest.approx(8.0, abs=0.3)
+    assert not v.autopilot.fs_batt_low
