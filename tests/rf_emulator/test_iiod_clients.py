@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -211,3 +212,30 @@ def test_onboard_chain_measures_the_same_over_iiod_as_in_process():
     assert {m.ue_id for m in local} == {u.id for u in sc.ues}  # both UEs detected and identified
     assert len(remote) == len(local) > 0
     assert remote == local
+
+
+def test_pyadi_iio_in_real_time_keeps_up_then_loses_what_it_does_not_fetch():
+    """Real time: consecutive kernel buffers while the client keeps up; a pause longer than the ring drops some."""
+    import adi
+
+    from tests.rf_emulator.test_iiod import ScriptedPluto
+
+    dev = ScriptedPluto()
+    with IiodServer(dev, port=0, realtime=True) as srv:
+        sdr = adi.ad9361(uri=srv.uri)
+        sdr.rx_buffer_size = 19_200  # 5 ms at 3.84 MS/s; the ring holds libiio's default 4 kernel buffers
+
+        def capture_index(radio) -> int:
+            i0 = int(radio.rx()[0][0].real)
+            return ((i0 + 2048) % 4096) // 7  # ScriptedPluto: I = (n + 7k + 100c) mod 4096 − 2048, n = 0
+
+        first = [capture_index(sdr) for _ in range(4)]
+        time.sleep(0.25)  # 50 buffer periods without reading
+        after = [capture_index(sdr) for _ in range(6)]
+        stats = srv.stream_stats()
+        sdr.rx_destroy_buffer()
+        del sdr
+        gc.collect()
+    assert np.all(np.diff(first) >= 1)
+    assert after[3] - after[0] == 3  # the four buffers kept in the ring, in order
+    assert after[4] - after[3] > 10 and stats.dropped > 10  # then the gap of the dropped ones
