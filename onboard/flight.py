@@ -289,6 +289,7 @@ class Flight:
         if capture is None or not self.mission.collecting:
             return
         ms = self.receiver.process(bufs, capture)
+        self._log_sync_events(capture)
         if not ms:
             return
         times = np.array([capture + m.sample_index / fs for m in ms])
@@ -309,22 +310,28 @@ class Flight:
             self.localiser.add(tagged)
         if self.log is not None:
             self.log.write("/measurements", {"capture_time": capture, "measurements": rows}, t=capture)
-            self._log_sync_events(capture)
 
     def _log_sync_events(self, t) -> None:
-        events = getattr(self.receiver, "events", None)
-        if not isinstance(events, list) or self.log is None:
+        """The receiver's sync events (``pop_events()``, or a list attribute ``events``) to ``/sync``."""
+        if self.log is None:
             return
-        if len(events) < self._n_events:  # the receiver cleared its list
-            self._n_events = 0
-        for ev in events[self._n_events :]:
+        pop = getattr(self.receiver, "pop_events", None)
+        if callable(pop):
+            events = list(pop() or [])
+        else:
+            events = getattr(self.receiver, "events", None)
+            if not isinstance(events, list):
+                return
+            if len(events) < self._n_events:  # the receiver cleared its list
+                self._n_events = 0
+            events, self._n_events = events[self._n_events :], len(events)
+        for ev in events:
             if dataclasses.is_dataclass(ev):
                 d = dataclasses.asdict(ev)
             else:
                 d = ev if isinstance(ev, dict) else {"event": str(ev)}
             d = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
             self.log.write("/sync", d, t=t)
-        self._n_events = len(events)
 
     def _estimates(self, now) -> dict[str, UeEstimate]:
         return self.mission.estimates if self.mission.final else self.localiser.latest()

@@ -44,11 +44,11 @@ def flown(tmp_path_factory):
         datagrams.append(m)
     gcs.close()
     copter.close()
-    return res, out / "f.mcap", datagrams, sdr, captures
+    return res, out / "f.mcap", datagrams, sdr, captures, rx
 
 
 def test_result_is_logged_and_round_trips(flown):
-    res, path, _, _, _ = flown
+    res, path, *_ = flown
     assert res.phase == "DONE" and len(res.found) == 6
     (_, logged), = list(iter_topic(path, "/result"))
     back = FlightResult.from_dict(logged)
@@ -59,9 +59,16 @@ def test_result_is_logged_and_round_trips(flown):
         assert np.allclose(b.cov, e.cov) and b.n_measurements == e.n_measurements
 
 
+def sdr_rx_calls(flown):
+    return flown[5].calls
+
+
 def test_log_has_every_topic(flown):
-    _, path, _, sdr, _ = flown
+    _, path, _, sdr, *_ = flown
     t = topics(path)
+    assert t["/sync"] == sdr_rx_calls(flown)
+    (_, ev), *_ = list(iter_topic(path, "/sync"))
+    assert ev["kind"] == "acquired" and ev["metric"] is None  # NaN is logged as null
     for topic in ("/sdr/iq", "/mavlink/in", "/mavlink/out", "/uav/fix", "/measurements", "/estimates",
                   "/ue/estimate", "/mission/state", "/log", "/result"):  # fmt: skip
         assert t.get(topic, 0) > 0, topic
@@ -75,7 +82,7 @@ def test_log_has_every_topic(flown):
 
 
 def test_capture_time_rule_and_position_tags(flown):
-    _, path, _, sdr, _ = flown
+    _, path, _, sdr, *_ = flown
     iq = list(iter_iq(path))
     # capture time = newest vehicle time at the buffer's return − its duration: the copter's true capture start,
     # late by at most one telemetry period (10 Hz GLOBAL_POSITION_INT) — the documented rule's resolution
@@ -100,7 +107,7 @@ def test_capture_time_rule_and_position_tags(flown):
 
 
 def test_gcs_datagrams_during_the_flight(flown):
-    res, _, datagrams, _, _ = flown
+    res, _, datagrams, *_ = flown
     kinds = [d["type"] for d in datagrams]
     assert kinds.count("final") == 1 and kinds.count("status") > 100
     seqs = [d["seq"] for d in datagrams]

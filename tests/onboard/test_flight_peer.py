@@ -284,9 +284,16 @@ class SyntheticReceiver:
         self.occasions, self.silent, self.max_range = occasions, set(silent), max_range_m
         self.rng = np.random.default_rng(seed)
         self.calls = 0
+        self._events: list[dict] = []
+
+    def pop_events(self):
+        out, self._events = self._events, []
+        return out
 
     def process(self, buffers, capture_time):
         self.calls += 1
+        self._events.append({"kind": "acquired", "capture_time": capture_time, "antenna": 0, "subband": 0,
+                             "sample_index": 0, "metric": float("nan")})  # fmt: skip
         _, pos = self.sdr.truth[-1]
         out = []
         for q in range(self.occasions):
