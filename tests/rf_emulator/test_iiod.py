@@ -14,6 +14,7 @@ import zstandard
 
 from rf_emulator.iio_context import pluto_context, rx_gain_range_db
 from rf_emulator.iiod import IiodServer, _is_loopback, pack_samples
+from rf_emulator.pluto import StandaloneTimeline, VirtualPluto
 
 EINVAL, ENOENT, ENODEV, EBADF, EBUSY, ENXIO = 22, 2, 19, 9, 16, 6
 
@@ -159,6 +160,34 @@ def device():
     return ScriptedPluto()
 
 
+class NoiseScene:
+    """Thermal noise at both antenna ports (√W), seeded."""
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def synthesise(self, t0, n, fs, lo, pose_fn):
+        sigma = np.sqrt(1.380649e-23 * 290 * fs * 10 ** 0.7 / 2)
+        return sigma * (self.rng.standard_normal((2, n)) + 1j * self.rng.standard_normal((2, n)))
+
+
+@pytest.fixture(params=["scripted", "virtual_pluto"])
+def radio(request):
+    """Both kinds of device behind the server: the scripted one (the server's own attribute semantics) and the
+    real VirtualPluto (its own attribute table)."""
+    if request.param == "scripted":
+        return ScriptedPluto()
+    return VirtualPluto(NoiseScene(), StandaloneTimeline(0.0), rng=np.random.default_rng(1), rx_lo=866_000_000)
+
+
+@pytest.fixture
+def radio_client(radio):
+    with IiodServer(radio, port=0) as srv:
+        c = Raw(srv.port)
+        yield c
+        c.close()
+
+
 @pytest.fixture
 def server(device):
     srv = IiodServer(device, port=0, stall_timeout_s=0.5).start()
@@ -201,7 +230,8 @@ def test_zprint_is_the_same_xml_compressed(client):
     assert zstandard.ZstdDecompressor().decompress(z) == xml
 
 
-def test_attribute_write_changes_the_radio(client, device):
+def test_attribute_write_changes_the_radio(radio_client, radio):
+    client, device = radio_client, radio
     assert client.read_attr("READ iio:device0 OUTPUT altvoltage0 frequency") == "866000000"
     assert client.write_attr("WRITE ad9361-phy OUTPUT RX_LO frequency", "915000000") == len("915000000") + 1
     assert device.rx_lo == 915_000_000
@@ -219,7 +249,9 @@ def test_attribute_write_changes_the_radio(client, device):
     assert client.read_attr("READ ad9361-phy INPUT voltage1 hardwaregain") == "33.000000 dB"
 
 
-def test_out_of_range_and_unknown_are_refused_with_errno(client, device):
+def test_out_of_range_and_unknown_are_refused_with_errno(radio_client, radio):
+    client, device = radio_client, radio
+    gain0 = device.rx_hardwaregain_chan0
     assert client.write_attr("WRITE ad9361-phy OUTPUT altvoltage0 frequency", "6000000001") == -EINVAL
     assert client.write_attr("WRITE ad9361-phy OUTPUT altvoltage0 frequency", "abc") == -EINVAL
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 sampling_frequency", "100000") == -EINVAL
@@ -227,22 +259,29 @@ def test_out_of_range_and_unknown_are_refused_with_errno(client, device):
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 gain_control_mode", "turbo") == -EINVAL
     # outside manual gain control a gain write is taken and ignored (the ad9361 driver's behaviour)
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 hardwaregain", "30") > 0
-    assert device.rx_hardwaregain_chan0 == 50.0
+    assert device.rx_hardwaregain_chan0 == gain0
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 gain_control_mode", "manual") > 0
     lo, hi = rx_gain_range_db(device.rx_lo)
     assert client.read_attr("READ ad9361-phy INPUT voltage0 hardwaregain_available") == f"[{lo} 1 {hi}]"
     assert client.write_attr("WRITE ad9361-phy INPUT voltage0 hardwaregain", str(hi + 1)) == -EINVAL
-    assert device.rx_lo == 866_000_000 and device.sample_rate == 3_840_000 and device.rx_hardwaregain_chan0 == 50.0
+    assert device.rx_lo == 866_000_000 and device.sample_rate == 3_840_000 and device.rx_hardwaregain_chan0 == gain0
     assert client.read_attr("READ ad9361-phy INPUT voltage0 nonexistent") == -ENOENT
     assert client.read_attr("READ ad9361-phy INPUT voltage7 frequency") == -ENXIO
     assert client.read_attr("READ nosuchdev INPUT voltage0 frequency") == -ENODEV
     assert client.read_attr("READ ad9361-phy OUTPUT altvoltage0 frequency_available") == "[70000000 1 6000000000]"
 
 
-def test_device_refusal_maps_to_einval(client, device):
-    # the device itself refuses (ValueError) a value the context's range check lets through
-    device.sample_rate = 3_840_000
-    assert client.write_attr("WRITE ad9361-phy INPUT voltage0 sampling_frequency", "0") == -EINVAL
+def test_device_refusal_maps_to_einval(radio_client, radio):
+    # the device refuses (ValueError / OSError(EINVAL)) nonsense the context lets through to it
+    assert radio_client.write_attr("WRITE ad9361-phy INPUT voltage0 sampling_frequency", "0") == -EINVAL
+    assert radio.sample_rate == 3_840_000
+
+
+def test_gain_range_follows_the_lo(radio_client):
+    assert radio_client.write_attr("WRITE ad9361-phy OUTPUT altvoltage0 frequency", "2400000000") > 0
+    assert radio_client.read_attr("READ ad9361-phy INPUT voltage1 hardwaregain_available") == "[-3 1 71]"
+    assert radio_client.write_attr("WRITE ad9361-phy OUTPUT altvoltage0 frequency", "5800000000") > 0
+    assert radio_client.read_attr("READ ad9361-phy INPUT voltage1 hardwaregain_available") == "[-10 1 62]"
 
 
 def test_read_all_attributes_of_a_channel(client):
