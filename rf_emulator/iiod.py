@@ -82,7 +82,8 @@ class _Drop(Exception):
     """The client is to be dropped (garbage, stall, disconnect)."""
 
 
-def _is_loopback(host: str) -> bool:
+def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` keeps the server on this machine."""
     return host in ("localhost", "::1") or host.startswith("127.")
 
 
@@ -782,7 +783,7 @@ class IiodServer:
         sock.settimeout(0.1)
         self._sock = sock
         self.context.attrs["uri"] = self.uri
-        if not _is_loopback(self.host):
+        if not is_loopback(self.host):
             log.warning("iiod: the virtual Pluto is exposed on %s:%d (not loopback); anyone on that network "
                         "can reach it", self.host, self.port)
         self.stopping.clear()

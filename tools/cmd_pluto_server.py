@@ -26,7 +26,7 @@ import sys
 
 import numpy as np
 
-from rf_emulator.iiod import IiodServer, _is_loopback
+from rf_emulator.iiod import IiodServer, is_loopback
 
 HOVER_HEIGHT_M = 25.0
 
@@ -81,7 +81,7 @@ def main(argv: list[str]) -> int:
     except OSError as exc:
         print(f"hil pluto-server: {exc}", file=sys.stderr)
         return 1
-    if not _is_loopback(args.bind):
+    if not is_loopback(args.bind):
         print(f"hil pluto-server: WARNING: listening on {args.bind}:{server.port}, reachable from other machines; "
               "the iiod protocol has no authentication", file=sys.stderr)
     mode = "real time" if args.realtime else "lockstep"

@@ -13,7 +13,7 @@ import pytest
 import zstandard
 
 from rf_emulator.iio_context import pluto_context, rx_gain_range_db
-from rf_emulator.iiod import IiodServer, _is_loopback, pack_samples
+from rf_emulator.iiod import IiodServer, is_loopback, pack_samples
 from rf_emulator.pluto import StandaloneTimeline, VirtualPluto
 
 EINVAL, ENOENT, ENODEV, EBADF, EBUSY, ENXIO = 22, 2, 19, 9, 16, 6
@@ -644,5 +644,5 @@ def test_context_channel_numbers_follow_libiio_order():
 
 
 def test_only_loopback_counts_as_not_exposed():
-    assert _is_loopback("127.0.0.1") and _is_loopback("localhost") and _is_loopback("::1")
-    assert not _is_loopback("0.0.0.0") and not _is_loopback("192.168.2.10")
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.2.10")
