@@ -748,6 +748,7 @@ class IiodServer:
         self.context = context or pluto_context(device, uri=f"ip:{host}:{port}")
         self.stopping = threading.Event()
         self.max_clients = MAX_CLIENTS
+        self.min_refill_timeout_s = 2.0
         self.stats = {"clients": 0, "dropped_clients": 0}
         self._streams: dict[str, _RxStream] = {}
         self._sock: socket.socket | None = None
@@ -879,8 +880,11 @@ class IiodServer:
         return self.stream(self.context.find_device("cf-ad9361-lpc").id).stats
 
     def buffer_timeout(self, client_timeout_ms: int) -> float:
-        """How long a real-time refill may wait for the ring (s): the client's TIMEOUT, 0 = forever (iiod's)."""
-        return client_timeout_ms / 1000 if client_timeout_ms > 0 else 86400.0
+        """How long a real-time refill may wait for the ring (s): the client's TIMEOUT (0 = forever, as iiod), but
+        not less than ``min_refill_timeout_s`` — a synthesised capture may take longer than the hardware's."""
+        if client_timeout_ms <= 0:
+            return 86400.0
+        return max(client_timeout_ms / 1000, self.min_refill_timeout_s)
 
     def xml(self) -> str:
         with self.device_lock:

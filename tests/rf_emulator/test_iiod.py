@@ -615,6 +615,7 @@ def test_realtime_refill_times_out_after_the_clients_timeout():
     dev = ScriptedPluto()
     dev.sample_rate = 2_500_000
     with IiodServer(dev, port=0, realtime=True) as srv:
+        srv.min_refill_timeout_s = 0.0
         c = Raw(srv.port)
         assert c.cmd("TIMEOUT 100") == 0
         assert c.cmd("OPEN cf-ad9361-lpc 2500000 00000003") == 0  # one-second kernel buffers
