@@ -65,6 +65,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+import scipy.fft
 import scipy.signal
 
 from .pose import UavPose
@@ -590,7 +591,7 @@ class VirtualPluto:
                 z, p, k = scipy.signal.butter(self.model.filter_order, 2 * np.pi * corner, analog=True, output="zpk")
                 f = np.fft.fftfreq(n, 1 / fs_hz)
                 _, h = scipy.signal.freqs_zpk(z, p, k, worN=2 * np.pi * f)
-                self._sos_cache[key] = h
+                self._sos_cache[key] = h.astype(np.complex64)
             if len(self._sos_cache) > 16:
                 self._sos_cache.pop(next(iter(self._sos_cache)))
         return self._sos_cache.get(key)
@@ -626,12 +627,13 @@ class VirtualPluto:
         x = np.asarray(x)
         if x.shape != (2, n + lead):
             raise RuntimeError(f"scene.synthesise returned shape {x.shape}, expected (2, {n + lead})")
-        h = self._lowpass(n + lead, fs)
+        n_fft = scipy.fft.next_fast_len(n + lead + 32)  # zero-padded: the filter's tail falls in the padding
+        h = self._lowpass(n_fft, fs)
         out = np.empty((len(chans), n, 2), dtype=np.int16)
         for i, ch in enumerate(chans):
             y = x[ch]
-            if h is not None:  # circular convolution: the wrap-around lands in the lead-in, which is dropped
-                y = np.fft.ifft(np.fft.fft(y) * h)
+            if h is not None:
+                y = scipy.fft.ifft(scipy.fft.fft(y, n_fft) * h)[: n + lead]
             y = y[lead:]
             self.last_input_power_dbm[ch] = 10 * np.log10(float(np.mean(np.abs(y) ** 2)) + 1e-30) + 30
             if self._mode[ch] != "manual":

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 from scipy.special import ndtr
 
 from onboard.nr import N_SC_RB, SYMBOLS_PER_SLOT, slot_duration, slots_per_frame, subcarrier_spacing, symbol_layout
@@ -43,6 +44,7 @@ __all__ = ["Environment", "RfScene", "UavPose", "body_to_enu"]
 _NOISE_POOL = 1 << 20
 _NOISE_BLOCK = 1 << 14
 _CHUNK_SLOTS = 100
+LARGE_SCALE_STEP_S = 0.05  # path loss, LOS state and shadowing are evaluated along a capture at this spacing
 
 
 @dataclass(frozen=True)
@@ -364,93 +366,317 @@ class RfScene:
         y = out[:, margin : margin + n]
         self._write_noise(y, fs)
         tp, pos, vel, rot = self._pose_grid(t0_s - 2e-3, t1 + 2e-3, pose_fn)
-        for st in self._states:
-            self._add_ue(out, margin, st, t0_s, n, fs, lo_hz, tp, pos, vel, rot)
+        if self._states:
+            self._add_ues(out, margin, t0_s, n, fs, lo_hz, tp, pos, vel, rot)
         for intf, prm in zip(self.interferers, self._intf_params):
             self._add_interferer(y, intf, prm, t0_s, fs, lo_hz, tp, pos, rot)
         return y
 
-    def _add_ue(self, out, margin, st: _UeState, t0, n, fs, lo_hz, tp, pos, vel, rot):
-        cfg = st.cfg
-        mu = cfg.mu
-        df = subcarrier_spacing(mu)
-        nfft = int(round(fs / df))
-        if abs(fs / df - nfft) > 1e-3 * nfft:
-            raise ValueError(f"sample rate {fs} S/s is not a multiple of the {df:.0f} Hz subcarrier spacing of UE "
-                             f"{st.ue.ue_id}")  # fmt: skip
-        if st.n_sc >= nfft:
-            raise ValueError(f"a {self.n_rb_grid}-RB grid does not fit the {nfft}-point FFT at {fs} S/s")
-        t_slot = slot_duration(mu)
-        spf = slots_per_frame(mu)
-        k_first = int(math.floor((t0 - 2e-5) / t_slot)) - 1
-        k_last = int(math.ceil((t0 + n / fs + 2e-5) / t_slot))
-        ks = np.arange(k_first, k_last + 1)
-        # which slots carry something: SRS occasions (TS 38.211 §6.4.1.4.4; 1024 frames hold whole periods)
-        has_traffic = st.ue.traffic is not None
-        occ = (ks - cfg.offset) % cfg.periodicity == 0
-        if st.static_srs:
-            content = st.srs_symbols(0, cfg.offset % spf, nfft)
-            srs_of = [content if o else [] for o in occ]
-        else:
-            srs_of = [st.srs_symbols((int(k) // spf) % 1024, int(k) % spf, nfft) if o else [] for k, o in zip(ks, occ)]
-        act = [(int(k), srs) for k, srs in zip(ks, srs_of) if srs or has_traffic]
-        if not act:
-            return
-        f_band = ((st.band - st.n_sc // 2) * df).astype(float)  # baseband frequency of the UE's subcarriers
-        bins = (st.band - st.n_sc // 2) % nfft
-        f_u = self.carrier_hz + st.ue.cfo_hz
-        d_off = f_u - lo_hz  # CFO + LO offset seen at baseband
-        # geometry on the pose grid (every pose_step_s), linearly interpolated to each slot's middle
-        ls_all = self._large_scale(st, tp, pos)
-        amp_all = 10 ** (-(ls_all["pathloss_db"] + ls_all["shadowing_db"] + ls_all["o2i_db"]) / 20)
-        ue_g = ls_all["ue_pos"]
+    # ------------------------------------------------------------------ vectorised synthesis (all UEs at once)
+    def _stack(self, group: tuple[int, ...]):
+        """Per-UE path tables of a group of UEs, padded to common sizes (cached): LOS-state and NLOS-state
+        scatterers side by side; path 0 is the direct path."""
+        cache = self.__dict__.setdefault("_stacks", {})
+        if group in cache:
+            return cache[group]
+        sts = [self._states[i] for i in group]
+        mp = self.env.multipath
+        n_l = max(len(st.scat[True].powers) for st in sts) if mp else 0
+        n_n = max(len(st.scat[False].powers) for st in sts) if mp else 0
+        u, p = len(sts), n_l + n_n
+        s_pos = np.zeros((u, p, 3))
+        pw = np.zeros((2, u, 1 + p))  # [state: 0 = NLOS, 1 = LOS]
+        ph0 = np.zeros((u, 1 + p))
+        pol = np.zeros((u, p))
+        for i, st in enumerate(sts):
+            if not mp:
+                pw[:, i, 0] = 1.0
+                continue
+            for los, off, n_max in ((True, 0, n_l), (False, n_l, n_n)):
+                sc = st.scat[los]
+                k = len(sc.powers)
+                s_pos[i, off : off + k] = sc.positions
+                s_pos[i, off + k : off + n_max] = sc.positions[-1] if k else 0.0  # padding: zero power
+                pw[int(los), i, 1 + off : 1 + off + k] = sc.powers
+                ph0[i, 1 + off : 1 + off + k] = sc.phases
+                pol[i, off : off + k] = sc.pol_angle
+            pw[1, i, 0] = st.scat[True].los_power
+        axes = np.stack([st.ue.antenna.axis for st in sts])
+        iso = np.array([st.ue.antenna.isotropic for st in sts])
+        cache[group] = (s_pos, pw, ph0, pol, axes, iso)
+        return cache[group]
+
+    def _paths_all(self, group, ue_pos, ant_pos, ant_axes):
+        """Path lengths L and amplitude factors g (U, m, 2, 1 + P) of a UE group, without path powers.
+
+        ue_pos (U, m, 3); ant_pos, ant_axes (m, 2, 3)."""
+        s_pos, _, _, pol, axes, iso = self._stack(group)
+        dv = ant_pos[None] - ue_pos[:, :, None, :]  # (U, m, 2, 3)
+        l_dir = np.linalg.norm(dv, axis=-1)
+        u_dep = dv / l_dir[..., None]
+        sv_ue = s_pos[:, None, :, :] - ue_pos[:, :, None, :]  # (U, m, P, 3)
+        l_us = np.linalg.norm(sv_ue, axis=-1)
+        dep_s = sv_ue / np.maximum(l_us[..., None], 1e-9)
+        sv = s_pos[:, None, None, :, :] - ant_pos[None, :, :, None, :]  # (U, m, 2, P, 3)
+        l_sa = np.linalg.norm(sv, axis=-1)
+        arr_s = sv / np.maximum(l_sa[..., None], 1e-9)
+        length = np.concatenate([l_dir[..., None], l_us[:, :, None, :] + l_sa], axis=-1)
+        g = np.ones(length.shape)
+        ax = axes[:, None, None, :]
+        f_t, pol_t = dipole_field(ax, u_dep)  # (U, m, 2), (U, m, 2, 3)
+        f_ts, _ = dipole_field(axes[:, None, None, :], dep_s)  # (U, m, P)
+        f_t = np.where(iso[:, None, None], 1.0, f_t)
+        f_ts = np.where(iso[:, None, None], 1.0, f_ts)
+        g[..., 0] *= f_t
+        g[..., 1:] *= f_ts[:, :, None, :]
+        for a, dip in enumerate(self.antennas.antennas):
+            if dip.isotropic:
+                continue
+            axis = ant_axes[:, a, :]  # (m, 3)
+            f_r, pol_r = dipole_field(axis[None], -u_dep[:, :, a, :])  # (U, m)
+            match = np.where(iso[:, None], 1.0, np.abs(np.sum(pol_r * pol_t[:, :, a, :], axis=-1)))
+            g[:, :, a, 0] *= f_r * match
+            if length.shape[-1] > 1:
+                arr = arr_s[:, :, a]  # (U, m, P, 3)
+                f_rs, pol_rs = dipole_field(axis[None, :, None, :], arr)
+                e1 = np.stack([arr[..., 1], -arr[..., 0], np.zeros(arr.shape[:-1])], axis=-1)  # arr × up
+                e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
+                e2 = np.stack([arr[..., 1] * e1[..., 2] - arr[..., 2] * e1[..., 1],
+                               arr[..., 2] * e1[..., 0] - arr[..., 0] * e1[..., 2],
+                               arr[..., 0] * e1[..., 1] - arr[..., 1] * e1[..., 0]], axis=-1)  # fmt: skip
+                c, s = np.cos(pol)[:, None, :, None], np.sin(pol)[:, None, :, None]
+                g[:, :, a, 1:] *= f_rs * np.sum((c * e1 + s * e2) * pol_rs, axis=-1)
+        return length, g
+
+    def _add_ues(self, out, margin, t0, n, fs, lo_hz, tp, pos, vel, rot):
+        """Add every UE's uplink to ``out`` (2, n + 2·margin): channel per slot in the frequency domain, one IFFT
+        batch per numerology group, slice adds where the symbols land."""
+        groups: dict[int, list[int]] = {}
+        for i, st in enumerate(self._states):
+            groups.setdefault(st.cfg.mu, []).append(i)
         ant_pos_g, ant_axes_g = self._antenna_world(pos, rot)
-        tau_c_g = np.linalg.norm(pos - ue_g, axis=1) / ch.C
-        d_gnb_g = np.linalg.norm(self.gnb[None, :] - ue_g, axis=1)
-        geo = {}
-        for los_state in (True, False):
-            if np.any(ls_all["los"] == los_state):
-                geo[los_state] = self._paths(st, los_state, ue_g, ant_pos_g, ant_axes_g)
         last = len(tp) - 1
-        for c0 in range(0, len(act), _CHUNK_SLOTS):
-            chunk = act[c0 : c0 + _CHUNK_SLOTS]
-            kk = np.array([a[0] for a in chunk])
-            t_k = kk * t_slot  # gNB slot starts
+        for mu, idx in groups.items():
+            group = tuple(idx)
+            sts = [self._states[i] for i in group]
+            df = subcarrier_spacing(mu)
+            nfft = int(round(fs / df))
+            if abs(fs / df - nfft) > 1e-3 * nfft:
+                raise ValueError(f"sample rate {fs} S/s is not a multiple of the {df:.0f} Hz subcarrier spacing")
+            if sts[0].n_sc >= nfft:
+                raise ValueError(f"a {self.n_rb_grid}-RB grid does not fit the {nfft}-point FFT at {fs} S/s")
+            t_slot = slot_duration(mu)
+            spf = slots_per_frame(mu)
+            ks = np.arange(int(math.floor((t0 - 2e-5) / t_slot)) - 1, int(math.ceil((t0 + n / fs + 2e-5) / t_slot)) + 1)
+            u_n, s_n = len(sts), len(ks)
+            traffic = np.array([st.ue.traffic is not None for st in sts])
+            occ = np.stack([(ks - st.cfg.offset) % st.cfg.periodicity == 0 for st in sts])  # (U, S) §6.4.1.4.4
+            if not (occ.any() or traffic.any()):
+                continue
+            # band of each UE, padded to a common width
+            n_b = max(len(st.band) for st in sts)
+            band = np.stack([np.pad(st.band, (0, n_b - len(st.band)), mode="edge") for st in sts])
+            f_band = (band - sts[0].n_sc // 2) * df  # (U, n_b)
+            bins = (band - sts[0].n_sc // 2) % nfft
+            # large scale and geometry on the pose grid
+            # large scale every LARGE_SCALE_STEP_S at most (it varies over metres, not millimetres)
+            n_ls = max(2, int(math.ceil((tp[-1] - tp[0]) / LARGE_SCALE_STEP_S)) + 1)
+            i_ls = np.unique(np.rint(np.linspace(0, last, n_ls)).astype(int))
+            ls = [self._large_scale(st, tp[i_ls], pos[i_ls]) for st in sts]
+            to_ls = np.clip(np.searchsorted(i_ls, np.arange(len(tp)) - 0.5 * np.diff(i_ls).min()), 0, len(i_ls) - 1)
+            los_g = np.stack([x["los"] for x in ls])[:, to_ls]  # (U, m)
+            amp_g = np.stack([10 ** (-(x["pathloss_db"] + x["shadowing_db"] + x["o2i_db"]) / 20) for x in ls])[:, to_ls]
+            ue_g = np.stack([st.ue.position(0.0)[None].repeat(len(tp), 0) if st.ue.waypoints is None else
+                             np.stack([st.ue.position(float(t)) for t in tp]) for st in sts])  # (U, m, 3)
+            length_g, g_g = self._paths_all(group, ue_g, ant_pos_g, ant_axes_g)
+            tau_c_g = np.linalg.norm(pos[None] - ue_g, axis=-1) / ch.C  # (U, m)
+            d_gnb_g = np.linalg.norm(self.gnb - ue_g, axis=-1)
+            _, pw, ph0, _, _, _ = self._stack(group)
+            # per slot (middle), interpolated between pose samples
+            t_k = ks * t_slot
             t_mid = t_k + 0.5 * t_slot
-            u = np.clip((t_mid - tp[0]) / self.pose_step_s, 0, last - 1e-9)
-            i = np.minimum(np.floor(u).astype(int), last - 1)
-            wgt = (u - i)[:, None, None]
-            near = np.where(wgt[:, 0, 0] < 0.5, i, i + 1)
-            los_k = ls_all["los"][near]
-            amp_ls = amp_all[near]
-            tau_c = tau_c_g[i] + (tau_c_g[i + 1] - tau_c_g[i]) * wgt[:, 0, 0]
-            d_gnb = d_gnb_g[near]
-            arr = t_k - d_gnb / ch.C + st.ue.timing_error_s(t_k) + tau_c  # arrival of the slot start (centre)
-            x = (arr - t0) * fs
+            uu = np.clip((t_mid - tp[0]) / self.pose_step_s, 0, last - 1e-9)
+            i0 = np.minimum(np.floor(uu).astype(int), last - 1)
+            w = (uu - i0)[None, :, None, None]
+            near = np.where(uu - i0 < 0.5, i0, i0 + 1)
+            length = length_g[:, i0] + (length_g[:, i0 + 1] - length_g[:, i0]) * w  # (U, S, 2, P)
+            g = g_g[:, i0] + (g_g[:, i0 + 1] - g_g[:, i0]) * w
+            los = los_g[:, near]  # (U, S)
+            power = np.where(los[..., None], pw[1][:, None, :], pw[0][:, None, :])  # (U, S, P)
+            g *= (amp_g[:, near][..., None] * np.sqrt(power))[:, :, None, :]
+            tau_c = tau_c_g[:, i0] + (tau_c_g[:, i0 + 1] - tau_c_g[:, i0]) * w[:, :, 0, 0]  # (U, S)
+            drift = np.stack([st.ue.timing_error_s(t_k) for st in sts])
+            arrival = t_k[None] - d_gnb_g[:, near] / ch.C + drift + tau_c  # slot start at the UAV centre
+            x = (arrival - t0) * fs
             n_k = np.floor(x).astype(np.int64)
             frac = x - n_k
-            # per-slot frequency responses on the band (2, n_slots, n_band)
-            h = np.zeros((2, len(chunk), len(st.band)), np.complex64)
-            for los_state, (length_g, g_g, phase0) in geo.items():
-                sel = np.nonzero(los_k == los_state)[0]
-                if len(sel) == 0:
-                    continue
-                i0, w0 = i[sel], wgt[sel]
-                length = length_g[i0] + (length_g[i0 + 1] - length_g[i0]) * w0
-                g = g_g[i0] + (g_g[i0 + 1] - g_g[i0]) * w0
-                a = (amp_ls[sel, None, None] * g) * np.exp(1j * (phase0 - 2 * np.pi * f_u * length / ch.C))
-                excess = length / ch.C - tau_c[sel, None, None]  # (m, 2, P)
-                mid = len(sel) // 2
-                w = np.exp(-2j * np.pi * excess[mid][:, :, None] * f_band[None, None, :])  # (2, P, n_band)
-                # the excess-delay change over the chunk is folded into the path phase at the band centre
-                a = a * np.exp(-2j * np.pi * (excess - excess[mid][None]) * f_band.mean())
-                ramp = np.exp(-2j * np.pi * np.outer(frac[sel] / fs, f_band))
-                for ant in range(2):  # 2-D products go to BLAS; the stacked matmul does not
-                    h[ant, sel, :] = (np.ascontiguousarray(a[:, ant, :]) @ w[ant]) * ramp
-            if has_traffic:
-                self._place_slots(out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs)
+            f_u = self.carrier_hz + np.array([st.ue.cfo_hz for st in sts])
+            a = g * np.exp(1j * (ph0[:, None, None, :] - 2 * np.pi * f_u[:, None, None, None] * length / ch.C))
+            excess = length / ch.C - tau_c[:, :, None, None]  # (U, S, 2, P)
+            mid = excess[:, s_n // 2]  # (U, 2, P)
+            # the excess-delay change across the capture is folded into the path phase at the band centre
+            a *= np.exp(-2j * np.pi * (excess - mid[:, None]) * f_band.mean(axis=1)[:, None, None, None])
+            wm = np.exp(-2j * np.pi * mid[..., None] * f_band[:, None, None, :])  # (U, 2, P, n_b)
+            h = np.matmul(np.ascontiguousarray(a.transpose(0, 2, 1, 3)), wm)  # (U, 2, S, n_b)
+            h *= np.exp(-2j * np.pi * (frac / fs)[:, None, :, None] * f_band[:, None, None, :])
+            h = h.astype(np.complex64)
+            d_off = f_u - lo_hz  # CFO and LO offset at baseband
+            scale = np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft))
+            tab = self._layout_table(nfft, mu)
+            if (~traffic).any():
+                self._srs_only(out, margin, [i for i in range(u_n) if not traffic[i]], sts, ks, occ, h, n_k, bins,
+                               nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
+            if traffic.any():
+                self._with_traffic(out, margin, [i for i in range(u_n) if traffic[i]], sts, ks, occ, h, n_k, bins,
+                                   nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
+
+    def _slot_map(self, nfft: int, spf: int, sis: int, tab) -> np.ndarray:
+        """Indices into a slot's 14 IFFT outputs that lay them out with their cyclic prefixes (shared objects for
+        slots with the same layout)."""
+        cache = self.__dict__.setdefault("_slot_maps", {})
+        key = (nfft, tuple(tab[sis][1]))
+        if key not in cache:
+            cp = tab[sis][1]
+            cache[key] = np.concatenate([q * nfft + np.r_[nfft - c : nfft, 0:nfft] for q, c in enumerate(cp)])
+        return cache[key]
+
+    def _ramps(self, d_off: np.ndarray, fs: float, length: int) -> np.ndarray:
+        key = (tuple(d_off.tolist()), fs, length)
+        cache = self.__dict__.setdefault("_ramp_cache", {})
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = np.exp(2j * np.pi * d_off[:, None] * np.arange(length)[None, :] / fs)
+        return cache[key]
+
+    def _static_srs(self, st: _UeState, nfft: int, n_b: int):
+        key = ("static_srs", nfft, n_b)
+        hit = st.__dict__.get(key)
+        if hit is None:
+            spf = slots_per_frame(st.cfg.mu)
+            content = st.srs_symbols(st.cfg.offset // spf, st.cfg.offset % spf, nfft)
+            hit = [(sym, np.pad(v, (0, n_b - len(v)))) for sym, v in content]
+            st.__dict__[key] = hit
+        return hit
+
+    def _layout_arrays(self, nfft, _unused, spf, tab):
+        key = (nfft, spf)
+        cache = self.__dict__.setdefault("_layout_arr", {})
+        if key not in cache:
+            cache[key] = (np.array([t[0] for t in tab]), np.array([t[1] for t in tab]))
+        return cache[key]
+
+    def _srs_contents(self, st: _UeState, k: int, nfft: int, spf: int, n_b: int):
+        srs = st.srs_symbols((k // spf) % 1024, k % spf, nfft)
+        return [(sym, np.pad(v, (0, n_b - len(v)))) for sym, v in srs]
+
+    def _srs_only(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
+        """UEs without traffic: only their SRS symbols are synthesised."""
+        n_b = h.shape[-1]
+        ru, rs, rsym, rx = [], [], [], []
+        for u in rows_u:
+            st = sts[u]
+            occ_s = np.nonzero(occ[u])[0]
+            if st.static_srs:  # the same symbols on every occasion: one table, numpy rows
+                content = self._static_srs(st, nfft, n_b)
+                for sym, v in content:
+                    ru.append(np.full(len(occ_s), u))
+                    rs.append(occ_s)
+                    rsym.append(np.full(len(occ_s), sym))
+                    rx.append(np.broadcast_to(v, (len(occ_s), n_b)))
+                continue
+            for s in occ_s:
+                for sym, v in self._srs_contents(st, int(ks[s]), nfft, spf, n_b):
+                    ru.append(np.array([u]))
+                    rs.append(np.array([s]))
+                    rsym.append(np.array([sym]))
+                    rx.append(v[None])
+        if not ru or sum(len(r) for r in ru) == 0:
+            return
+        ru, rs, rsym = np.concatenate(ru), np.concatenate(rs), np.concatenate(rsym)
+        rx = np.concatenate(rx)
+        y = rx[None] * h[ru, :, rs, :].transpose(1, 0, 2)  # (2, R, n_b)
+        r_n = len(ru)
+        spec = np.zeros((2, r_n, nfft), np.complex64)
+        spec[:, np.arange(r_n)[:, None], bins[ru]] = y
+        td = scipy.fft.ifft(spec, axis=-1) * scale[ru][None, :, None]
+        lay = self._layout_arrays(nfft, ks[0] // spf * 0 + 0, spf, tab)
+        sis = ks[rs] % spf
+        starts, cps = lay[0][sis, rsym], lay[1][sis, rsym]
+        p0 = n_k[ru, rs] + starts + margin
+        for cp in np.unique(cps):
+            sel = np.nonzero(cps == cp)[0]
+            ok = (p0[sel] >= 0) & (p0[sel] + cp + nfft <= out.shape[1])
+            sel = sel[ok]
+            if len(sel) == 0:
+                continue
+            sym = np.concatenate([td[:, sel, nfft - cp :], td[:, sel, :]], axis=-1)  # (2, R', cp + N)
+            dof = d_off[ru[sel]]
+            ph = np.exp(2j * np.pi * dof * (t0 + (p0[sel] - margin) / fs))  # at each symbol's first sample
+            ramp = self._ramps(d_off, fs, cp + nfft)[ru[sel]]  # per-UE CFO ramp over a symbol
+            sym *= (ph[:, None] * ramp).astype(np.complex64)[None]
+            length = cp + nfft
+            for q, start in enumerate(p0[sel].tolist()):  # slice adds: cheaper than fancy indexing here
+                out[:, start : start + length] += sym[:, q]
+
+    def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
+        """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
+        n_b = h.shape[-1]
+        s_n = len(ks)
+        x = np.zeros((len(rows_u), s_n, SYMBOLS_PER_SLOT, n_b), np.complex64)
+        for r, u in enumerate(rows_u):
+            st = sts[u]
+            for s, k in enumerate(ks.tolist()):
+                tr = st.traffic_slot(k, nfft)
+                x[r, s, :, : tr.shape[1]] = tr
+            occ_s = np.nonzero(occ[u])[0]
+            if st.static_srs:
+                for sym, v in self._static_srs(st, nfft, n_b):
+                    x[r, occ_s, sym] = v
             else:
-                self._place_symbols(out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs)
+                for s in occ_s:
+                    for sym, v in self._srs_contents(st, int(ks[s]), nfft, spf, n_b):
+                        x[r, s, sym] = v
+        ru = np.array(rows_u)
+        spec = np.zeros((2, len(ru), s_n, SYMBOLS_PER_SLOT, nfft), np.complex64)
+        hh = h[ru].transpose(1, 0, 2, 3)[:, :, :, None, :]  # (2, U', S, 1, n_b)
+        for r in range(len(ru)):
+            spec[:, r, :, :, bins[ru[r]]] = (x[None, r] * hh[:, r]).transpose(3, 0, 1, 2)
+        td = scipy.fft.ifft(spec, axis=-1).reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT * nfft)
+        td *= scale[ru][None, :, None, None]
+        maps = [self._slot_map(nfft, spf, k % spf, tab) for k in ks.tolist()]
+        lens = np.array([len(m) for m in maps])
+        slot_len = int(lens.max())
+        sig = np.zeros((2, len(ru), s_n, slot_len), np.complex64)
+        if all(m is maps[0] for m in maps):
+            sig[..., : len(maps[0])] = td[..., maps[0]]
+        else:
+            for s, gm in enumerate(maps):
+                sig[:, :, s, : len(gm)] = td[:, :, s, gm]
+        m_idx = np.arange(slot_len)
+        for r, u in enumerate(rows_u):
+            ph = np.exp(2j * np.pi * d_off[u] * (t0 + n_k[u] / fs))  # (S,)
+            ramp = np.exp(2j * np.pi * d_off[u] * m_idx / fs)
+            sig[:, r] *= (ph[:, None] * ramp[None, :]).astype(np.complex64)[None]
+            start = n_k[u] + margin
+            j = 0
+            while j < s_n:  # runs of back-to-back slots: one slice add each
+                e = j
+                while e + 1 < s_n and start[e + 1] == start[e] + lens[e] and lens[e] == slot_len:
+                    e += 1
+                if np.all(lens[j : e + 1] == slot_len):
+                    seg = sig[:, r, j : e + 1].reshape(2, -1)
+                    a0 = int(start[j])
+                    lo, hi = max(a0, 0), min(a0 + seg.shape[1], out.shape[1])
+                    if hi > lo:
+                        out[:, lo:hi] += seg[:, lo - a0 : hi - a0]
+                else:
+                    for q in range(j, e + 1):
+                        a0 = int(start[q])
+                        lo, hi = max(a0, 0), min(a0 + int(lens[q]), out.shape[1])
+                        if hi > lo:
+                            out[:, lo:hi] += sig[:, r, q, lo - a0 : hi - a0]
+                j = e + 1
 
     def _layout_table(self, nfft: int, mu: int) -> list[tuple[list[int], list[int]]]:
         key = (nfft, mu)
@@ -462,93 +688,6 @@ class RfScene:
 
     def _tx_scale(self, st: _UeState) -> float:
         return math.sqrt(10 ** ((st.ue.tx_power_dbm - 30) / 10))
-
-    def _place_symbols(self, out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs):
-        """SRS-only slots: synthesise just the SRS symbols and add them where they land."""
-        mu = st.cfg.mu
-        rows, pos0, cps = [], [], []
-        spsf = 10 * 2**mu  # slots per frame
-        tab = self._layout_table(nfft, mu)
-        for j, (k, srs) in enumerate(chunk):
-            starts, cp = tab[int(k) % spsf]
-            for sym, vals in srs:
-                rows.append((j, vals))
-                pos0.append(n_k[j] + starts[sym])
-                cps.append(cp[sym])
-        if not rows:
-            return
-        jj = np.array([r[0] for r in rows])
-        x = np.stack([r[1] for r in rows])  # (m, n_band)
-        y = x[None] * h[:, jj, :]  # (2, m, n_band)
-        spec = np.zeros((2, len(rows), nfft), np.complex64)
-        spec[:, :, bins] = y
-        td = np.fft.ifft(spec, axis=-1).astype(np.complex64) * np.float32(math.sqrt(nfft) * self._tx_scale(st))
-        pos0 = np.array(pos0) + margin
-        cps = np.array(cps)
-        for cp in np.unique(cps):
-            sel = np.nonzero(cps == cp)[0]
-            sym = np.concatenate([td[:, sel, nfft - cp :], td[:, sel, :]], axis=-1)  # (2, m', cp + N)
-            m_idx = np.arange(cp + nfft)
-            p0 = pos0[sel]
-            ok = (p0 >= 0) & (p0 + cp + nfft <= out.shape[1])
-            p0, sym = p0[ok], sym[:, ok]
-            # CFO/LO offset: the phase at each symbol's first sample times one ramp over the symbol
-            ph = np.exp(2j * np.pi * d_off * (t0 + (p0 - margin) / fs)).astype(np.complex64)
-            ramp = np.exp(2j * np.pi * d_off * m_idx / fs).astype(np.complex64)
-            sym = sym.astype(np.complex64) * (ph[:, None] * ramp[None, :])[None]
-            length = cp + nfft
-            for q, start in enumerate(p0.tolist()):  # slice adds: cheaper than fancy indexing here
-                out[:, start : start + length] += sym[:, q]
-
-    def _place_slots(self, out, margin, st, chunk, h, n_k, nfft, bins, d_off, t0, fs):
-        """Slots with traffic: synthesise whole slots (14 symbols) and add runs of consecutive slots."""
-        mu = st.cfg.mu
-        m = len(chunk)
-        x = np.zeros((m, SYMBOLS_PER_SLOT, len(st.band)), np.complex64)
-        for j, (k, srs) in enumerate(chunk):
-            tr = st.traffic_slot(int(k), nfft)
-            x[j] = tr
-            for sym, vals in srs:
-                x[j, sym] = vals
-        spec = np.zeros((2, m, SYMBOLS_PER_SLOT, nfft), np.complex64)
-        spec[..., bins] = x[None] * h[:, :, None, :]
-        td = np.fft.ifft(spec, axis=-1).reshape(2, m, SYMBOLS_PER_SLOT * nfft)
-        td *= math.sqrt(nfft) * self._tx_scale(st)
-        gathered: dict[int, np.ndarray] = {}
-        lens = np.zeros(m, int)
-        sis_all = [int(k) % (10 * 2**mu) for k, _ in chunk]
-        for sis in set(sis_all):
-            _, cp = symbol_layout(nfft, mu, sis)
-            gathered[sis] = np.concatenate([s * nfft + np.r_[nfft - c : nfft, 0:nfft] for s, c in enumerate(cp)])
-        slot_sig = np.zeros((2, m, max(len(g) for g in gathered.values())), np.complex64)
-        for j, sis in enumerate(sis_all):
-            g = gathered[sis]
-            slot_sig[:, j, : len(g)] = td[:, j, g]
-            lens[j] = len(g)
-        slot_len = slot_sig.shape[-1]
-        ramp = np.exp(2j * np.pi * d_off * np.arange(slot_len) / fs).astype(np.complex64)
-        ph = np.exp(2j * np.pi * d_off * (t0 + n_k / fs)).astype(np.complex64)
-        slot_sig *= ramp[None, None, :] * ph[None, :, None]
-        # add runs of back-to-back slots in one slice each
-        start = n_k + margin
-        j = 0
-        while j < m:
-            e = j
-            while e + 1 < m and start[e + 1] == start[e] + lens[e] and lens[e] == slot_len:
-                e += 1
-            seg = slot_sig[:, j : e + 1, :].reshape(2, -1) if np.all(lens[j : e + 1] == slot_len) else None
-            if seg is None:
-                for q in range(j, e + 1):
-                    a0 = start[q]
-                    a1 = min(a0 + lens[q], out.shape[1])
-                    if a0 >= 0 and a1 > a0:
-                        out[:, a0:a1] += slot_sig[:, q, : a1 - a0]
-            else:
-                a0, a1 = start[j], start[j] + seg.shape[1]
-                lo, hi = max(a0, 0), min(a1, out.shape[1])
-                if hi > lo:
-                    out[:, lo:hi] += seg[:, lo - a0 : hi - a0]
-            j = e + 1
 
     def _add_interferer(self, y, intf: Interferer, prm, t0, fs, lo_hz, tp, pos, rot):
         f, ph, theta0 = prm
