@@ -316,12 +316,15 @@ class RfScene:
         return length, g, phase0
 
     # ------------------------------------------------------------------ poses
-    def _pose_grid(self, t_start: float, t_end: float, pose_fn: Callable[[float], UavPose]):
+    def _pose_grid(self, t_start: float, t_end: float, pose_fn: Callable[[float], UavPose], t_lo: float, t_hi: float):
+        """Poses every pose_step_s over [t_start, t_end]; pose_fn is asked only inside the capture [t_lo, t_hi]
+        (the harness knows the past, not the future) and positions are extrapolated with the velocity outside."""
         m = max(2, int(math.ceil((t_end - t_start) / self.pose_step_s)) + 1)
         tp = t_start + np.arange(m) * self.pose_step_s
-        poses = [pose_fn(float(t)) for t in tp]
-        pos = np.stack([p.position_enu for p in poses])
+        tq = np.clip(tp, t_lo, t_hi)
+        poses = [pose_fn(float(t)) for t in tq]
         vel = np.stack([p.velocity_enu for p in poses])
+        pos = np.stack([p.position_enu for p in poses]) + vel * (tp - tq)[:, None]
         rot = np.stack([p.rotation for p in poses])
         return tp, pos, vel, rot
 
@@ -365,7 +368,7 @@ class RfScene:
         out[:, margin + n :] = 0
         y = out[:, margin : margin + n]
         self._write_noise(y, fs)
-        tp, pos, vel, rot = self._pose_grid(t0_s - 2e-3, t1 + 2e-3, pose_fn)
+        tp, pos, vel, rot = self._pose_grid(t0_s - 2e-3, t1 + 2e-3, pose_fn, t0_s, t1)
         if self._states:
             self._add_ues(out, margin, t0_s, n, fs, lo_hz, tp, pos, vel, rot)
         for intf, prm in zip(self.interferers, self._intf_params):

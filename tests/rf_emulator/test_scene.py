@@ -76,15 +76,18 @@ def test_clock_drift_accumulates_until_the_timing_advance_update():
     assert taus[1] - taus[0] == pytest.approx(-0.05e-6 * 0.4, abs=1e-9)
 
 
-def test_doppler_follows_the_uav_velocity():
+@pytest.mark.parametrize("held", [False, True])
+def test_doppler_follows_the_uav_velocity(held):
+    """``held``: the pose is held outside the capture, as the harness's timeline does for the future."""
     ue_pos = np.array([60.0, 10.0, 1.5])
     v = np.array([6.0, 0.0, 0.0])
+    n_slots = 60
 
     def pose_fn(t):
+        t = min(max(t, 0.0), n_slots * 0.5e-3) if held else t
         return UavPose(position_enu=np.array([0.0, 0.0, 25.0]) + v * t, velocity_enu=v)
 
     scene = clean_scene([Ue(1, CFG, position_enu=ue_pos, drift_ppm=0.0)])
-    n_slots = 60
     y = scene.synthesise(0.0, n_slots * 1920, FS, int(FC), pose_fn)
     phases = [np.angle(np.mean(comb_response(y[0], s, -8)[0] * np.exp(0j))) for s in range(1, n_slots - 1)]
     slope = np.polyfit(np.arange(len(phases)) * 0.5e-3, np.unwrap(phases), 1)[0] / (2 * np.pi)
