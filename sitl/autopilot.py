@@ -229,6 +229,7 @@ class Autopilot:
         self.phase = ""
         self.phase_t = 0.0
         self.land_t = 0.0
+        self.maybe_T = None
         self.armed_idle_t = 0.0
         self.mission: list[MissionItem] = []
         self.mission_seq = 0
@@ -736,6 +737,9 @@ class Autopilot:
         a_right = -ax * sy + ay * cy
         self.pitch_d = math.atan2(-a_fwd, G)
         self.roll_d = math.atan2(a_right * math.cos(self.pitch_d), G)
+        if self.land_t:  # "land complete maybe": on the legs, level out and stop fighting the wind
+            self.pitch_d = self.roll_d = 0.0
+            self.iv = [0.0, 0.0]
         # -- vertical (NED down positive)
         if self.land_rate is not None:
             vzd = self.land_rate
@@ -753,6 +757,13 @@ class Autopilot:
         az = pv["PSC_VELZ_P"] * (self.v_des[2] - vel[2])  # down-positive acceleration demand
         tilt = max(0.5, math.cos(self._phi()) * math.cos(self._theta()))
         T = (self.hover_T * (1.0 - az / G) + self.iz) / tilt
+        if self.land_t:  # land complete maybe: throttle down to the minimum within 0.5 s, relax the rate loop
+            self.maybe_T = max(self.spin_min_T, (self.maybe_T if self.maybe_T is not None else self.thrust)
+                               - 2.0 * self.hover_T * dt)
+            T = min(T, self.maybe_T)
+            self.ir = [0.0, 0.0, 0.0]
+        else:
+            self.maybe_T = None
         self.thrust = max(self.spin_min_T, min(0.95, T))
 
     # ------------------------------------------------------------------ the 400 Hz step

@@ -57,32 +57,33 @@
   </mass_balance>
 
   <ground_reactions>
-    <!-- the four feet of the landing legs, 0.19 m below the centre of gravity -->
+    <!-- the four feet of the landing legs (antennas on them ~30 cm apart, Sec. II), 0.19 m below the CG;
+         friction of grass -->
     <contact type="STRUCTURE" name="foot front right">
-      <location unit="M"> <x>-0.10</x> <y>0.10</y> <z>-0.19</z> </location>
-      <static_friction>0.9</static_friction>
-      <dynamic_friction>0.7</dynamic_friction>
+      <location unit="M"> <x>-0.15</x> <y>0.15</y> <z>-0.19</z> </location>
+      <static_friction>0.6</static_friction>
+      <dynamic_friction>0.5</dynamic_friction>
       <spring_coeff unit="N/M">2500</spring_coeff>
       <damping_coeff unit="N/M/SEC">90</damping_coeff>
     </contact>
     <contact type="STRUCTURE" name="foot back left">
-      <location unit="M"> <x>0.10</x> <y>-0.10</y> <z>-0.19</z> </location>
-      <static_friction>0.9</static_friction>
-      <dynamic_friction>0.7</dynamic_friction>
+      <location unit="M"> <x>0.15</x> <y>-0.15</y> <z>-0.19</z> </location>
+      <static_friction>0.6</static_friction>
+      <dynamic_friction>0.5</dynamic_friction>
       <spring_coeff unit="N/M">2500</spring_coeff>
       <damping_coeff unit="N/M/SEC">90</damping_coeff>
     </contact>
     <contact type="STRUCTURE" name="foot front left">
-      <location unit="M"> <x>-0.10</x> <y>-0.10</y> <z>-0.19</z> </location>
-      <static_friction>0.9</static_friction>
-      <dynamic_friction>0.7</dynamic_friction>
+      <location unit="M"> <x>-0.15</x> <y>-0.15</y> <z>-0.19</z> </location>
+      <static_friction>0.6</static_friction>
+      <dynamic_friction>0.5</dynamic_friction>
       <spring_coeff unit="N/M">2500</spring_coeff>
       <damping_coeff unit="N/M/SEC">90</damping_coeff>
     </contact>
     <contact type="STRUCTURE" name="foot back right">
-      <location unit="M"> <x>0.10</x> <y>0.10</y> <z>-0.19</z> </location>
-      <static_friction>0.9</static_friction>
-      <dynamic_friction>0.7</dynamic_friction>
+      <location unit="M"> <x>0.15</x> <y>0.15</y> <z>-0.19</z> </location>
+      <static_friction>0.6</static_friction>
+      <dynamic_friction>0.5</dynamic_friction>
       <spring_coeff unit="N/M">2500</spring_coeff>
       <damping_coeff unit="N/M/SEC">90</damping_coeff>
     </contact>
