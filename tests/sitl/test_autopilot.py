@@ -193,3 +193,18 @@ def test_other_packs_fly_with_matching_battery_thresholds(cells):
     airborne(v, alt=8.0, t_climb=8.0)
     assert -v.truth().position_ned[2] == pytest.approx(8.0, abs=0.3)
     assert not v.autopilot.fs_batt_low
+
+
+def test_lands_upright_near_home_in_wind_and_moderate_turbulence():
+    v = vehicle(seed=4, wind=Wind(north_mps=6.4, east_mps=4.8, turbulence="moderate", turbulence_wind_20ft_mps=8.0))
+    ap = airborne(v, alt=20.0, t_climb=15.0)
+    ap.goto(-60.0, 40.0, -20.0)
+    v.advance_to(v.time + 25.0)
+    assert ap.set_mode("RTL")[0] == ACCEPTED
+    while ap.armed and v.time < 250:
+        v.advance_to(v.time + 1.0)
+    v.advance_to(v.time + 3.0)
+    tr = v.truth()
+    assert not tr.armed and tr.on_ground
+    assert abs(tr.roll) < 0.2 and abs(tr.pitch) < 0.2  # did not tip over on touchdown
+    assert math.hypot(*tr.position_ned[:2]) < 2.0
