@@ -2,7 +2,8 @@
 
 A pymavlink client on TCP asks for every stream group at 4 Hz (as MAVProxy does), arms in GUIDED, takes off to
 25 m and flies a 120 m leg; the vehicle is stepped in 0.1 s lockstep quanta and the client only drains the
-bytes (its parsing is not the vehicle's cost).  ``realtime_factor`` = simulated s / wall s over the flight.
+bytes (its parsing is not the vehicle's cost).  ``realtime_factor`` = simulated s / wall s over the flight;
+``cpu_realtime_factor`` = simulated s / CPU s of this process (steadier on a shared machine).
 """
 
 from __future__ import annotations
@@ -61,17 +62,19 @@ def run(quick: bool = False) -> dict:
     send(mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
     fly(0.2)
     send(mav.command_long_encode(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 25))
-    t_start, w0, n0 = t, time.perf_counter(), v.endpoint.stats["out"]
+    t_start, w0, c0, n0 = t, time.perf_counter(), time.process_time(), v.endpoint.stats["out"]
     fly(10.0 if quick else 20.0)
     send(mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0b110111111000, 120, 0, -25, 0, 0, 0, 0, 0, 0, 0, 0))
     fly(10.0 if quick else 40.0)
     wall = time.perf_counter() - w0
+    cpu = time.process_time() - c0
     sim = t - t_start
     truth = v.truth()
     sent = v.endpoint.stats["out"] - n0
     sock.close()
     v.close()
-    return {"realtime_factor": round(sim / wall, 1), "sim_s": round(sim, 1), "wall_s": round(wall, 3),
+    return {"realtime_factor": round(sim / wall, 1), "cpu_realtime_factor": round(sim / max(cpu, 1e-9), 1),
+            "sim_s": round(sim, 1), "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
             "steps_per_s": round(sim * 400 / wall), "messages_out": sent, "bytes_out": nbytes,
             "final_north_m": round(truth.position_ned[0], 2), "final_alt_m": round(-truth.position_ned[2], 2)}
 
