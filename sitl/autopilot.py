@@ -100,6 +100,14 @@ PARAM_SPECS: dict[str, ParamSpec] = {
     "FS_GCS_ENABLE": ParamSpec(1, 0, 7, True, "0 off, 1 RTL, 5 land"),
     "FS_GCS_TIMEOUT": ParamSpec(5, 2, 120, False, "s without GCS heartbeat"),
 }
+# fixed facts of this vehicle that ground stations read (ArduCopter names); only their own value is accepted
+PARAM_SPECS.update({
+    "FORMAT_VERSION": ParamSpec(120, 120, 120, True, "parameter storage format (ArduCopter)"),
+    "FRAME_CLASS": ParamSpec(1, 1, 1, True, "1: quad"),
+    "FRAME_TYPE": ParamSpec(1, 1, 1, True, "1: X"),
+    "BATT_MONITOR": ParamSpec(4, 4, 4, True, "4: analog voltage and current"),
+    "GPS_TYPE": ParamSpec(2, 2, 2, True, "2: u-blox"),
+})
 for _g in ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3", "PARAMS",
            "ADSB"):
     PARAM_SPECS[f"MAV1_{_g}"] = ParamSpec(0, 0, 50, True, "Hz stream rate for the group on every link")
