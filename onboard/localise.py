@@ -139,6 +139,7 @@ class PathLossFit:
     cov : (4, 4) covariance of (east, north, p0_db, exponent); ``cov[:2, :2]`` is the position's, m²
     sigma_db : robust scale of the residuals (1.4826·MAD), dB
     n : samples fitted
+    success : a convergence criterion was met (False when stopped by ``max_nfev``)
     """
 
     position: np.ndarray
@@ -415,7 +416,8 @@ class Localiser:
                     )
                 except (ValueError, np.linalg.LinAlgError):
                     fit = None
-                if fit is not None and fit.success and np.all(np.isfinite(fit.position_cov)):
+                # a fit stopped by max_nfev is kept (its best point so far): it still carries a covariance
+                if fit is not None and np.all(np.isfinite(fit.position)) and np.all(np.isfinite(fit.position_cov)):
                     est.path_loss = (float(fit.position[0]), float(fit.position[1]))
                     est.path_loss_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.path_loss))
                     est.cov = fit.position_cov.tolist()
