@@ -699,13 +699,17 @@ class Autopilot:
         elif tv is not None:
             vdx, vdy = tv[0], tv[1]
             self.tgt_pos = [pos[0], pos[1], self.tgt_pos[2] if self.tgt_pos else pos[2]]
+        elif mode == "BRAKE" and self.phase != "hold":  # stop as hard as allowed, then hold where it stopped
+            vdx = vdy = 0.0
+            self.tgt_pos = [pos[0], pos[1], self.tgt_pos[2]]
+            if vel[0] ** 2 + vel[1] ** 2 < 0.04:
+                self.phase = "hold"
         else:
             tp = self.tgt_pos
             ex, ey = tp[0] - pos[0], tp[1] - pos[1]
             dist = math.hypot(ex, ey)
             kp = pv["PSC_POSXY_P"]
-            speed = self.speed_xy if mode != "BRAKE" else 0.0
-            lim = self.wp_speed if mode in ("LOITER", "BRAKE", "LAND") else speed
+            lim = self.wp_speed if mode in ("LOITER", "BRAKE", "LAND") else self.speed_xy
             vs = min(lim, _sqrt_ctrl(dist, kp, self.accel_xy)) if dist > 1e-6 else 0.0
             vdx, vdy = (ex / dist * vs, ey / dist * vs) if dist > 1e-6 else (0.0, 0.0)
         yaw = self._psi()

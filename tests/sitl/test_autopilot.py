@@ -170,11 +170,12 @@ def test_brake_stops_and_loiter_holds():
     v.advance_to(v.time + 10.0)
     assert v.truth().velocity_ned[0] > 4.5
     assert ap.set_mode("BRAKE")[0] == ACCEPTED
-    n0 = v.truth().position_ned[0]
+    n0, v0 = v.truth().position_ned[0], v.truth().velocity_ned[0]
     v.advance_to(v.time + 6.0)
     tr = v.truth()
     assert math.hypot(*tr.velocity_ned[:2]) < 0.3
-    assert 0.0 < tr.position_ned[0] - n0 < 12.0  # stopped within about v²/(2·2·WPNAV_ACCEL) plus lag
+    stop = v0**2 / (2 * 2 * ap.params["WPNAV_ACCEL"] / 100.0)  # BRAKE decelerates at twice WPNAV_ACCEL
+    assert stop * 0.7 < tr.position_ned[0] - n0 < stop + 4.0  # stops ahead, holds there (no return)
     assert ap.set_mode("LOITER")[0] == ACCEPTED
     p0 = v.truth().position_ned
     v.advance_to(v.time + 10.0)
