@@ -6,7 +6,7 @@ dictionary extracts the components one by one, with parabolic interpolation of t
 
     BIC(i) = 2 i log M + M log( (1/M) Σ_m |c^(i)[m]|² )
 
-stops decreasing. Each frequency is mapped to the nearest cyclic shift assigned in the subband (the paper's
+reaches its minimum. Each frequency is mapped to the nearest cyclic shift assigned in the subband (the paper's
 η̂ = ⌊U mod(f + 1/(2U), 1)⌋ for uniformly spaced shifts), which with the subband gives the UE; ε̂ = −L·(f − η̂/8).
 All functions work on a batch of windows at once (rows).
 """
@@ -31,7 +31,7 @@ class Components:
     count : numpy.ndarray
         (B,) number of components the BIC supports (0: the detection is a false positive).
     bic : numpy.ndarray
-        (B, I + 1) BIC after 0..I components (NaN beyond the stopping point).
+        (B, I + 1) BIC after 0..I components.
     """
 
     freq: np.ndarray
@@ -60,7 +60,7 @@ def _atoms(m_sc: int) -> np.ndarray:
 
 
 def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample: int = 2) -> Components:
-    """Algorithm 1 on each row of ``c`` (B, M): strongest DFT-dictionary component first, BIC stopping.
+    """Algorithm 1 on each row of ``c`` (B, M): strongest DFT-dictionary component first, BIC model order.
 
     Parameters
     ----------
@@ -70,11 +70,14 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
         Half-symbol length L: the dictionary is the L-point DFT, refined by ``oversample`` and a parabolic fit of
         the peak magnitude (frequencies then snap to a grid of 1/8192).
     max_components : int
-        Upper bound on the iterations.
+        Components extracted per row (U_b plus a margin for paths).
 
     Notes
     -----
     With â = (1/M) Σ c^{(i−1)}[m] e^{−j2πm f̂} the residual energy drops by exactly M |â|², which the BIC uses.
+    The model order is the number of components with the smallest BIC over 0..max_components: stopping at the
+    first increase would end too early when several UEs of similar power share the subband (each one alone then
+    explains too little of what remains), while the global minimum still rejects windows of pure noise.
     """
     c = np.atleast_2d(np.asarray(c, dtype=complex))
     b, m_sc = c.shape
@@ -82,40 +85,33 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     table = _atoms(m_sc)
     freq = np.full((b, max_components), np.nan)
     amp = np.zeros((b, max_components), dtype=complex)
-    bic = np.full((b, max_components + 1), np.nan)
+    bic = np.empty((b, max_components + 1))
     log_m = np.log(m_sc)
-    rows = np.arange(b)
     res = c.copy()
-    energy = np.sum(c.real**2 + c.imag**2, axis=1)
-    prev = m_sc * np.log(np.maximum(energy / m_sc, 1e-300))
-    bic[:, 0] = prev
-    count = np.zeros(b, dtype=np.int64)
+    energy = np.einsum("ij,ij->i", c, np.conj(c)).real
+    bic[:, 0] = m_sc * np.log(np.maximum(energy / m_sc, 1e-300))
+    r = np.arange(b)[:, None]
+    around = np.array([-1, 0, 1])
     for i in range(1, max_components + 1):
-        if rows.size == 0:
-            break
         spec = np.fft.fft(res, n=n_fft, axis=1)
-        power = spec.real**2 + spec.imag**2
-        k = np.argmax(power, axis=1)
-        r = np.arange(rows.size)
-        left = np.sqrt(power[r, k - 1])  # k − 1 = −1 wraps, as it should
-        centre = np.sqrt(power[r, k])
-        right = np.sqrt(power[r, (k + 1) % n_fft])
+        mag = np.abs(spec)
+        k = np.argmax(mag, axis=1)
+        left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
         denom = left - 2 * centre + right
         with np.errstate(divide="ignore", invalid="ignore"):
             shift = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
-        g = np.rint((k + np.clip(shift, -0.5, 0.5)) * (_ATOM_GRID / n_fft)).astype(np.int64) % _ATOM_GRID
+        g = np.rint((k + shift) * (_ATOM_GRID / n_fft)).astype(np.int64) % _ATOM_GRID
         atoms = table[g]
         a_hat = np.einsum("ij,ij->i", res, np.conj(atoms)) / m_sc
+        res -= a_hat[:, None] * atoms
         energy = np.maximum(energy - m_sc * (a_hat.real**2 + a_hat.imag**2), 1e-300 * m_sc)
-        new_bic = 2 * i * log_m + m_sc * np.log(energy / m_sc)
-        better = new_bic < prev
-        keep = rows[better]
-        freq[keep, i - 1] = g[better] / _ATOM_GRID
-        amp[keep, i - 1] = a_hat[better]
-        bic[keep, i] = new_bic[better]
-        count[keep] = i
-        res = res[better] - a_hat[better, None] * atoms[better]
-        energy, prev, rows = energy[better], new_bic[better], keep
+        bic[:, i] = 2 * i * log_m + m_sc * np.log(energy / m_sc)
+        freq[:, i - 1] = g / _ATOM_GRID
+        amp[:, i - 1] = a_hat
+    count = np.argmin(bic, axis=1)
+    beyond = np.arange(max_components)[None, :] >= count[:, None]
+    freq[beyond] = np.nan
+    amp[beyond] = 0
     return Components(freq=freq, amp=amp, count=count, bic=bic)
 
 

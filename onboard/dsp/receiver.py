@@ -21,7 +21,7 @@ from __future__ import annotations
 import operator
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -105,6 +105,10 @@ class _Lane:
     tracker: Tracker
     acq_pos: int = 0  # absolute window position from which acquisition resumes
     cfo_hz: float = 0.0
+    tentative: bool = False  # acquired, waiting for the next occasion to confirm
+    resume: int = 0  # where acquisition resumes if the confirmation fails
+    pending: list = field(default_factory=list)  # (absolute window, Measurement) of the acquisition occasion
+    pending_event: SyncEvent | None = None
 
 
 @dataclass
@@ -142,7 +146,7 @@ class SrsReceiver:
     max_misses : int
         Missed occasions before a track is lost.
     max_components : int | None
-        Matching Pursuit iterations per window (default 2·U_b + 2 for the largest subband).
+        Matching Pursuit components per window (default U_b + 2 for the largest subband).
     oversample : int
         Dictionary oversampling of the L-point DFT.
     numtaps : int | None
@@ -150,6 +154,10 @@ class SrsReceiver:
     on_event : callable | None
         Called with each :class:`SyncEvent`.
     """
+
+    YOUNG_TRACK = 32
+    """Occasions after acquisition during which a track is updated every YOUNG_BATCH occasions (drift learning)."""
+    YOUNG_BATCH = 4
 
     def __init__(
         self,
@@ -190,7 +198,7 @@ class SrsReceiver:
             numtaps = 2 * round(0.19 * self.fft_size) + 1
         self.filters = [BandFilter(sb, sample_rate, self.mu, numtaps) for sb in self.subbands]
         u_max = max(len(sb.shifts) for sb in self.subbands)
-        self.max_components = int(max_components) if max_components is not None else 2 * u_max + 2
+        self.max_components = int(max_components) if max_components is not None else u_max + 2
         self._beta, self._beta_rate, self._max_misses = beta, beta_rate, max_misses
         Tracker(period=1.0, beta=beta, beta_rate=beta_rate, max_misses=max_misses)  # validate the gains now
         self._shift_table = np.full((len(self.subbands), u_max), np.nan)
@@ -297,7 +305,7 @@ class SrsReceiver:
     def _run(self, ext: np.ndarray, ext_start: int) -> list[Measurement]:
         ext_end = ext_start + ext.shape[1]
         out: list[Measurement] = []
-        for _round in range(64):  # bounded: each round either finishes or changes a lane's mode
+        for _round in range(4096):  # bounded: each round finishes, changes a lane's mode or advances a young track
             # acquisition on every lane that is not tracking
             for a in range(self._n_ant):
                 for sb in self.subbands:
@@ -307,11 +315,16 @@ class SrsReceiver:
                             break
             # tracking: every predicted window that fits, all lanes in one batch
             lanes, wins = [], []
+            capped = False
             for a in range(self._n_ant):
                 for sb in self.subbands:
                     tr = self._lanes[a][sb.index].tracker
+                    lane = self._lanes[a][sb.index]
                     while tr.locked and self._segment_bounds(tr.window())[0] < ext_start:
-                        self._miss(a, sb.index, tr.window())  # samples no longer held: count as missed
+                        if lane.tentative:
+                            self._confirm(lane, a, sb.index, False, out)
+                        else:
+                            self._miss(a, sb.index, tr.window())  # samples no longer held: count as missed
                     if not tr.locked:
                         continue
                     step = tr.period + tr.rate
@@ -321,6 +334,10 @@ class SrsReceiver:
                         continue
                     w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
                     w = w[w - self._cp_half + 2 * self.half <= ext_end]
+                    young = 1 if lane.tentative else self.YOUNG_BATCH
+                    if tr.occasions < self.YOUNG_TRACK and w.size > young:
+                        # a young track has not learnt the drift yet: update it every few occasions
+                        w, capped = w[:young], True
                     if w.size:
                         lanes.append((a, sb.index, w.size))
                         wins.append(w)
@@ -337,6 +354,9 @@ class SrsReceiver:
                 sl = slice(first, first + n)
                 first += n
                 accepted = res.count[sl] > 0
+                if lane.tentative and not self._confirm(lane, a, b, bool(accepted[0]), out):
+                    lost_any = True  # a false lock: acquisition resumes after the rejected detection
+                    continue
                 arrivals = np.where(accepted, win[sl] + res.eps_ref[sl], np.nan).tolist()
                 used = lane.tracker.run(arrivals)
                 self.stats["occasions"] += used
@@ -351,9 +371,28 @@ class SrsReceiver:
                     lane.cfo_hz = float(res.cfo[sl][0])
                 rows = np.flatnonzero(accepted[:used]) + sl.start
                 self._measurements_rows(a, self.subbands[b], win, rows, res, out)
-            if not lost_any:
+            if not lost_any and not capped:
                 return out
         return out
+
+    def _confirm(self, lane: _Lane, a: int, b: int, accepted: bool, out: list) -> bool:
+        """Settle a tentative acquisition on its next occasion: release its measurements and the 'acquired' event,
+        or drop it as a false lock (a 'rejected' event) and resume the search after it."""
+        lane.tentative = False
+        event, pending = lane.pending_event, lane.pending
+        lane.pending, lane.pending_event = [], None
+        if accepted:
+            self.stats["acquisitions"] += 1
+            if event is not None:
+                self._emit(replace(event, sample_index=int(lane.resume - self.half - self._buf_start)))
+            out.extend(replace(m, sample_index=int(w - self._buf_start)) for w, m in pending)
+            return True
+        lane.tracker.locked = False
+        lane.acq_pos = lane.resume
+        self.stats["rejections"] += 1
+        if event is not None:
+            self._emit(replace(event, kind="rejected", sample_index=int(lane.resume - self.half - self._buf_start)))
+        return False
 
     def _miss(self, a: int, b: int, w: int) -> bool:
         """An occasion of a tracked lane without accepted detection; False if the track is now lost."""
@@ -380,7 +419,7 @@ class SrsReceiver:
         lane.acq_pos = base + nxt
         if det is None:
             return False
-        window = base + det.index + (sb.cp + 1) // 2  # plateau centre + CP/2 → useful-part start
+        window = int(base + det.index + (sb.cp + 1) // 2)  # plateau centre + CP/2 → useful-part start
         lo_w, hi_w = self._segment_bounds(window)
         ext_end = ext_start + ext.shape[1]
         if hi_w > ext_end or lo_w < ext_start:  # not all samples yet: resume at this peak next time
@@ -394,14 +433,25 @@ class SrsReceiver:
             self._emit(SyncEvent("rejected", t, a, sb.index, window - self._buf_start, metric=det.metric))
             lane.acq_pos = window + self.half
             return True
-        self.stats["acquisitions"] += 1
+        lane.cfo_hz = float(res.cfo[0])
+        refined = int(round(window + float(res.eps_ref[0])))
+        lo_r, hi_r = self._segment_bounds(refined)
+        if refined != window and lo_r >= ext_start and hi_r <= ext_end:
+            # fine sync on the strongest component, then identify this occasion again from there (§IV-C)
+            again = self._process_windows(ext, ext_start, *one[:2], np.array([refined], dtype=np.int64))
+            if again.count[0] > 0:
+                res, window = again, refined
         self.stats["detections"] += 1
         self.stats["occasions"] += 1
         lane.cfo_hz = float(res.cfo[0])
         lane.tracker.start(window + float(res.eps_ref[0]))
-        self._emit(SyncEvent("acquired", t, a, sb.index, window - self._buf_start, metric=det.metric,
-                             snr_db=float(res.snr_db[0]), cfo_hz=lane.cfo_hz))  # fmt: skip
-        self._measurements(a, sb, window, res, 0, out)
+        # tentative until the next occasion confirms it (a noise peak that passed the BIC rarely passes twice)
+        lane.tentative, lane.resume = True, window + self.half
+        lane.pending_event = SyncEvent("acquired", self._time_of(window), a, sb.index, window - self._buf_start,
+                                       metric=det.metric, snr_db=float(res.snr_db[0]), cfo_hz=lane.cfo_hz)  # fmt: skip
+        found: list[Measurement] = []
+        self._measurements(a, sb, window, res, 0, found)
+        lane.pending = [(window, m) for m in found]
         return True
 
     def _process_windows(
@@ -493,6 +543,8 @@ class SrsReceiver:
                 if lane.tracker.locked:
                     lo, _ = self._segment_bounds(lane.tracker.window())
                     keep_from = min(keep_from, lo)
+                    if lane.tentative:
+                        keep_from = min(keep_from, lane.resume - self.filters[sb.index].delay)
                 else:
                     keep_from = min(keep_from, lane.acq_pos - self.filters[sb.index].delay)
         keep_from = max(keep_from, ext_start, ext_end - 4 * self.slot_samples * 64)
