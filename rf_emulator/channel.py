@@ -68,54 +68,40 @@ def pathloss_38901(model: str, los: bool, d_2d: float, d_3d: float, h_bs: float,
     _check_model(model)
     if not (d_3d > 0 and d_2d >= 0 and h_bs > 0 and h_ut > 0 and fc_hz > 0):
         raise ValueError(f"pathloss_38901: bad geometry d_2d={d_2d}, d_3d={d_3d}, h_bs={h_bs}, h_ut={h_ut}, fc={fc_hz}")
+    return float(pathloss_array(model, np.asarray(bool(los)), np.asarray(float(d_2d)), np.asarray(float(d_3d)),
+                                np.asarray(float(h_bs)), np.asarray(float(h_ut)), fc_hz))  # fmt: skip
+
+
+def pathloss_array(model: str, los, d_2d, d_3d, h_bs, h_ut, fc_hz: float) -> np.ndarray:
+    """``pathloss_38901`` element-wise over broadcastable arrays (no input checks)."""
     fc = fc_hz / 1e9
-    d_bp = breakpoint_distance(model, h_bs, h_ut, fc_hz)
+    lg = np.log10
+    los, d_2d, d_3d, h_bs, h_ut = np.broadcast_arrays(los, d_2d, d_3d, h_bs, h_ut)
     if model == "RMa":
-        h = RMA_BUILDING_HEIGHT_M
-        w = RMA_STREET_WIDTH_M
+        h, w = RMA_BUILDING_HEIGHT_M, RMA_STREET_WIDTH_M
+        d_bp = 2 * np.pi * h_bs * h_ut * fc_hz / C
 
         def pl1(d):
-            return (
-                20 * math.log10(40 * math.pi * d * fc / 3)
-                + min(0.03 * h**1.72, 10) * math.log10(d)
-                - min(0.044 * h**1.72, 14.77)
-                + 0.002 * math.log10(h) * d
-            )
+            return (20 * lg(40 * np.pi * d * fc / 3) + min(0.03 * h**1.72, 10) * lg(d) - min(0.044 * h**1.72, 14.77)
+                    + 0.002 * math.log10(h) * d)  # fmt: skip
 
-        if d_2d <= d_bp:
-            pl_los = pl1(d_3d)
-        else:
-            pl_los = pl1(math.hypot(d_bp, h_bs - h_ut)) + 40 * math.log10(d_3d / math.hypot(d_bp, h_bs - h_ut))
-        if los:
-            return pl_los
-        pl_nlos = (
-            161.04
-            - 7.1 * math.log10(w)
-            + 7.5 * math.log10(h)
-            - (24.37 - 3.7 * (h / h_bs) ** 2) * math.log10(h_bs)
-            + (43.42 - 3.1 * math.log10(h_bs)) * (math.log10(d_3d) - 3)
-            + 20 * math.log10(fc)
-            - (3.2 * math.log10(11.75 * h_ut) ** 2 - 4.97)
-        )
-        return max(pl_los, pl_nlos)
-    if model == "UMa":
-        if d_2d <= d_bp:
-            pl_los = 28.0 + 22 * math.log10(d_3d) + 20 * math.log10(fc)
-        else:
-            pl_los = 28.0 + 40 * math.log10(d_3d) + 20 * math.log10(fc) - 9 * math.log10(d_bp**2 + (h_bs - h_ut) ** 2)
-        if los:
-            return pl_los
-        pl_nlos = 13.54 + 39.08 * math.log10(d_3d) + 20 * math.log10(fc) - 0.6 * (h_ut - 1.5)
-        return max(pl_los, pl_nlos)
-    # UMi-Street Canyon
-    if d_2d <= d_bp:
-        pl_los = 32.4 + 21 * math.log10(d_3d) + 20 * math.log10(fc)
+        d_bp3 = np.hypot(d_bp, h_bs - h_ut)
+        pl_los = np.where(d_2d <= d_bp, pl1(d_3d), pl1(d_bp3) + 40 * lg(d_3d / d_bp3))
+        pl_nlos = (161.04 - 7.1 * math.log10(w) + 7.5 * math.log10(h) - (24.37 - 3.7 * (h / h_bs) ** 2) * lg(h_bs)
+                   + (43.42 - 3.1 * lg(h_bs)) * (lg(d_3d) - 3) + 20 * math.log10(fc)
+                   - (3.2 * lg(11.75 * h_ut) ** 2 - 4.97))  # fmt: skip
     else:
-        pl_los = 32.4 + 40 * math.log10(d_3d) + 20 * math.log10(fc) - 9.5 * math.log10(d_bp**2 + (h_bs - h_ut) ** 2)
-    if los:
-        return pl_los
-    pl_nlos = 35.3 * math.log10(d_3d) + 22.4 + 21.3 * math.log10(fc) - 0.3 * (h_ut - 1.5)
-    return max(pl_los, pl_nlos)
+        h_e = 1.0  # UMa: h_E = 1 m with probability 1/(1 + C(d2D, h_UT)); C = 0 for h_UT <= 13 m
+        d_bp = 4 * np.maximum(h_bs - h_e, 0.1) * np.maximum(h_ut - h_e, 0.1) * fc_hz / C
+        if model == "UMa":
+            pl_los = np.where(d_2d <= d_bp, 28.0 + 22 * lg(d_3d) + 20 * math.log10(fc),
+                              28.0 + 40 * lg(d_3d) + 20 * math.log10(fc) - 9 * lg(d_bp**2 + (h_bs - h_ut) ** 2))
+            pl_nlos = 13.54 + 39.08 * lg(d_3d) + 20 * math.log10(fc) - 0.6 * (h_ut - 1.5)
+        else:  # UMi-Street Canyon
+            pl_los = np.where(d_2d <= d_bp, 32.4 + 21 * lg(d_3d) + 20 * math.log10(fc),
+                              32.4 + 40 * lg(d_3d) + 20 * math.log10(fc) - 9.5 * lg(d_bp**2 + (h_bs - h_ut) ** 2))
+            pl_nlos = 35.3 * lg(d_3d) + 22.4 + 21.3 * math.log10(fc) - 0.3 * (h_ut - 1.5)
+    return np.where(los, pl_los, np.maximum(pl_los, pl_nlos))
 
 
 def los_probability(model: str, d_2d: float, h_ut: float = 1.5) -> float:
@@ -130,6 +116,26 @@ def los_probability(model: str, d_2d: float, h_ut: float = 1.5) -> float:
     c = 0.0 if h_ut <= 13 else ((h_ut - 13) / 10) ** 1.5
     p = 18 / d_2d + math.exp(-d_2d / 63) * (1 - 18 / d_2d)
     return p * (1 + c * 1.25 * (d_2d / 100) ** 3 * math.exp(-d_2d / 150))
+
+
+def los_probability_array(model: str, d_2d, h_ut) -> np.ndarray:
+    """``los_probability`` element-wise over arrays."""
+    d = np.maximum(np.asarray(d_2d, float), 1e-9)
+    if model == "RMa":
+        return np.where(d <= 10, 1.0, np.exp(-(d - 10) / 1000))
+    if model == "UMi":
+        return np.where(d <= 18, 1.0, 18 / d + np.exp(-d / 36) * (1 - 18 / d))
+    c = np.where(np.asarray(h_ut) <= 13, 0.0, ((np.maximum(h_ut, 13) - 13) / 10) ** 1.5)
+    p = 18 / d + np.exp(-d / 63) * (1 - 18 / d)
+    return np.where(d <= 18, 1.0, p * (1 + c * 1.25 * (d / 100) ** 3 * np.exp(-d / 150)))
+
+
+def shadow_sigma_array(model: str, los, d_2d, h_bs, h_ut, fc_hz: float) -> np.ndarray:
+    """``shadow_sigma_db`` element-wise over arrays."""
+    if model == "RMa":
+        d_bp = 2 * np.pi * np.asarray(h_bs) * np.asarray(h_ut) * fc_hz / C
+        return np.where(los, np.where(np.asarray(d_2d) <= d_bp, 4.0, 6.0), 8.0)
+    return np.where(los, 4.0, 6.0 if model == "UMa" else 7.82)
 
 
 def shadow_sigma_db(model: str, los: bool, d_2d: float = 0.0, h_bs: float = 25.0, h_ut: float = 1.5, fc_hz=2.4e9):

@@ -79,6 +79,14 @@ class Environment:
         object.__setattr__(self, "buildings", tuple(self.buildings))
 
 
+def _geometric(phase0: np.ndarray, step: np.ndarray, n: int) -> np.ndarray:
+    """exp(j(phase0 + k·step)) for k = 0..n−1 along a new last axis, by repeated multiplication (two exps)."""
+    out = np.empty(phase0.shape + (n,), complex)
+    out[..., 0] = np.exp(1j * phase0)
+    out[..., 1:] = np.exp(1j * step)[..., None]
+    return np.cumprod(out, axis=-1)
+
+
 class _UeState:
     """What the scene keeps per UE: random fields, scatterers, O2I loss, precomputed frequency-domain content."""
 
@@ -232,37 +240,52 @@ class RfScene:
 
     # ------------------------------------------------------------------ large scale
     def _large_scale(self, st: _UeState, t: np.ndarray, uav_pos: np.ndarray) -> dict[str, np.ndarray]:
-        """Per time sample: LOS state, path loss, shadowing, O2I (dB) between the UE and the UAV centre."""
+        """Per time sample: LOS state, path loss, shadowing, O2I (dB) between one UE and the UAV centre."""
+        out = self._large_scale_all((self._states.index(st),), t, uav_pos)
+        return {k: v[0] for k, v in out.items()}
+
+    def _field_stack(self, group: tuple[int, ...]):
+        cache = self.__dict__.setdefault("_fields", {})
+        if group not in cache:
+            fields = [[self._states[i].sf_field[True], self._states[i].sf_field[False], self._states[i].los_field]
+                      for i in group]  # fmt: skip
+            k = np.stack([np.stack([f.k for f in fs]) for fs in fields])  # (U, 3, N, 2)
+            phi = np.stack([np.stack([f.phi for f in fs]) for fs in fields])  # (U, 3, N)
+            cache[group] = (k, phi, fields[0][0].scale)
+        return cache[group]
+
+    def _large_scale_all(self, group: tuple[int, ...], t: np.ndarray, uav_pos: np.ndarray) -> dict[str, np.ndarray]:
+        """Large scale of a group of UEs over time samples: (U, m) arrays and ue_pos (U, m, 3)."""
         env = self.env
-        ue_pos = np.stack([st.ue.position(float(ti)) for ti in t]) if st.ue.waypoints is not None else \
-            np.broadcast_to(st.ue.position_enu, uav_pos.shape)  # fmt: skip
-        d_vec = uav_pos - ue_pos
-        d2 = np.hypot(d_vec[:, 0], d_vec[:, 1])
-        d3 = np.linalg.norm(d_vec, axis=1)
-        h_bs = np.maximum(uav_pos[:, 2], 1.0)
-        h_ut = np.maximum(ue_pos[:, 2], 0.5)
+        sts = [self._states[i] for i in group]
+        ue_pos = np.stack([np.broadcast_to(st.ue.position_enu, uav_pos.shape) if st.ue.waypoints is None else
+                           np.stack([st.ue.position(float(ti)) for ti in t]) for st in sts]).astype(float)  # fmt: skip
+        d_vec = uav_pos[None] - ue_pos
+        d2 = np.hypot(d_vec[..., 0], d_vec[..., 1])
+        d3 = np.linalg.norm(d_vec, axis=-1)
+        h_bs = np.broadcast_to(np.maximum(uav_pos[:, 2], 1.0)[None], d2.shape)
+        h_ut = np.maximum(ue_pos[..., 2], 0.5)
+        k, phi, scale = self._field_stack(group)
+        need_fields = env.shadowing or (env.los == "auto" and not env.buildings)
+        if need_fields:  # every UE's three fields (SF LOS, SF NLOS, LOS state) in one evaluation
+            f = scale * np.cos(np.einsum("md,ufnd->ufmn", uav_pos[:, :2], k) + phi[:, :, None, :]).sum(axis=-1)
         if env.los == "los":
-            los = np.ones(len(t), bool)
+            los = np.ones(d2.shape, bool)
         elif env.los == "nlos":
-            los = np.zeros(len(t), bool)
+            los = np.zeros(d2.shape, bool)
         elif env.buildings:
-            los = np.array([not ch.los_blocked(ue_pos[i], uav_pos[i], env.buildings) for i in range(len(t))])
-        else:
-            u = ndtr(st.los_field(uav_pos))  # spatially consistent uniform variable (§7.6.3.3)
-            p = np.array([ch.los_probability(env.model, float(d), float(h)) for d, h in zip(d2, h_ut)])
-            los = u < p
-        pl = np.array([
-            ch.pathloss_38901(env.model, bool(lo), float(a), float(b), float(hb), float(hu), self.carrier_hz)
-            for lo, a, b, hb, hu in zip(los, d2, d3, h_bs, h_ut)
-        ])  # fmt: skip
+            los = np.array([[not ch.los_blocked(ue_pos[u, i], uav_pos[i], env.buildings) for i in range(len(t))]
+                            for u in range(len(sts))]).reshape(d2.shape)  # fmt: skip
+        else:  # spatially consistent uniform variable against the LOS probability (§7.6.3.3)
+            los = ndtr(f[:, 2]) < ch.los_probability_array(env.model, d2, h_ut)
+        pl = ch.pathloss_array(env.model, los, d2, d3, h_bs, h_ut, self.carrier_hz)
         if env.shadowing:
-            sig = np.array([ch.shadow_sigma_db(env.model, bool(lo), float(a), float(hb), float(hu), self.carrier_hz)
-                            for lo, a, hb, hu in zip(los, d2, h_bs, h_ut)])  # fmt: skip
-            sf = sig * np.where(los, st.sf_field[True](uav_pos), st.sf_field[False](uav_pos))
+            sig = ch.shadow_sigma_array(env.model, los, d2, h_bs, h_ut, self.carrier_hz)
+            sf = sig * np.where(los, f[:, 0], f[:, 1])
         else:
-            sf = np.zeros(len(t))
-        return {"los": los, "pathloss_db": pl, "shadowing_db": sf, "o2i_db": np.full(len(t), st.o2i_db),
-                "ue_pos": np.asarray(ue_pos, float), "d_3d": d3}  # fmt: skip
+            sf = np.zeros(d2.shape)
+        o2i = np.broadcast_to(np.array([st.o2i_db for st in sts])[:, None], d2.shape)
+        return {"los": los, "pathloss_db": pl, "shadowing_db": sf, "o2i_db": o2i, "ue_pos": ue_pos, "d_3d": d3}
 
     # ------------------------------------------------------------------ small scale
     def _paths(self, st: _UeState, los: bool, ue_pos: np.ndarray, ant_pos: np.ndarray, ant_axes: np.ndarray):
@@ -478,19 +501,19 @@ class RfScene:
                 continue
             # band of each UE, padded to a common width
             n_b = max(len(st.band) for st in sts)
-            band = np.stack([np.pad(st.band, (0, n_b - len(st.band)), mode="edge") for st in sts])
+            band = np.stack([st.band[0] + np.arange(n_b) for st in sts])  # padding carries no content
             f_band = (band - sts[0].n_sc // 2) * df  # (U, n_b)
             bins = (band - sts[0].n_sc // 2) % nfft
             # large scale and geometry on the pose grid
             # large scale every LARGE_SCALE_STEP_S at most (it varies over metres, not millimetres)
             n_ls = max(2, int(math.ceil((tp[-1] - tp[0]) / LARGE_SCALE_STEP_S)) + 1)
             i_ls = np.unique(np.rint(np.linspace(0, last, n_ls)).astype(int))
-            ls = [self._large_scale(st, tp[i_ls], pos[i_ls]) for st in sts]
+            ls = self._large_scale_all(group, tp[i_ls], pos[i_ls])
             to_ls = np.clip(np.searchsorted(i_ls, np.arange(len(tp)) - 0.5 * np.diff(i_ls).min()), 0, len(i_ls) - 1)
-            los_g = np.stack([x["los"] for x in ls])[:, to_ls]  # (U, m)
-            amp_g = np.stack([10 ** (-(x["pathloss_db"] + x["shadowing_db"] + x["o2i_db"]) / 20) for x in ls])[:, to_ls]
-            ue_g = np.stack([st.ue.position(0.0)[None].repeat(len(tp), 0) if st.ue.waypoints is None else
-                             np.stack([st.ue.position(float(t)) for t in tp]) for st in sts])  # (U, m, 3)
+            los_g = ls["los"][:, to_ls]  # (U, m)
+            amp_g = (10 ** (-(ls["pathloss_db"] + ls["shadowing_db"] + ls["o2i_db"]) / 20))[:, to_ls]
+            ue_g = np.stack([np.broadcast_to(st.ue.position_enu, pos.shape) if st.ue.waypoints is None else
+                             np.stack([st.ue.position(float(t)) for t in tp]) for st in sts]).astype(float)  # fmt: skip
             length_g, g_g = self._paths_all(group, ue_g, ant_pos_g, ant_axes_g)
             tau_c_g = np.linalg.norm(pos[None] - ue_g, axis=-1) / ch.C  # (U, m)
             d_gnb_g = np.linalg.norm(self.gnb - ue_g, axis=-1)
@@ -514,14 +537,17 @@ class RfScene:
             n_k = np.floor(x).astype(np.int64)
             frac = x - n_k
             f_u = self.carrier_hz + np.array([st.ue.cfo_hz for st in sts])
-            a = g * np.exp(1j * (ph0[:, None, None, :] - 2 * np.pi * f_u[:, None, None, None] * length / ch.C))
             excess = length / ch.C - tau_c[:, :, None, None]  # (U, S, 2, P)
             mid = excess[:, s_n // 2]  # (U, 2, P)
-            # the excess-delay change across the capture is folded into the path phase at the band centre
-            a *= np.exp(-2j * np.pi * (excess - mid[:, None]) * f_band.mean(axis=1)[:, None, None, None])
-            wm = np.exp(-2j * np.pi * mid[..., None] * f_band[:, None, None, :])  # (U, 2, P, n_b)
+            # carrier phase of each path (its motion is the Doppler), with the excess-delay change across the
+            # capture folded in at the band centre
+            phase = ph0[:, None, None, :] - 2 * np.pi * f_u[:, None, None, None] * length / ch.C \
+                - 2 * np.pi * (excess - mid[:, None]) * f_band.mean(axis=1)[:, None, None, None]  # fmt: skip
+            a = g * np.exp(1j * phase)
+            # e^{−j2πfδ} on the band's subcarriers (evenly spaced: a geometric sequence per path)
+            wm = _geometric(-2 * np.pi * mid * f_band[:, 0][:, None, None], -2 * np.pi * mid * df, n_b)
             h = np.matmul(np.ascontiguousarray(a.transpose(0, 2, 1, 3)), wm)  # (U, 2, S, n_b)
-            h *= np.exp(-2j * np.pi * (frac / fs)[:, None, :, None] * f_band[:, None, None, :])
+            h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b)[:, None]
             h = h.astype(np.complex64)
             d_off = f_u - lo_hz  # CFO and LO offset at baseband
             scale = np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft))

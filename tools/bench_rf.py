@@ -2,8 +2,8 @@
 
 The scene is the paper's field layout (§V): six UEs in two 4-RB subbands (three cyclic shifts each), UMa with
 multipath and shadowing on, a UAV flying at 5 m/s at 25 m; two antennas at 3.84 MS/s. It is captured
-continuously through ``VirtualPluto.rx()`` (AD9361 model, 12-bit output) in 38400-sample buffers (onboard's default, 10 ms), as a
-real-time rehearsal streams it.
+continuously through ``VirtualPluto.rx()`` (AD9361 model, 12-bit output) in 38400-sample buffers (onboard's
+default, 10 ms), as a real-time rehearsal streams it.
 
 Figures (stream seconds per wall second; > 1 is faster than real time):
 

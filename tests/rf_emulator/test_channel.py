@@ -135,3 +135,14 @@ def test_half_wave_dipole_pattern():
     assert f[1] == pytest.approx(0.0, abs=1e-6)  # null along the axis
     assert f[2] ** 2 == pytest.approx(1.64 * math.cos(math.pi / 2 * math.sqrt(0.5)) ** 2 / 0.5)
     assert np.allclose(pol[0], [0, 0, 1])
+
+
+@pytest.mark.parametrize("model", ["RMa", "UMa", "UMi"])
+def test_array_forms_agree_with_the_scalar_functions(model):
+    d2 = np.array([5.0, 15.0, 30.0, 120.0, 900.0, 4000.0])
+    h_ut = np.array([1.5, 1.5, 14.0, 1.5, 20.0, 1.5])
+    for los in (True, False):
+        assert np.allclose(ch.los_probability_array(model, d2, h_ut), [ch.los_probability(model, d, h)
+                                                                        for d, h in zip(d2, h_ut)])  # fmt: skip
+        assert np.allclose(ch.shadow_sigma_array(model, los, d2, 25.0, h_ut, FC),
+                           [ch.shadow_sigma_db(model, los, d, 25.0, h, FC) for d, h in zip(d2, h_ut)])  # fmt: skip

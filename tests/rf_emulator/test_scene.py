@@ -138,6 +138,22 @@ def test_synthesised_srs_matches_the_channel_response_and_link_budget():
         assert 10 * np.log10(np.mean(np.abs(sym) ** 2)) + 30 == pytest.approx(links[a]["rx_power_dbm"], abs=0.1)
 
 
+def test_ues_of_different_bandwidths_in_one_scene():
+    """A UE with wide traffic next to an SRS-only UE: the latter's SRS is still exactly its channel."""
+    wide = Ue(1, SrsConfig(c_srs=1, b_srs=1, n_rrc=1, n_shift=1), position_enu=[20.0, 30.0, 1.5],
+              drift_ppm=0.0, traffic=Traffic(rb_start=1, n_rb=8))  # fmt: skip
+    odd = SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1, k_tc_bar=1)  # its comb reaches the band's last subcarrier
+    narrow = Ue(2, odd, position_enu=[35.0, -20.0, 1.5], drift_ppm=0.0, antenna=Dipole(np.array([1.0, 0, 0])))
+    scene = clean_scene([wide, narrow], antennas=UavAntennas(), multipath=True)
+    pose = UavPose(position_enu=[0.0, 0.0, 25.0])
+    y = scene.synthesise(0.0, 4 * 1920, FS, int(FC), lambda t: pose)
+    h_true = scene.channel_response(2.25e-3, pose)[2]
+    shift = int(math.floor(scene.link_report(2.25e-3, pose)[2]["delay_s"] * FS))
+    for a in range(2):
+        h, _ = comb_response(y[a], 2, shift, cfg=odd)
+        assert np.allclose(np.abs(h), np.abs(h_true[a]) * np.sqrt(1e-2), rtol=0.02)
+
+
 def test_same_seed_same_bytes_and_noise_level():
     def build(seed, noise):
         ues = [Ue.random(i, SrsConfig(c_srs=1, b_srs=1, n_rrc=i % 2, k_tc_bar=i % 2, n_cs=3 * (i // 2)),
