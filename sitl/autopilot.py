@@ -363,10 +363,8 @@ class Autopilot:
         self.yaw_rate_cmd = None
         self.tgt_vel = None
         if name in ("GUIDED", "LOITER", "BRAKE", "ALT_HOLD"):
-            self.tgt_pos = list(self.pos) if self.tgt_pos is None or name != "GUIDED" or prev != "GUIDED" else \
-                self.tgt_pos
-            if name != "GUIDED":
-                self.tgt_pos = list(self.pos)
+            if not (name == "GUIDED" and prev == "GUIDED" and self.tgt_pos is not None):
+                self.tgt_pos = list(self.pos)  # hold here (re-selecting GUIDED keeps its target)
             self.speed_xy = self.wp_speed
         elif name == "AUTO":
             self.mission_seq = max(1, self.mission_seq) if self.mission_seq < len(self.mission) else 1
@@ -443,7 +441,7 @@ class Autopilot:
 
     # ------------------------------------------------------------------ internals
     def _set_home_here(self):
-        lat, lon, alt = self.global_of(*self.pos)
+        """Home is the take-off point (the flight model's origin); mark it set and announce HOME_POSITION."""
         self.home_set = True
         self.events.append(("home",))
 
