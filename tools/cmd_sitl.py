@@ -74,8 +74,13 @@ def main(argv: list[str]) -> int:
     for host, port in args.out:
         print(f"  UDP out {host}:{port}   pymavlink udpin:{host}:{port}   MAVSDK udpin://{host}:{port}", flush=True)
     try:
+        warned = False
         while args.duration is None or vehicle.time < args.duration:
             vehicle.advance_to(clock.next_tick())
+            if not warned and clock.lag_s() > 2.0:
+                warned = True
+                print(f"hil sitl: cannot keep up with speed-up {args.speedup:g}; running as fast as it can",
+                      file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         pass
     finally:
