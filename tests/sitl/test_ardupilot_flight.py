@@ -101,9 +101,17 @@ class Gcs:
             assert ack.result == 0, f"command {command} refused ({ack.result}); STATUSTEXT {self.texts[-5:]}"
         return ack.result
 
-    def set_mode(self, name: str) -> None:
+    def set_mode(self, name: str, sim_timeout: float = 5.0) -> None:
+        """MAV_CMD_DO_SET_MODE, retried while refused (GUIDED needs a position estimate first)."""
         mode = COPTER_MODES[name]
-        self.command(176, 1, mode)  # MAV_CMD_DO_SET_MODE, custom mode
+
+        def accepted() -> bool:
+            if self.command(176, 1, mode, accept=False) == 0:
+                return True
+            self.pump(0.5)
+            return False
+
+        self.wait(f"mode {name} accepted", accepted, sim_timeout=sim_timeout)
         self.wait(f"mode {name}", lambda: (h := self.last.get("HEARTBEAT")) is not None and h.custom_mode == mode,
                   sim_timeout=5.0)
 
@@ -147,7 +155,7 @@ def _truth(vehicle: ArduPilotSitl) -> np.ndarray:
 def test_arms_in_guided_once_the_ekf_has_gnss(flight):
     vehicle, gcs = flight
     gcs.wait("GLOBAL_POSITION_INT", lambda: "GLOBAL_POSITION_INT" in gcs.last, sim_timeout=30)
-    gcs.set_mode("GUIDED")
+    gcs.set_mode("GUIDED", sim_timeout=120)  # refused until the EKF has a position
 
     def try_arm():
         if gcs.command(400, 1, accept=False) == 0:  # MAV_CMD_COMPONENT_ARM_DISARM
