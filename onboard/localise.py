@@ -20,13 +20,14 @@ Positions are (east, north[, up]) metres about the mission origin.
 from __future__ import annotations
 
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
 
 __all__ = [
     "Localiser",
+    "bin_samples",
     "MeanShiftResult",
     "PathLossFit",
     "UeEstimate",
@@ -248,6 +249,21 @@ def fit_path_loss(
     return PathLossFit(theta[:2].copy(), float(theta[2]), float(theta[3]), cov, sigma, n, bool(res.success))
 
 
+def bin_samples(t: np.ndarray, gamma_db: np.ndarray, pos: np.ndarray, bin_s: float):
+    """Means of (t, γ dB, position) over windows of ``bin_s`` seconds (0: unchanged).
+
+    The SRS occasions of one capture (tens within 10 ms) see the same channel: fitted one by one they would make
+    the path-loss fit's covariance far too optimistic and cost proportionally more. Binned, each sample is one
+    look at the channel.
+    """
+    if bin_s <= 0 or len(t) == 0:
+        return t, gamma_db, pos
+    k = np.floor(np.asarray(t) / bin_s).astype(np.int64)
+    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
+    m = lambda x: np.bincount(inv, weights=x) / cnt  # noqa: E731
+    return m(t), m(gamma_db), np.column_stack([m(pos[:, 0]), m(pos[:, 1]), m(pos[:, 2])])
+
+
 # ---------------------------------------------------------------------------------------------------------------
 @dataclass
 class UeEstimate:
@@ -317,13 +333,35 @@ def _en(xy, ll):
     return {"east": float(xy[0]), "north": float(xy[1]), "lat": float(ll[0]), "lon": float(ll[1])}
 
 
-@dataclass
 class _UeSamples:
-    t: list = field(default_factory=list)
-    gamma_db: list = field(default_factory=list)
-    antenna: list = field(default_factory=list)
-    pos: list = field(default_factory=list)
-    n_raw: int = 0
+    """Best-antenna samples of one UE in growing arrays (amortised O(1) append, O(1) array views)."""
+
+    def __init__(self):
+        self.n = 0
+        self.n_raw = 0
+        self._a = np.empty((64, 6))  # t, gamma_db, antenna, east, north, up
+
+    def append(self, t, gamma_db, antenna, pos) -> None:
+        if self.n == self._a.shape[0]:
+            self._a = np.concatenate([self._a, np.empty_like(self._a)])
+        self._a[self.n] = (t, gamma_db, antenna, pos[0], pos[1], pos[2])
+        self.n += 1
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._a[: self.n, 0]
+
+    @property
+    def gamma_db(self) -> np.ndarray:
+        return self._a[: self.n, 1]
+
+    @property
+    def antenna(self) -> np.ndarray:
+        return self._a[: self.n, 2].astype(int)
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self._a[: self.n, 3:6]
 
 
 class Localiser:
@@ -367,21 +405,18 @@ class Localiser:
                     group.append(m)
                     continue
                 best = max(group, key=lambda x: x[3])
-                s.t.append(best[1])
-                s.gamma_db.append(best[3])
-                s.antenna.append(best[2])
-                s.pos.append(best[4:7])
+                s.append(best[1], best[3], best[2], best[4:7])
                 added += 1
                 group = [m]
         return added
 
     def n_measurements(self, ue_id: str) -> int:
-        return len(self.samples[ue_id].t) if ue_id in self.samples else 0
+        return self.samples[ue_id].n if ue_id in self.samples else 0
 
     def arrays(self, ue_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, gamma_db, positions (R, 3)) of the best-antenna sequence of one UE."""
+        """(t, gamma_db, positions (R, 3)) of the best-antenna sequence of one UE (views: do not modify)."""
         s = self.samples.get(ue_id) or _UeSamples()
-        return np.asarray(s.t, float), np.asarray(s.gamma_db, float), np.asarray(s.pos, float).reshape(-1, 3)
+        return s.t, s.gamma_db, s.pos
 
     def estimate(self, ue_id: str, t: float | None = None, fit: bool = True) -> UeEstimate:
         """Both estimates of one UE from everything collected so far (cached until new samples arrive).
@@ -410,10 +445,11 @@ class Localiser:
                 est.path_loss, est.path_loss_latlon, est.cov = old.path_loss, old.path_loss_latlon, old.cov
                 est.p0_db, est.exponent, est.sigma_db = old.p0_db, old.exponent, old.sigma_db
             elif fit and n >= max(8, lc.min_measurements):
+                tb, gb, pb = bin_samples(self.arrays(ue_id)[0], g, pos, lc.fit_bin_s)
                 try:
                     fit = fit_path_loss(
-                        pos, g, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
-                    )
+                        pb, gb, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
+                    ) if len(gb) >= 5 else None
                 except (ValueError, np.linalg.LinAlgError):
                     fit = None
                 # a fit stopped by max_nfev is kept (its best point so far): it still carries a covariance

@@ -247,6 +247,7 @@ class LocaliseConfig:
     fit_f_scale_db: float = 3.0
     occasion_tolerance_s: float = 2.5e-4
     update_period_s: float = 20.0
+    fit_bin_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -509,6 +510,7 @@ def _localise(t: _Table, area: AreaConfig) -> LocaliseConfig:
         fit_f_scale_db=t.number("fit_f_scale_db", 3.0, lo=0.0, lo_open=True),
         occasion_tolerance_s=t.number("occasion_tolerance_s", 2.5e-4, lo=0.0),
         update_period_s=t.number("update_period_s", 20.0, lo=0.0, why=" (vehicle time between estimate updates)"),
+        fit_bin_s=t.number("fit_bin_s", 0.25, lo=0.0, why=" (0 fits every occasion)"),
     )
     t.finish()
     return c

@@ -105,8 +105,9 @@ class Vehicle:
         self.n_received = 0
         self.n_received_turn = 0
         self.last_position_t: float | None = None
-        self._hist = deque(maxlen=history)  # (t, e, n, u, ve, vn, vu)
-        self._hist_arr = None
+        self._hist_max = history
+        self._hist = np.empty((2 * history, 7))  # rows (t, e, n, u, ve, vn, vu); live rows [_h0, _h1)
+        self._h0 = self._h1 = 0
         self.commands: dict[int, CommandState] = {}
         self._streams_requested_t: float | None = None
         self._streams_requests = 0
@@ -176,14 +177,19 @@ class Vehicle:
             e, n = self.mission.area.to_enu(self.lat, self.lon)
             self.enu = (float(e), float(n), self.rel_alt)
             ts = m.time_boot_ms / 1000.0
-            if self._hist and ts <= self._hist[-1][0]:
-                if ts < self._hist[-1][0] - 5.0:  # the autopilot rebooted: start a new history
-                    self._hist.clear()
+            if self._h1 > self._h0 and ts <= self._hist[self._h1 - 1, 0]:
+                if ts < self._hist[self._h1 - 1, 0] - 5.0:  # the autopilot rebooted: start a new history
+                    self._h0 = self._h1 = 0
                 else:
                     return
-            self._hist.append((ts, self.enu[0], self.enu[1], self.enu[2], self.vel_ned[1], self.vel_ned[0],
-                               -self.vel_ned[2]))  # fmt: skip
-            self._hist_arr = None
+            if self._h1 == self._hist.shape[0]:  # keep the newest `history` rows, amortised O(1)
+                keep = self._hist[self._h1 - self._hist_max : self._h1].copy()
+                self._hist[: self._hist_max] = keep
+                self._h0, self._h1 = 0, self._hist_max
+            self._hist[self._h1] = (ts, self.enu[0], self.enu[1], self.enu[2], self.vel_ned[1], self.vel_ned[0],
+                                    -self.vel_ned[2])  # fmt: skip
+            self._h1 += 1
+            self._h0 = max(self._h0, self._h1 - self._hist_max)
             self.last_position_t = ts
         elif t == "GPS_RAW_INT":
             self.fix_type, self.satellites = int(m.fix_type), int(m.satellites_visible)
@@ -246,9 +252,7 @@ class Vehicle:
 
     def history(self) -> np.ndarray:
         """(N, 7) array of (t, e, n, u, ve, vn, vu)."""
-        if self._hist_arr is None:
-            self._hist_arr = np.array(self._hist, dtype=float).reshape(-1, 7)
-        return self._hist_arr
+        return self._hist[self._h0 : self._h1]
 
     # ---------------------------------------------------------------------------------------------------------
     def _send(self, msg) -> None:

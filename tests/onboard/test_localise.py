@@ -142,7 +142,7 @@ def test_localiser_best_antenna_per_occasion_and_estimates():
     assert n == len(pos) and loc.n_measurements("A") == len(pos)
     _, gb, _ = loc.arrays("A")
     assert gb == pytest.approx(g)
-    assert loc.samples["A"].antenna[:2] == [0, 1]
+    assert list(loc.samples["A"].antenna[:2]) == [0, 1]
     est = loc.estimate("A")
     assert est.found and est.path_loss == pytest.approx(ue, abs=1e-4)
     assert est.exponent == pytest.approx(2.0, abs=1e-6)
@@ -152,3 +152,15 @@ def test_localiser_best_antenna_per_occasion_and_estimates():
     b = loc.estimate("B")
     assert not b.found and b.n_measurements == 0 and b.mean_shift is None
     assert loc.estimate("A") is est  # cached until new samples arrive
+
+
+def test_bin_samples_means_per_window():
+    from onboard.localise import bin_samples
+
+    t = np.array([0.0, 0.01, 0.02, 1.0, 1.01])
+    g = np.array([1.0, 2.0, 3.0, 10.0, 20.0])
+    pos = np.column_stack([t * 10, t * 0, np.full(5, 25.0)])
+    tb, gb, pb = bin_samples(t, g, pos, 0.25)
+    assert gb == pytest.approx([2.0, 15.0]) and tb == pytest.approx([0.01, 1.005])
+    assert pb[:, 0] == pytest.approx([0.1, 10.05])
+    assert bin_samples(t, g, pos, 0.0)[1] is g
