@@ -162,7 +162,7 @@ class LockstepTimeline:
     rng : generator for the buffer-loss fault (the ``faults`` stream)
     on_truth : called with each :class:`TruthSample` recorded (world log)
     on_capture : called with each :class:`Capture` once the world stands at its end (world log, progress)
-    relay : a :class:`MavlinkRelay` to pump around each vehicle step (MAVLink outage faults), or None
+    relay : the :class:`MavlinkRelay` between onboard and the vehicle, moved around each vehicle step, or None
 
     Captures start every ``radio.capture_interval_s`` (never sooner than the previous one ended: 0 means
     continuous). With ``faults.sdr_buffer_loss`` = p, each capture is lost with probability p: the world moves on
@@ -212,11 +212,11 @@ class LockstepTimeline:
             k = math.floor(self.t / self.truth_dt + 1e-9) + 1
             step = min(t, k * self.truth_dt)
             if relay is not None:
-                relay.pump(self.t)
+                relay.to_vehicle(self.t)
             self.vehicle.advance_to(step)
             self.t = step
             if relay is not None:
-                relay.pump(step)
+                relay.from_vehicle(step)
             self._record()
 
     def next_capture(self, duration_s: float) -> float:
@@ -311,18 +311,22 @@ class RealtimeTimeline(LockstepTimeline):
 
 
 # ------------------------------------------------------------------------------------------------------------
-# the MAVLink link between onboard and the vehicle, with outages
+# the MAVLink link between onboard and the vehicle: lockstep delivery, outages
 
 
 class MavlinkRelay:
-    """A TCP relay between the onboard stack and the vehicle's MAVLink port that drops the link in outages.
+    """The TCP path between the onboard stack and the vehicle's MAVLink port, moved by the lockstep clock.
 
-    Onboard connects to :attr:`url`; the relay connects on to the vehicle. :meth:`pump` moves whatever has arrived
-    each way (non-blocking) and, while sim time ``t`` lies in one of ``outages`` ((start s, duration s) pairs,
-    ``faults.mavlink_outages``), throws it away instead: the link is down both ways, as when a telemetry radio
-    drops. The lockstep clock pumps before the vehicle steps and after each step, so delivery stays in the same
-    order as without the relay and runs stay deterministic.
+    Onboard connects to :attr:`url`; the relay connects on to the vehicle. It moves bytes only at the clock's
+    command: :meth:`to_vehicle` before the vehicle steps (what onboard has sent), :meth:`from_vehicle` after each
+    step — reading exactly the bytes the vehicle reported sending (:meth:`sent_by_vehicle`, fed from its
+    ``on_mavlink`` hook), so nothing the vehicle sent in a step is left behind for a later one. While sim time lies
+    in one of ``outages`` ((start s, duration s) pairs, ``faults.mavlink_outages``) the bytes are dropped instead:
+    the link is down both ways, as when a telemetry radio drops. The harness puts it in the path only when the
+    scenario has outages (loopback delivery is otherwise direct, design.md "Time").
     """
+
+    SETTLE_TIMEOUT_S = 2.0  # longest wait for bytes the vehicle said it sent
 
     def __init__(self, upstream: tuple[str, int], outages: tuple[tuple[float, float], ...] = ()):
         import socket
@@ -340,6 +344,13 @@ class MavlinkRelay:
         self.up = None  # vehicle side
         self.dropped = {"to_vehicle": 0, "from_vehicle": 0}
         self.forwarded = {"to_vehicle": 0, "from_vehicle": 0}
+        self.settle_timeouts = 0
+        self._vehicle_sent = 0
+        self._vehicle_received = 0
+
+    def sent_by_vehicle(self, n_bytes: int) -> None:
+        """Count bytes the vehicle has queued toward onboard (call from its ``on_mavlink`` "out" hook)."""
+        self._vehicle_sent += n_bytes
 
     def in_outage(self, t: float) -> bool:
         return any(start <= t < start + dur for start, dur in self.outages)
@@ -349,45 +360,85 @@ class MavlinkRelay:
             conn, _ = self.listener.accept()
         except (BlockingIOError, OSError):
             return
-        conn.setblocking(False)
         up = self._socket.create_connection(self.upstream, timeout=5)
-        up.setblocking(False)
         for s in (conn, up):
+            s.setblocking(False)
             s.setsockopt(self._socket.IPPROTO_TCP, self._socket.TCP_NODELAY, 1)
         if self.down is not None:  # onboard reconnected: the old pair is dead
             self.down.close()
             self.up.close()
         self.down, self.up = conn, up
+        self._vehicle_received = self._vehicle_sent  # nothing was sent to a link that did not exist
 
-    def _move(self, src, dst, key: str, t: float) -> None:
+    def _read_available(self, sock) -> bytes:
+        chunks = []
         while True:
             try:
-                data = src.recv(1 << 16)
+                data = sock.recv(1 << 16)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:
-                return
+                break
             if not data:
-                return
-            if self.in_outage(t):
-                self.dropped[key] += len(data)
-                continue
-            self.forwarded[key] += len(data)
-            dst.setblocking(True)
-            try:
-                dst.sendall(data)
-            except OSError:
-                return
-            finally:
-                dst.setblocking(False)
+                break
+            chunks.append(data)
+        return b"".join(chunks)
 
-    def pump(self, t: float) -> None:
-        """Move what has arrived each way at sim time ``t`` (dropping it during an outage)."""
+    def _send(self, sock, data: bytes) -> None:
+        sock.setblocking(True)
+        try:
+            sock.sendall(data)
+        except OSError:
+            return
+        finally:
+            sock.setblocking(False)
+
+    def to_vehicle(self, t: float) -> None:
+        """Deliver to the vehicle everything onboard has sent (dropped during an outage)."""
         self._accept()
         if self.down is None:
             return
-        self._move(self.down, self.up, "to_vehicle", t)
-        self._move(self.up, self.down, "from_vehicle", t)
+        data = self._read_available(self.down)
+        if not data:
+            return
+        if self.in_outage(t):
+            self.dropped["to_vehicle"] += len(data)
+            return
+        self.forwarded["to_vehicle"] += len(data)
+        self._send(self.up, data)
+
+    def from_vehicle(self, t: float) -> None:
+        """Deliver to onboard everything the vehicle has sent so far (dropped during an outage)."""
+        if self.up is None:
+            return
+        import select
+
+        parts = []
+        deadline = time.monotonic() + self.SETTLE_TIMEOUT_S
+        while self._vehicle_received < self._vehicle_sent:
+            r, _, _ = select.select([self.up], [], [], max(0.0, deadline - time.monotonic()))
+            if not r:
+                self.settle_timeouts += 1
+                break
+            data = self._read_available(self.up)
+            if not data:
+                break
+            self._vehicle_received += len(data)
+            parts.append(data)
+        parts.append(self._read_available(self.up))
+        data = b"".join(parts)
+        if not data:
+            return
+        if self.in_outage(t):
+            self.dropped["from_vehicle"] += len(data)
+            return
+        self.forwarded["from_vehicle"] += len(data)
+        self._send(self.down, data)
+
+    def pump(self, t: float) -> None:
+        """Both directions (for callers outside the lockstep clock)."""
+        self.to_vehicle(t)
+        self.from_vehicle(t)
 
     def close(self) -> None:
         for s in (self.down, self.up, self.listener):
@@ -488,7 +539,8 @@ class World:
     Attributes
     ----------
     scenario, streams, scene, vehicle, timeline, pluto, log (``tools.worldlog.WorldLog`` or None)
-    mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``)
+    mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``: the vehicle, or the :class:`MavlinkRelay` in
+        front of it when the scenario has MAVLink outages)
     link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) of every capture, from
         the scene's link reports (for identification errors)
     realtime : whether the clock is paced to the wall clock
@@ -516,11 +568,10 @@ class World:
             self.log.write("/map", map_scene(self.area_polygon(), scenario.environment.obstacles,
                                              scenario.gnb.position, ues), 0.0)
         self.scene = build_rf_scene(scenario, self.streams["scene"])
-        self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0,
-                                     on_mavlink=self._on_mavlink if self.log is not None else None)
+        self.relay: MavlinkRelay | None = None
+        self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0, on_mavlink=self._on_mavlink)
         host, port = self.vehicle.addresses["tcp"]
         self.mavlink_url = f"tcp:{host}:{port}"
-        self.relay = None
         if scenario.faults.mavlink_outages:
             self.relay = MavlinkRelay((host, port), scenario.faults.mavlink_outages)
             self.mavlink_url = self.relay.url
@@ -578,6 +629,8 @@ class World:
             self._user_on_capture(cap)
 
     def _on_mavlink(self, t: float, direction: str, raw: bytes) -> None:
+        if direction == "out" and self.relay is not None:
+            self.relay.sent_by_vehicle(len(raw))
         if self.log is None:
             return
         if self._parser is None:
@@ -606,7 +659,8 @@ class World:
         if self.relay is not None:
             if self.log is not None:
                 self.log.log(f"MAVLink relay: forwarded {self.relay.forwarded}, dropped in outages "
-                             f"{self.relay.dropped} (bytes)", self.timeline.t)
+                             f"{self.relay.dropped} (bytes), settle timeouts {self.relay.settle_timeouts}",
+                             self.timeline.t)
             self.relay.close()
         self.vehicle.close()
         if self.log is not None:

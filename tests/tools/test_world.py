@@ -129,7 +129,13 @@ def test_mavlink_relay_drops_the_link_during_outages(smoke):
 
     s = dataclasses.replace(smoke, faults=sc.Faults(mavlink_outages=((2.0, 2.0),)))
     streams = world.streams(s)
-    vehicle = world.build_vehicle(s, streams["vehicle"], tcp_port=0)
+    relay = None
+
+    def count(_t, direction, raw):
+        if direction == "out":
+            relay.sent_by_vehicle(len(raw))
+
+    vehicle = world.build_vehicle(s, streams["vehicle"], tcp_port=0, on_mavlink=count)
     relay = world.MavlinkRelay(vehicle.addresses["tcp"], s.faults.mavlink_outages)
     conn = mavutil.mavlink_connection(relay.url, source_system=1, source_component=191, autoreconnect=False)
     try:
@@ -144,6 +150,7 @@ def test_mavlink_relay_drops_the_link_during_outages(smoke):
         assert heard[0] + heard[1] >= 1 and heard[5] >= 1
         assert heard[2] == 0 and heard[3] == 0  # 2.0 ≤ t < 4.0: nothing gets through
         assert relay.dropped["from_vehicle"] > 0 and relay.forwarded["from_vehicle"] > 0
+        assert relay.settle_timeouts == 0  # every hop was seen to land
     finally:
         conn.close()
         relay.close()
