@@ -92,22 +92,22 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     bic[:, 0] = m_sc * np.log(np.maximum(energy / m_sc, 1e-300))
     r = np.arange(b)[:, None]
     around = np.array([-1, 0, 1])
-    for i in range(1, max_components + 1):
-        spec = np.fft.fft(res, n=n_fft, axis=1)
-        mag = np.abs(spec)
-        k = np.argmax(mag, axis=1)
-        left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
-        denom = left - 2 * centre + right
-        with np.errstate(divide="ignore", invalid="ignore"):
-            shift = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
-        g = np.rint((k + shift) * (_ATOM_GRID / n_fft)).astype(np.int64) % _ATOM_GRID
-        atoms = table[g]
-        a_hat = np.einsum("ij,ij->i", res, np.conj(atoms)) / m_sc
-        res -= a_hat[:, None] * atoms
-        energy = np.maximum(energy - m_sc * (a_hat.real**2 + a_hat.imag**2), 1e-300 * m_sc)
-        bic[:, i] = 2 * i * log_m + m_sc * np.log(energy / m_sc)
-        freq[:, i - 1] = g / _ATOM_GRID
-        amp[:, i - 1] = a_hat
+    scale = _ATOM_GRID / n_fft
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i in range(1, max_components + 1):
+            mag = np.abs(np.fft.fft(res, n=n_fft, axis=1))
+            k = np.argmax(mag, axis=1)
+            left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
+            denom = left - 2 * centre + right
+            shift = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)  # parabolic peak, |shift| <= 1/2
+            g = np.rint((k + shift) * scale).astype(np.int64) & (_ATOM_GRID - 1)
+            atoms = table[g]
+            a_hat = np.einsum("ij,ij->i", res, atoms.conj()) * (1.0 / m_sc)
+            res -= a_hat[:, None] * atoms
+            energy = np.maximum(energy - m_sc * (a_hat.real**2 + a_hat.imag**2), 1e-300)
+            bic[:, i] = 2 * i * log_m + m_sc * np.log(energy * (1.0 / m_sc))
+            freq[:, i - 1] = g * (1.0 / _ATOM_GRID)
+            amp[:, i - 1] = a_hat
     count = np.argmin(bic, axis=1)
     beyond = np.arange(max_components)[None, :] >= count[:, None]
     freq[beyond] = np.nan

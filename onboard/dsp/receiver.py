@@ -111,6 +111,45 @@ class _Lane:
     pending_event: SyncEvent | None = None
 
 
+class _Ext:
+    """The samples held for one ``process`` call: the kept history followed by the new buffers, without copying
+    the buffers (absolute sample indices from ``start`` to ``end``)."""
+
+    def __init__(self, history: list[np.ndarray], buffers: list[np.ndarray], start: int) -> None:
+        self.hist, self.bufs, self.start = history, buffers, start
+        self.h = len(history[0])
+        self.end = start + self.h + len(buffers[0])
+
+    def tail(self, a: int, first: int) -> np.ndarray:
+        """Contiguous samples of antenna ``a`` from absolute index ``first`` to the end."""
+        p = first - self.start
+        if p >= self.h:
+            return self.bufs[a][p - self.h :]
+        return np.concatenate((self.hist[a][p:], self.bufs[a]))
+
+    def gather(self, ant: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
+        """(B, width) windows: row r holds antenna ant[r] from absolute index first[r]."""
+        out = np.empty((len(first), width), dtype=complex)
+        offs = np.arange(width)
+        p = first - self.start
+        for a in np.unique(ant).tolist():
+            rows = np.flatnonzero(ant == a)
+            pa = p[rows]
+            inside = pa >= self.h
+            if np.all(inside):
+                out[rows] = self.bufs[a][(pa - self.h)[:, None] + offs]
+                continue
+            for r, q in zip(rows.tolist(), pa.tolist()):  # windows reaching into the history: few
+                if q >= self.h:
+                    out[r] = self.bufs[a][q - self.h : q - self.h + width]
+                elif q + width <= self.h:
+                    out[r] = self.hist[a][q : q + width]
+                else:
+                    out[r, : self.h - q] = self.hist[a][q:]
+                    out[r, self.h - q :] = self.bufs[a][: q + width - self.h]
+        return out
+
+
 @dataclass
 class _Batch:
     """Per-row results of :meth:`SrsReceiver._process_windows`."""
@@ -146,7 +185,7 @@ class SrsReceiver:
     max_misses : int
         Missed occasions before a track is lost.
     max_components : int | None
-        Matching Pursuit components per window (default U_b + 2 for the largest subband).
+        Matching Pursuit components per window (default U_b + 1 for the largest subband).
     oversample : int
         Dictionary oversampling of the L-point DFT.
     numtaps : int | None
@@ -158,6 +197,8 @@ class SrsReceiver:
     YOUNG_TRACK = 32
     """Occasions after acquisition during which a track is updated every YOUNG_BATCH occasions (drift learning)."""
     YOUNG_BATCH = 4
+    MAX_BATCH = 40
+    """Most occasions of one track predicted ahead and processed together before its filter is updated."""
 
     def __init__(
         self,
@@ -198,7 +239,7 @@ class SrsReceiver:
             numtaps = 2 * round(0.19 * self.fft_size) + 1
         self.filters = [BandFilter(sb, sample_rate, self.mu, numtaps) for sb in self.subbands]
         u_max = max(len(sb.shifts) for sb in self.subbands)
-        self.max_components = int(max_components) if max_components is not None else u_max + 2
+        self.max_components = int(max_components) if max_components is not None else u_max + 1
         self._beta, self._beta_rate, self._max_misses = beta, beta_rate, max_misses
         Tracker(period=1.0, beta=beta, beta_rate=beta_rate, max_misses=max_misses)  # validate the gains now
         self._shift_table = np.full((len(self.subbands), u_max), np.nan)
@@ -240,7 +281,7 @@ class SrsReceiver:
         vehicle time (s) of their first sample. Returns the measurements of every SRS occasion completed."""
         if not isinstance(buffers, (list, tuple)) or not buffers:
             raise ValueError("buffers must be a non-empty list of per-antenna complex arrays")
-        arrays = [np.asarray(b) for b in buffers]
+        arrays = [np.asarray(b, dtype=complex) for b in buffers]
         n = len(arrays[0])
         if any(a.ndim != 1 or len(a) != n for a in arrays):
             raise ValueError(f"all buffers must be 1-D of equal length, got shapes {[a.shape for a in arrays]}")
@@ -259,10 +300,7 @@ class SrsReceiver:
         buf_start = self._stream_pos
         self._buf_start, self._buf_time = buf_start, capture_time
         ext_start = buf_start - len(self._history[0])
-        ext = np.empty((self._n_ant, n + len(self._history[0])), dtype=complex)
-        for a in range(self._n_ant):
-            ext[a, : len(self._history[a])] = self._history[a]
-            ext[a, len(self._history[a]) :] = arrays[a]
+        ext = _Ext(self._history, arrays, ext_start)
         out = self._run(ext, ext_start)
         self._stream_pos = buf_start + n
         self._next_time = capture_time + n / self.sample_rate
@@ -302,8 +340,8 @@ class SrsReceiver:
     def _cp_half(self) -> int:
         return self.subbands[0].cp // 2
 
-    def _run(self, ext: np.ndarray, ext_start: int) -> list[Measurement]:
-        ext_end = ext_start + ext.shape[1]
+    def _run(self, ext: _Ext, ext_start: int) -> list[Measurement]:
+        ext_end = ext.end
         out: list[Measurement] = []
         for _round in range(4096):  # bounded: each round finishes, changes a lane's mode or advances a young track
             # acquisition on every lane that is not tracking
@@ -334,10 +372,12 @@ class SrsReceiver:
                         continue
                     w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
                     w = w[w - self._cp_half + 2 * self.half <= ext_end]
-                    young = 1 if lane.tentative else self.YOUNG_BATCH
-                    if tr.occasions < self.YOUNG_TRACK and w.size > young:
-                        # a young track has not learnt the drift yet: update it every few occasions
-                        w, capped = w[:young], True
+                    most = self.MAX_BATCH if tr.occasions >= self.YOUNG_TRACK else self.YOUNG_BATCH
+                    most = 1 if lane.tentative else most
+                    if w.size > most:
+                        # extrapolate the track only so far before correcting it (a young one has not learnt
+                        # the drift yet; a tentative one waits for its confirmation)
+                        w, capped = w[:most], True
                     if w.size:
                         lanes.append((a, sb.index, w.size))
                         wins.append(w)
@@ -405,13 +445,12 @@ class SrsReceiver:
         lane.acq_pos = w + self.half
         return False
 
-    def _acquire(self, a: int, sb: Subband, lane: _Lane, ext: np.ndarray, ext_start: int, out: list) -> bool:
+    def _acquire(self, a: int, sb: Subband, lane: _Lane, ext: _Ext, ext_start: int, out: list) -> bool:
         """Search lane (a, sb) from its resume position; on a confirmed detection start the track.
         Returns True if the lane's state changed such that searching again may find more."""
         filt = self.filters[sb.index]
         lo = max(lane.acq_pos - filt.delay, ext_start)  # raw sample feeding the first window position
-        seg = ext[a, lo - ext_start :]
-        z = filt.apply(seg)  # z[i] ↔ raw lo + i + delay
+        z = filt.apply(ext.tail(a, lo))  # z[i] ↔ raw lo + i + delay
         if len(z) == 0:
             return False
         base = lo + filt.delay
@@ -421,7 +460,7 @@ class SrsReceiver:
             return False
         window = int(base + det.index + (sb.cp + 1) // 2)  # plateau centre + CP/2 → useful-part start
         lo_w, hi_w = self._segment_bounds(window)
-        ext_end = ext_start + ext.shape[1]
+        ext_end = ext.end
         if hi_w > ext_end or lo_w < ext_start:  # not all samples yet: resume at this peak next time
             lane.acq_pos = base + det.index - sb.cp
             return False
@@ -455,14 +494,14 @@ class SrsReceiver:
         return True
 
     def _process_windows(
-        self, ext: np.ndarray, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
+        self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
         fresh: bool = False,
     ) -> _Batch:  # fmt: skip
         """Metric, CFO, de-spreading, Matching Pursuit and UE assignment for a batch of rows (antenna, subband,
         window start); rows of one lane share its frequency-offset estimate (the phase of their summed P)."""
         n_rows = len(win)
         big_l, h = self.half, self._cp_half
-        seg = ext[ant[:, None], (win - h - ext_start)[:, None] + np.arange(2 * big_l)[None, :]]
+        seg = ext.gather(ant, win - h, 2 * big_l)
         m_sc = self.subbands[0].m_sc
         lane_key = ant * len(self.subbands) + sbi
         n_lanes = self._n_ant * len(self.subbands)
@@ -533,9 +572,9 @@ class SrsReceiver:
                 for q in np.flatnonzero(ok).tolist()
             )
 
-    def _trim_history(self, ext: np.ndarray, ext_start: int) -> None:
+    def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
-        ext_end = ext_start + ext.shape[1]
+        ext_end = ext.end
         keep_from = ext_end - (2 * self.half + self.subbands[0].cp + 4)
         for a in range(self._n_ant):
             for sb in self.subbands:
@@ -548,4 +587,4 @@ class SrsReceiver:
                 else:
                     keep_from = min(keep_from, lane.acq_pos - self.filters[sb.index].delay)
         keep_from = max(keep_from, ext_start, ext_end - 4 * self.slot_samples * 64)
-        self._history = [ext[a, keep_from - ext_start :].copy() for a in range(self._n_ant)]
+        self._history = [ext.tail(a, keep_from).copy() for a in range(self._n_ant)]

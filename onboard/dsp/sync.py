@@ -69,10 +69,12 @@ def detections(ms: np.ndarray, m_th: float, delta: float) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     sig = state[steps]
     turn = np.flatnonzero((sig[:-1] == 1) & (sig[1:] == -1))
+    lo, hi = steps[turn] + 1, steps[turn + 1] + 1  # each top: after the last rise, up to the first fall
+    # within a top every step is at most δ, so its maximum is at most ms[lo] + δ·(hi − lo − 1)
+    maybe = ms[lo] + delta * (hi - lo - 1) >= m_th
     peaks = []
-    for t in turn:
-        lo, hi = steps[t] + 1, steps[t + 1] + 1  # the top: after the last rise, up to the first fall
-        n = lo + int(np.argmax(ms[lo:hi]))
+    for a, b in zip(lo[maybe].tolist(), hi[maybe].tolist()):
+        n = a + int(np.argmax(ms[a:b]))
         if ms[n] >= m_th:
             peaks.append(n)
     return np.asarray(peaks, dtype=np.int64)
