@@ -596,16 +596,14 @@ class VirtualPluto:
                 self._sos_cache.pop(next(iter(self._sos_cache)))
         return self._sos_cache.get(key)
 
-    def _agc_gain_for(self, ch: int, x: np.ndarray) -> float:
+    def _agc_gain_for(self, ch: int, x: np.ndarray, mean_w: float) -> float:
         g0, g1 = gain_range_db(self._lo)
-        mean_w = float(np.mean(x.real**2 + x.imag**2)) + 1e-30
-        mean_dbm = 10 * np.log10(mean_w) + 30
         if self._mode[ch] == "fast_attack":
             peak_w = float(np.max(x.real**2 + x.imag**2)) + 1e-30
             # 0 dBFS is a full-scale CW (power = peak power): put the peak at agc_peak_dbfs
             g = self.model.agc_peak_dbfs + self.model.full_scale_dbm - (10 * np.log10(peak_w) + 30)
         else:
-            g = self.model.agc_target_dbfs + self.model.full_scale_dbm - mean_dbm
+            g = self.model.agc_target_dbfs + self.model.full_scale_dbm - (10 * np.log10(mean_w + 1e-30) + 30)
         return float(min(max(round(g), g0), g1))
 
     def capture(self) -> tuple[np.ndarray, float]:
@@ -634,16 +632,20 @@ class VirtualPluto:
             y = x[ch]
             if h is not None:
                 y = scipy.fft.ifft(scipy.fft.fft(y, n_fft) * h)[: n + lead]
-            y = y[lead:]
-            self.last_input_power_dbm[ch] = 10 * np.log10(float(np.mean(np.abs(y) ** 2)) + 1e-30) + 30
+            y = np.ascontiguousarray(y[lead:], dtype=np.complex64)
+            mean_w = float(np.vdot(y, y).real) / n
+            self.last_input_power_dbm[ch] = 10 * np.log10(mean_w + 1e-30) + 30
             if self._mode[ch] != "manual":
-                self._agc_gain[ch] = self._agc_gain_for(ch, y)
+                self._agc_gain[ch] = self._agc_gain_for(ch, y, mean_w)
             gain_db = self._rx_gain(ch)
             # amplitude 2048 ↔ CW power of (full_scale_dbm − gain) dBm
-            scale = FULL_SCALE / np.sqrt(10 ** ((self.model.full_scale_dbm - gain_db - 30) / 10))
-            z = y * scale + self._dc[ch]
-            out[i, :, 0] = np.clip(np.rint(z.real), -FULL_SCALE, FULL_SCALE - 1)
-            out[i, :, 1] = np.clip(np.rint(z.imag), -FULL_SCALE, FULL_SCALE - 1)
+            scale = np.float32(FULL_SCALE / np.sqrt(10 ** ((self.model.full_scale_dbm - gain_db - 30) / 10)))
+            z = y * scale
+            z += np.complex64(self._dc[ch])
+            zf = z.view(np.float32).reshape(n, 2)  # I, Q
+            np.rint(zf, out=zf)
+            np.clip(zf, -FULL_SCALE, FULL_SCALE - 1, out=zf)
+            out[i] = zf
         return out, t0
 
     def rx(self):
