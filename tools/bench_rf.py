@@ -13,8 +13,10 @@ Figures (stream seconds per wall second; > 1 is faster than real time):
     the same with PUSCH-like traffic on every UE's other symbols (target ≥ 2);
 ``scene_realtime_factor``, ``scene_realtime_factor_traffic``
     ``RfScene.synthesise`` alone (the Pluto's receive model excluded);
+``realtime_factor_1s``
+    through the virtual Pluto with one-second buffers (the per-buffer overhead amortised), SRS only;
 ``cpu_*``
-    the same four from process CPU time (less sensitive to other load on the machine).
+    the same from process CPU time (less sensitive to other load on the machine).
 
 The machine is shared with other jobs: expect ±30 % between runs.
 """
@@ -84,6 +86,13 @@ def run(quick: bool = False) -> dict:
         wall, cpu = _time(synth, n_calls)
         out[f"scene_realtime_factor{tag}"] = round(streamed / wall, 2)
         out[f"cpu_scene_realtime_factor{tag}"] = round(streamed / cpu, 2)
+    if not quick:
+        scene = build_scene(False)
+        sdr = VirtualPluto(scene, StandaloneTimeline(interval_s=0.0, pose=_pose), rng=np.random.default_rng(1),
+                           rx_lo=FC, rx_buffer_size=FS, rx_rf_bandwidth=FS)  # fmt: skip
+        wall, cpu = _time(sdr.rx, 2)
+        out["realtime_factor_1s"] = round(2.0 / wall, 2)
+        out["cpu_realtime_factor_1s"] = round(2.0 / cpu, 2)
     return out
 
 
