@@ -40,6 +40,8 @@ def main(argv: list[str]) -> int:
             print(f"hil bench: {name} is not available ({exc})", file=sys.stderr)
             results[name] = {"error": str(exc)}
     if not args.names:
+        # one figure per benchmark; `mission` is the lockstep real-time factor of a whole helifly_6ue mission
         summary = {name: r.get("realtime_factor", r.get("msps")) for name, r in results.items()}
+        summary["mission"] = results.get("mission", {}).get("realtime_factor")
         print(json.dumps(summary))
     return 0
