@@ -187,7 +187,8 @@ class SrsReceiver:
     max_components : int | None
         Matching Pursuit components per window (default U_b + 1 for the largest subband).
     oversample : int
-        Dictionary oversampling of the L-point DFT.
+        Dictionary oversampling of the L-point DFT before the parabolic peak fit (1 suffices for M = 24: the fit
+        alone is within ~0.03 samples rms of the truth at 20 dB).
     numtaps : int | None
         Length of the acquisition band filter (default ≈ 0.38·N, odd).
     on_event : callable | None
@@ -211,7 +212,7 @@ class SrsReceiver:
         beta_rate: float = 0.05,
         max_misses: int = 8,
         max_components: int | None = None,
-        oversample: int = 2,
+        oversample: int = 1,
         numtaps: int | None = None,
         on_event: Callable[[SyncEvent], None] | None = None,
     ) -> None:
@@ -523,11 +524,12 @@ class SrsReceiver:
             lane_key, weights=p.imag, minlength=n_lanes
         )
         residual = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
-        derot = np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
+        lane_sb = np.arange(n_lanes) % len(self.subbands)
+        derot = self._mix[lane_sb] * np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
         span = self.sample_rate / big_l  # keep the offset within the metric's unambiguous ±fs/(2L)
         cfo = ((prior + residual + span / 2) % span - span / 2)[lane_key]
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
-        y = np.fft.fft(seg[:, h : h + big_l] * (self._mix[sbi] * derot[lane_key]), axis=1)[:, :m_sc]
+        y = np.fft.fft(seg[:, h : h + big_l] * derot[lane_key], axis=1)[:, :m_sc]
         c = y * self._despread[sbi]  # de-spread c[m] of the identification window [w, w + L)
         with np.errstate(divide="ignore", invalid="ignore"):
             metric = np.where(r > 0, (p.real**2 + p.imag**2) / (r * r), 0.0)
