@@ -283,7 +283,9 @@ class Flight:
                 capture = self._prev_capture_end  # continuous stream (telemetry no newer than the buffer)
             self._prev_capture_end = capture + n / fs
         if self.log is not None and self.cfg.radio.log_iq:
-            header = dict(self.radio, capture_time=capture, seq=self._iq_seq)
+            header = dict(self.radio, seq=self._iq_seq)
+            if capture is not None:  # absent before any vehicle time is known
+                header["capture_time"] = capture
             self.log.iq(bufs, header, t=capture if capture is not None else None)
         self._iq_seq += 1
         if capture is None or not self.mission.collecting:

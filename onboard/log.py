@@ -3,7 +3,8 @@
 MCAP, chunked, zstd. Every turn ends with a flush of the chunk in progress, so a process killed mid-flight
 leaves a file that :func:`iter_topic` / :func:`iter_iq` read up to its last complete chunk.
 
-Topics (log time = vehicle time in ns; the wall clock is never used):
+Topics (log time = vehicle time in ns; the wall clock is never used). An I/Q header has no ``capture_time``
+while no vehicle time is known yet (the first buffers of a flight).
 
 =================  =====================  ===================================================================
 topic              encoding / schema      payload

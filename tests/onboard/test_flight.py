@@ -87,7 +87,8 @@ def test_capture_time_rule_and_position_tags(flown):
     # capture time = newest vehicle time at the buffer's return − its duration: the copter's true capture start,
     # late by at most one telemetry period (10 Hz GLOBAL_POSITION_INT) — the documented rule's resolution
     true_starts = np.array([t0 for t0, _ in sdr.truth])
-    logged = [(r.header["seq"], r.header["capture_time"]) for r in iq if r.header["capture_time"] is not None]
+    assert "capture_time" not in iq[0].header  # the first buffer returned before any vehicle time
+    logged = [(r.header["seq"], r.header["capture_time"]) for r in iq if "capture_time" in r.header]
     assert len(logged) > 100
     lag = np.array([true_starts[seq] - t for seq, t in logged])
     assert np.all(lag >= -1e-9) and np.all(lag <= 0.5 + 1e-6)  # before positions flow: 2 Hz SYSTEM_TIME
