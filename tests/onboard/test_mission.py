@@ -148,3 +148,13 @@ def test_pilot_takeover_pauses_and_autopilot_rtl_ends_the_search():
     res, phases, copter, _ = fly(copter=c, hook=hook)
     assert state["paused_seen"]
     assert res.reason == "autopilot RTL" and res.phase == "DONE"
+
+
+def test_path_loss_estimate_can_steer_and_refinement_can_be_skipped():
+    res, _, _, _ = fly(mission=mission_dict(localise={"steer": "path_loss"}))
+    assert res.phase == "DONE" and all(e.steer == "path_loss" for e in res.estimates.values())
+    for uid, (e, n, _) in SIX_UES.items():
+        assert np.hypot(res.estimates[uid].position[0] - e, res.estimates[uid].position[1] - n) < 4.0
+    res0, phases, _, _ = fly(mission=mission_dict(refine={"laps": 0}))
+    assert res0.phase == "DONE" and "REFINE" not in [p for _, p in phases] and res0.refine_log == []
+    assert res0.mission_time_s < res.mission_time_s
