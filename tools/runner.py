@@ -138,6 +138,7 @@ def _xy(d: dict | None) -> tuple[float, float] | None:
 
 def summarise(scenario: Scenario, result: dict, *,
               links: dict[str, dict[int, list[tuple[float, float, float]]]] | None = None,
+              captures: list[tuple[float, float, float, float]] | None = None,
               measurements: list[dict] | None = None, sim_time_s: float, wall_time_s: float, clock: str,
               onboard: str, completed: bool, out_dir: Path | None = None, note: str = "") -> dict[str, Any]:
     """summary.json of a run.
@@ -148,6 +149,12 @@ def summarise(scenario: Scenario, result: dict, *,
     links : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) at every capture, from the
         world's link reports (``World.link_tracks``), for identification errors (:data:`MISID_SNR_DB`)
     measurements : the flight log's measurement rows (t, ue_id, antenna, gamma_db, ...)
+    captures : (t_start, east, north, up) of the UAV at every capture (truth, scenario ENU), for the oracle
+
+    Each UE also gets an ``oracle``: the mean-shift of Algorithm 2 (the mission's h, γ_th) run on the *true*
+    best-antenna received SRS power at every capture flown at mission altitude, at the true UAV positions — what a
+    perfect receiver would have given the localiser on this very trajectory. It separates measurement error
+    (receiver, tagging) from what the estimator and the flight pattern can do.
 
     Errors are horizontal (the estimators are 2-D, §IV-E), in the scenario's ENU frame, against the UE's true
     position at the estimate's time. A UE is *identified* when it was found and at most
@@ -199,6 +206,7 @@ def summarise(scenario: Scenario, result: dict, *,
         if steer is not None:
             nearest = min(scenario.ues, key=lambda o: math.hypot(steer["east"] - o.position_at(t_est)[0],
                                                                  steer["north"] - o.position_at(t_est)[1])).id
+        oracle = _oracle(scenario, m, ue.id, links, captures, true) if links and captures else None
         misid = misid_counts.get(ue.id, 0)
         n_rows = len(per_ue_rows.get(ue.id, []))
         identified = bool(est.get("found")) and misid <= MISID_MAX_FRACTION * max(n_rows, 1)
@@ -214,6 +222,7 @@ def summarise(scenario: Scenario, result: dict, *,
             "identification_errors": misid,
             "nearest_ue": nearest,
             "estimates": out_est,
+            "oracle": oracle,
         })
     unknown = sorted(set(per_ue_rows) - {u.id for u in scenario.ues})
 
@@ -246,6 +255,8 @@ def summarise(scenario: Scenario, result: dict, *,
         "measurements_for_unknown_ues": len([r for r in rows if str(r.get("ue_id")) in unknown]),
         "mean_error_m": {name: {"all": mean_error(name), **{p: mean_error(name, (p,)) for p in placements}}
                          for name in ("mean_shift", "path_loss")},
+        "oracle_mean_error_m": (float(np.mean([u["oracle"]["error_m"] for u in ues_out if u["oracle"]]))
+                                if any(u["oracle"] for u in ues_out) else None),
         "buffers": result.get("buffers"),
         "buffers_lost": result.get("buffers_lost"),
         "measurements": result.get("measurements"),
@@ -254,6 +265,38 @@ def summarise(scenario: Scenario, result: dict, *,
     if out_dir is not None:
         summary["out_dir"] = str(out_dir)
     return summary
+
+
+def _oracle(scenario: Scenario, mission: dict, ue_id: str, links, captures, true) -> dict | None:
+    """Mean-shift (Alg. 2) on the true best-antenna power along the flown captures (see :func:`summarise`)."""
+    try:
+        from onboard.localise import mean_shift_localise
+        from onboard.mission_config import MissionConfig
+
+        cfg = MissionConfig.from_dict(mission, source=scenario.source)
+    except (ImportError, ValueError):
+        return None
+    tracks = links.get(ue_id) or {}
+    if not tracks:
+        return None
+    per_t: dict[float, float] = {}
+    for track in tracks.values():
+        for t, _snr, rx in track:
+            per_t[t] = max(per_t.get(t, -math.inf), rx)
+    alt = cfg.flight.altitude_m
+    pts, g = [], []
+    for t, e, n, u in captures:
+        if t in per_t and math.isfinite(per_t[t]) and u - scenario.uav.home[2] >= 0.8 * alt:
+            pts.append((e, n))
+            g.append(per_t[t])
+    if len(g) < cfg.localise.min_measurements:
+        return None
+    lc = cfg.localise
+    # received power in dB is 20·log10 of an amplitude: the localiser's default "amplitude" scale
+    r = mean_shift_localise(np.asarray(g), np.asarray(pts), cfg.detection.gamma_th, (lc.h_x_m, lc.h_y_m),
+                            lc.tolerance_m, lc.max_iterations, cfg.detection.gamma_scale)
+    e, n = float(r.position[0]), float(r.position[1])
+    return {"east": e, "north": n, "error_m": float(math.hypot(e - true[0], n - true[1])), "n": len(g)}
 
 
 def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tuple[float, float, float]]]]
@@ -360,7 +403,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     rows, logged = _flight_rows(out_dir / "flight.mcap")
     if flight_result is None:
         flight_result = logged or {}
-    summary = summarise(scenario, flight_result, links=world.link_tracks, measurements=rows,
+    summary = summarise(scenario, flight_result, links=world.link_tracks, captures=world.capture_positions,
+                        measurements=rows,
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
                         out_dir=out_dir, note=note)
@@ -428,17 +472,23 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
     print(f"scenario {s['scenario']} seed {s['seed']} ({s['clock']}, onboard {s['onboard']}): phase {s['phase']}, "
           f"{mission}", file=out)
     print(f"  {'UE':<6} {'where':<8} {'ident':<6} {'meas':>6} {'mean-shift err':>15} {'path-loss err':>14} "
-          f"{'misid':>6}", file=out)
+          f"{'misid':>6} {'oracle err':>11}", file=out)
+
+    def fmt(x):
+        return "-" if x is None else f"{x:.2f} m"
+
     for u in s["ues"]:
         ms = u["estimates"].get("mean_shift", {}).get("error_m")
         pl = u["estimates"].get("path_loss", {}).get("error_m")
-        ms_txt = "-" if ms is None else f"{ms:.2f} m"
-        pl_txt = "-" if pl is None else f"{pl:.2f} m"
+        orc = (u.get("oracle") or {}).get("error_m")
         print(f"  {u['id']:<6} {u['placement']:<8} {('yes' if u['identified'] else 'NO'):<6} {u['measurements']:>6} "
-              f"{ms_txt:>15} {pl_txt:>14} {u['identification_errors']:>6}", file=out)
+              f"{fmt(ms):>15} {fmt(pl):>14} {u['identification_errors']:>6} {fmt(orc):>11}", file=out)
     for name, by in s["mean_error_m"].items():
         parts = ", ".join(f"{k} {v:.2f} m" for k, v in by.items() if v is not None)
         print(f"  mean error {name}: {parts or '-'}", file=out)
+    if s.get("oracle_mean_error_m") is not None:
+        print(f"  oracle (mean-shift on the true link power along the same flight): {s['oracle_mean_error_m']:.2f} m",
+              file=out)
     rtf = s.get("realtime_factor")
     rtf_txt = f"{rtf:.1f}x real time" if rtf else ""
     print(f"  sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall: {rtf_txt}", file=out)

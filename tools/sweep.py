@@ -57,6 +57,8 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
             stats[group] = {"mean_m": float(np.mean(v)), "std_m": float(np.std(v)), "median_m": float(np.median(v)),
                             "n": len(v)} if v else {"n": 0}
         out[name] = stats
+    orc = [u["oracle"]["error_m"] for u in ues if u.get("oracle")]
+    out["oracle"] = {"mean_m": float(np.mean(orc)), "std_m": float(np.std(orc)), "n": len(orc)} if orc else {"n": 0}
     out["found_fraction"] = float(np.mean([u["found"] for u in ues])) if ues else None
     out["identified_fraction"] = float(np.mean([u["identified"] for u in ues])) if ues else None
     out["identification_errors"] = int(sum(u.get("identification_errors", 0) for u in ues))

@@ -543,6 +543,7 @@ class World:
         front of it when the scenario has MAVLink outages)
     link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) of every capture, from
         the scene's link reports (for identification errors)
+    capture_positions : (capture start s, east, north, up) of the UAV's true position at every capture
     realtime : whether the clock is paced to the wall clock
     """
 
@@ -555,6 +556,7 @@ class World:
         self.streams = streams(scenario)
         self.log = WorldLog(log_path) if log_path is not None else None
         self.link_tracks: dict[str, dict[int, list[tuple[float, float, float]]]] = {u.id: {} for u in scenario.ues}
+        self.capture_positions: list[tuple[float, float, float, float]] = []
         self._user_on_capture = on_capture
         self._parser = None
         self.mavlink_counts = {"in": 0, "out": 0}
@@ -616,8 +618,9 @@ class World:
         for lk in links:
             per_ant = self.link_tracks.setdefault(str(lk["ue_id"]), {})
             per_ant.setdefault(int(lk["antenna"]), []).append((t, float(lk["snr_db"]), float(lk["rx_power_dbm"])))
+        p = pose.position_enu
+        self.capture_positions.append((t, float(p[0]), float(p[1]), float(p[2])))
         if self.log is not None:
-            p = pose.position_enu
             self.log.write("/captures", {"index": cap.index, "t_start": t, "duration_s": cap.duration_s,
                                          "east": p[0], "north": p[1], "up": p[2],
                                          "lost_before": cap.lost_before}, t)
