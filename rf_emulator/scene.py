@@ -668,25 +668,26 @@ class RfScene:
                         x[r, s, sym] = v
         ru = np.array(rows_u)
         spec = np.zeros((2, len(ru), s_n, SYMBOLS_PER_SLOT, nfft), np.complex64)
-        hh = h[ru].transpose(1, 0, 2, 3)[:, :, :, None, :]  # (2, U', S, 1, n_b)
+        # the power scale and each slot's CFO phase at its first sample go in with the channel
+        ph = np.exp(2j * np.pi * d_off[ru, None] * (t0 + n_k[ru] / fs)) * scale[ru, None]  # (U', S)
+        hh = (h[ru] * ph[:, None, :, None].astype(np.complex64)).transpose(1, 0, 2, 3)[:, :, :, None, :]
         for r in range(len(ru)):
             spec[:, r, :, :, bins[ru[r]]] = (x[None, r] * hh[:, r]).transpose(3, 0, 1, 2)
         td = scipy.fft.ifft(spec, axis=-1).reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT * nfft)
-        td *= scale[ru][None, :, None, None]
         maps = [self._slot_map(nfft, spf, k % spf, tab) for k in ks.tolist()]
         lens = np.array([len(m) for m in maps])
         slot_len = int(lens.max())
-        sig = np.zeros((2, len(ru), s_n, slot_len), np.complex64)
-        if all(m is maps[0] for m in maps):
-            sig[..., : len(maps[0])] = td[..., maps[0]]
-        else:
-            for s, gm in enumerate(maps):
-                sig[:, :, s, : len(gm)] = td[:, :, s, gm]
-        m_idx = np.arange(slot_len)
+        same = all(m is maps[0] for m in maps)
+        sig = np.empty((2, len(ru), s_n, slot_len), np.complex64) if same else \
+            np.zeros((2, len(ru), s_n, slot_len), np.complex64)  # fmt: skip
+        ramps = self._ramps(d_off[ru], fs, slot_len).astype(np.complex64)  # CFO within the slot
+        for r in range(len(ru)):
+            if same:
+                np.multiply(td[:, r][..., maps[0]], ramps[r], out=sig[:, r])
+            else:
+                for s, gm in enumerate(maps):
+                    sig[:, r, s, : len(gm)] = td[:, r, s, gm] * ramps[r, : len(gm)]
         for r, u in enumerate(rows_u):
-            ph = np.exp(2j * np.pi * d_off[u] * (t0 + n_k[u] / fs))  # (S,)
-            ramp = np.exp(2j * np.pi * d_off[u] * m_idx / fs)
-            sig[:, r] *= (ph[:, None] * ramp[None, :]).astype(np.complex64)[None]
             start = n_k[u] + margin
             j = 0
             while j < s_n:  # runs of back-to-back slots: one slice add each

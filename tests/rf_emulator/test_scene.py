@@ -98,8 +98,9 @@ def test_doppler_follows_the_uav_velocity(held):
     assert scene.link_report(0.015, pose_fn(0.015))[0]["doppler_hz"] == pytest.approx(expected, rel=0.01)
 
 
-def test_cfo_shifts_the_phase_at_its_frequency():
-    scene = clean_scene([Ue(1, CFG, position_enu=[40.0, 0.0, 1.5], drift_ppm=0.0, cfo_hz=250.0)])
+@pytest.mark.parametrize("traffic", [None, Traffic()])
+def test_cfo_shifts_the_phase_at_its_frequency(traffic):
+    scene = clean_scene([Ue(1, CFG, position_enu=[40.0, 0.0, 1.5], drift_ppm=0.0, cfo_hz=250.0, traffic=traffic)])
     pose = UavPose(position_enu=[0.0, 0.0, 25.0])
     y = scene.synthesise(0.0, 40 * 1920, FS, int(FC), lambda t: pose)
     ph = [np.angle(np.mean(comb_response(y[0], s, -8)[0])) for s in range(1, 39)]
@@ -139,12 +140,13 @@ def test_synthesised_srs_matches_the_channel_response_and_link_budget():
 
 
 def test_ues_of_different_bandwidths_in_one_scene():
-    """A UE with wide traffic next to an SRS-only UE: the latter's SRS is still exactly its channel."""
-    wide = Ue(1, SrsConfig(c_srs=1, b_srs=1, n_rrc=1, n_shift=1), position_enu=[20.0, 30.0, 1.5],
+    """A UE with wide traffic next to an SRS-only UE: each SRS is still exactly its channel. The two UEs sit
+    symmetrically about the UAV–gNB line, so their SRS arrive aligned (no leakage between misaligned symbols)."""
+    wide = Ue(1, SrsConfig(c_srs=1, b_srs=1, n_rrc=1, n_shift=1), position_enu=[30.0, 20.0, 1.5],
               drift_ppm=0.0, traffic=Traffic(rb_start=1, n_rb=8))  # fmt: skip
     odd = SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1, k_tc_bar=1)  # its comb reaches the band's last subcarrier
-    narrow = Ue(2, odd, position_enu=[35.0, -20.0, 1.5], drift_ppm=0.0, antenna=Dipole(np.array([1.0, 0, 0])))
-    scene = clean_scene([wide, narrow], antennas=UavAntennas(), multipath=True)
+    narrow = Ue(2, odd, position_enu=[30.0, -20.0, 1.5], drift_ppm=0.0, antenna=Dipole(np.array([1.0, 0, 0])))
+    scene = clean_scene([wide, narrow], antennas=UavAntennas(), multipath=True, gnb=(-400.0, 0.0, 25.0))
     pose = UavPose(position_enu=[0.0, 0.0, 25.0])
     y = scene.synthesise(0.0, 4 * 1920, FS, int(FC), lambda t: pose)
     h_true = scene.channel_response(2.25e-3, pose)[2]
@@ -152,6 +154,12 @@ def test_ues_of_different_bandwidths_in_one_scene():
     for a in range(2):
         h, _ = comb_response(y[a], 2, shift, cfg=odd)
         assert np.allclose(np.abs(h), np.abs(h_true[a]) * np.sqrt(1e-2), rtol=0.02)
+    # and the SRS of the UE with traffic, synthesised slot-wise
+    h_wide = scene.channel_response(2.25e-3, pose)[1]
+    shift = int(math.floor(scene.link_report(2.25e-3, pose)[0]["delay_s"] * FS))
+    for a in range(2):
+        h, _ = comb_response(y[a], 2, shift, cfg=wide.srs)
+        assert np.allclose(np.abs(h), np.abs(h_wide[a]) * np.sqrt(1e-2), rtol=0.02)
 
 
 def test_same_seed_same_bytes_and_noise_level():
