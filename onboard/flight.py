@@ -176,7 +176,7 @@ class Flight:
                 setattr(s, name, value)
             except (AttributeError, NotImplementedError) as e:
                 self._event(f"SDR has no settable {name} ({e}); keeping its value", "warning")
-            except (ValueError, OSError) as e:
+            except Exception as e:  # noqa: BLE001 - refusals (ValueError, OSError, a replay's ReplayMismatch)
                 raise ValueError(f"the SDR refused radio.{name} = {value!r}: {e}") from e
         return self._read_radio()
 
