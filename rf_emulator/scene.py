@@ -645,8 +645,18 @@ class RfScene:
             ramp = self._ramps(d_off, fs, cp + nfft)[ru[sel]]  # per-UE CFO ramp over a symbol
             sym *= (ph[:, None] * ramp).astype(np.complex64)[None]
             length = cp + nfft
-            for q, start in enumerate(p0[sel].tolist()):  # slice adds: cheaper than fancy indexing here
-                out[:, start : start + length] += sym[:, q]
+            starts_sel = p0[sel]
+            ue_sel = ru[sel]
+            for u in np.unique(ue_sel):  # per UE: evenly spaced symbols are added through one strided view
+                q = np.nonzero(ue_sel == u)[0]
+                st_q = starts_sel[q]
+                d = np.diff(st_q)
+                if len(q) > 1 and np.all(d == d[0]) and d[0] >= length and st_q[0] + len(q) * d[0] <= out.shape[1]:
+                    view = out[:, st_q[0] : st_q[0] + len(q) * d[0]].reshape(2, len(q), d[0])
+                    view[:, :, :length] += sym[:, q]
+                else:
+                    for qq, start in zip(q.tolist(), st_q.tolist()):
+                        out[:, start : start + length] += sym[:, qq]
 
     def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
         """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
