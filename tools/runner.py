@@ -304,11 +304,14 @@ def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tupl
     """Misidentified measurements per UE id (see :data:`MISID_SNR_DB` and :data:`MISID_EXCESS_DB`)."""
     import bisect
 
+    times = {(uid, ant): [x[0] for x in track] for uid, per_ant in links.items() for ant, track in per_ant.items()}
+
     def truth(r):
-        track = links.get(str(r.get("ue_id")), {}).get(int(r.get("antenna", 0)))
+        key = (str(r.get("ue_id")), int(r.get("antenna", 0)))
+        track = links.get(key[0], {}).get(key[1])
         if not track:
             return None
-        i = bisect.bisect_right([x[0] for x in track], float(r["t"])) - 1
+        i = bisect.bisect_right(times[key], float(r["t"])) - 1
         return track[i] if i >= 0 else None
 
     pairs = [(r, truth(r)) for r in rows]
