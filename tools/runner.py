@@ -355,6 +355,17 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
     result = None
     for _, msg in iter_topic(flight_path, "/result"):
         result = msg
+    if result is None:  # onboard was stopped before it could write /result: its last estimates and phase
+        last_est, phase, t = None, None, None
+        for _, msg in iter_topic(flight_path, "/estimates"):
+            last_est = msg
+        for _, msg in iter_topic(flight_path, "/mission/state"):
+            phase, t = msg.get("phase"), msg.get("t")
+        if last_est is not None or phase is not None:
+            ues = (last_est or {}).get("ues", [])
+            result = {"phase": phase or (last_est or {}).get("phase"), "mission_time_s": None,
+                      "reason": "no /result in flight.mcap (onboard stopped)",
+                      "t_end": (last_est or {}).get("t", t), "estimates": {u["ue_id"]: u for u in ues}}
     return rows, result
 
 
