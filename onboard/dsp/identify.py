@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,17 @@ def _atoms(m_sc: int) -> np.ndarray:
     return _ATOMS[m_sc]
 
 
+_ATOM_SPECTRA: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _atom_spectra(m_sc: int, n_fft: int) -> np.ndarray:
+    """n_fft-point DFT of every atom, so the residual's spectrum is updated instead of recomputed."""
+    key = (m_sc, n_fft)
+    if key not in _ATOM_SPECTRA:
+        _ATOM_SPECTRA[key] = scipy.fft.fft(_atoms(m_sc), n=n_fft, axis=1)
+    return _ATOM_SPECTRA[key]
+
+
 def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample: int = 2) -> Components:
     """Algorithm 1 on each row of ``c`` (B, M): strongest DFT-dictionary component first, BIC model order.
 
@@ -83,6 +95,7 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     b, m_sc = c.shape
     n_fft = big_l * oversample
     table = _atoms(m_sc)
+    table_spec = _atom_spectra(m_sc, n_fft)
     freq = np.full((b, max_components), np.nan)
     amp = np.zeros((b, max_components), dtype=complex)
     bic = np.empty((b, max_components + 1))
@@ -93,9 +106,10 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     r = np.arange(b)[:, None]
     around = np.array([-1, 0, 1])
     scale = _ATOM_GRID / n_fft
+    spec = scipy.fft.fft(res, n=n_fft, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         for i in range(1, max_components + 1):
-            mag = np.abs(np.fft.fft(res, n=n_fft, axis=1))
+            mag = np.abs(spec)
             k = np.argmax(mag, axis=1)
             left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
             denom = left - 2 * centre + right
@@ -104,6 +118,7 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
             atoms = table[g]
             a_hat = np.einsum("ij,ij->i", res, atoms.conj()) * (1.0 / m_sc)
             res -= a_hat[:, None] * atoms
+            spec -= a_hat[:, None] * table_spec[g]
             energy = np.maximum(energy - m_sc * (a_hat.real**2 + a_hat.imag**2), 1e-300)
             bic[:, i] = 2 * i * log_m + m_sc * np.log(energy * (1.0 / m_sc))
             freq[:, i - 1] = g * (1.0 / _ATOM_GRID)

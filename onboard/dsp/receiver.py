@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.fft
 
 from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
 
@@ -77,6 +78,19 @@ class Measurement:
     gamma_db: float
     epsilon: float
     snr_db: float
+
+
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _measurement(capture_time, sample_index, antenna, subband, ue_id, eta, gamma_db, epsilon, snr_db) -> Measurement:
+    """Measurement(...) without the frozen dataclass __init__ (half the cost; thousands per second are made)."""
+    m = _new(Measurement)
+    _set(m, "__dict__", {"capture_time": capture_time, "sample_index": sample_index, "antenna": antenna,
+                         "subband": subband, "ue_id": ue_id, "eta": eta, "gamma_db": gamma_db, "epsilon": epsilon,
+                         "snr_db": snr_db})  # fmt: skip
+    return m
 
 
 @dataclass(frozen=True)
@@ -512,13 +526,16 @@ class SrsReceiver:
         else:
             prior = np.array([lane.cfo_hz for lanes in self._lanes for lane in lanes])
         n = np.arange(2 * big_l)
-        seg = seg * np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
+        seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
         # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
         # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
-        seg = np.fft.ifft(np.fft.fft(seg, axis=1) * self._band_mask[sbi], axis=1)
-        s1, s2 = seg[:, :big_l], seg[:, big_l:] * self._half_sign[sbi][:, None]
-        p = np.einsum("ij,ij->i", s1, np.conj(s2))
-        r = 0.5 * (np.einsum("ij,ij->i", s1, np.conj(s1)).real + np.einsum("ij,ij->i", s2, np.conj(s2)).real)
+        spec = scipy.fft.fft(seg, axis=1)
+        spec *= self._band_mask[sbi]
+        seg = scipy.fft.ifft(spec, axis=1)
+        # P (with the comb's half-symbol sign: −1 for odd k0) and R over the two halves
+        p = np.einsum("ij,ij->i", seg[:, :big_l], seg[:, big_l:].conj()) * self._half_sign[sbi]
+        flat = seg.view(float)
+        r = 0.5 * np.einsum("ij,ij->i", flat, flat)
         # residual offset per lane: the phase of its summed P over the batch
         total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
             lane_key, weights=p.imag, minlength=n_lanes
@@ -529,8 +546,8 @@ class SrsReceiver:
         span = self.sample_rate / big_l  # keep the offset within the metric's unambiguous ±fs/(2L)
         cfo = ((prior + residual + span / 2) % span - span / 2)[lane_key]
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
-        y = np.fft.fft(seg[:, h : h + big_l] * derot[lane_key], axis=1)[:, :m_sc]
-        c = y * self._despread[sbi]  # de-spread c[m] of the identification window [w, w + L)
+        ident = seg[:, h : h + big_l] * derot[lane_key]
+        c = scipy.fft.fft(ident, axis=1)[:, :m_sc] * self._despread[sbi]  # de-spread c[m] of the window [w, w + L)
         with np.errstate(divide="ignore", invalid="ignore"):
             metric = np.where(r > 0, (p.real**2 + p.imag**2) / (r * r), 0.0)
             snr_db = 10 * np.log10(snr_from_metric(metric))
@@ -540,10 +557,12 @@ class SrsReceiver:
             gamma = 20 * np.log10(np.abs(comp.amp))
         u_max = self._shift_table.shape[1]
         best = np.full((n_rows, u_max), -1, dtype=np.int64)
-        for s_ in range(u_max):
-            score = np.where(slot == s_, np.abs(comp.amp), -1.0)
+        strength = np.abs(comp.amp)
+        rows = np.arange(n_rows)
+        for s_ in range(u_max):  # the strongest component of each UE (paper §IV-D)
+            score = np.where(slot == s_, strength, -1.0)
             j = np.argmax(score, axis=1)
-            best[:, s_] = np.where(score[np.arange(n_rows), j] >= 0, j, -1)
+            best[:, s_] = np.where(score[rows, j] >= 0, j, -1)
         return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
                       gamma=gamma, eps=eps)  # fmt: skip
 
@@ -569,10 +588,8 @@ class SrsReceiver:
             gam = res.gamma[r, jj].tolist()
             eps = res.eps[r, jj].tolist()
             ue_id, eta, b = sb.ue_ids[s_], sb.shifts[s_], sb.index
-            out.extend(
-                Measurement(times[q], idx[q], a, b, ue_id, eta, gam[q], eps[q], snr[q])
-                for q in np.flatnonzero(ok).tolist()
-            )
+            out.extend([_measurement(times[q], idx[q], a, b, ue_id, eta, gam[q], eps[q], snr[q])
+                        for q in np.flatnonzero(ok).tolist()])  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
