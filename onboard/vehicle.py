@@ -155,6 +155,11 @@ class Vehicle:
         self.n_received_turn = len(out)
         return out
 
+    def handle(self, msg_type: str, m) -> None:
+        """Update the state from one message (``m`` needs only the fields, e.g. a logged ``/mavlink/in`` dict as a
+        namespace): what :meth:`poll` does for each message; public for replaying a flight log."""
+        self._handle(msg_type, m)
+
     def _handle(self, t: str, m) -> None:
         tb = getattr(m, "time_boot_ms", None)
         if tb is not None and t in _TIMED:
