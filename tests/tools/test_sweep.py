@@ -41,3 +41,19 @@ def test_aggregate_statistics_by_estimator_and_placement():
     assert agg["identification_errors"] == 2
     assert agg["mission_time_s"] == {"mean": 400.0, "max": 500.0} and agg["completed"] == 1
     assert agg["realtime_factor_mean"] == 25.0
+
+
+def test_identification_errors_from_true_links():
+    from tools import runner
+
+    # UE A heard well at both captures; UE B inaudible at the second capture (SNR -20 dB)
+    links = {"A": {0: [(0.0, 20.0, -60.0), (1.0, 20.0, -62.0)]},
+             "B": {0: [(0.0, 15.0, -65.0), (1.0, -20.0, -100.0)]}}
+    rows = [
+        {"t": 0.001, "ue_id": "A", "antenna": 0, "gamma_db": 56.0},   # offset +116 dB: consistent
+        {"t": 1.001, "ue_id": "A", "antenna": 0, "gamma_db": 54.5},
+        {"t": 0.002, "ue_id": "B", "antenna": 0, "gamma_db": 51.0},
+        {"t": 1.002, "ue_id": "B", "antenna": 0, "gamma_db": 30.0},   # B could not have been heard: misidentified
+        {"t": 1.003, "ue_id": "A", "antenna": 0, "gamma_db": 54.0 + 25.0},  # 25 dB above what A can give
+    ]
+    assert runner.identification_errors(rows, links) == {"B": 1, "A": 1}
