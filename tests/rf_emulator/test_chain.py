@@ -21,7 +21,7 @@ FS = 3_840_000
 FC = 2_400_000_000
 
 
-def six_ues(rng):
+def six_ues(rng, tx_power_dbm):
     """The field campaign's layout (paper §V): two 4-RB subbands, three cyclic shifts each (0, 3, 6)."""
     ues = []
     for b, (n_rrc, comb) in enumerate(((0, 0), (1, 1))):
@@ -29,15 +29,17 @@ def six_ues(rng):
             cfg = SrsConfig(c_srs=1, b_srs=1, n_rrc=n_rrc, n_shift=1, k_tc_bar=comb, n_cs=n_cs, n_id=10 + b)
             az = 2 * np.pi * (3 * b + j) / 6
             pos = [45.0 * np.cos(az), 45.0 * np.sin(az), 1.5]
-            ues.append(Ue.random(f"ue{3 * b + j + 1}", cfg, pos, rng, tx_power_dbm=-28.0))
+            ues.append(Ue.random(f"ue{3 * b + j + 1}", cfg, pos, rng, tx_power_dbm=tx_power_dbm))
     return ues
 
 
-def test_onboard_chain_identifies_all_six_ues_and_its_snr_matches_the_link_budget():
+@pytest.mark.parametrize("tx_power_dbm", [-28.0, -20.0])
+def test_onboard_chain_identifies_all_six_ues_and_its_snr_matches_the_link_budget(tx_power_dbm):
     rng = np.random.default_rng(2026)
-    ues = six_ues(rng)
-    # moderate subband SNRs (7-9 dB), where the √M/(1−√M) estimate holds (paper §IV-A); noise from the pool
-    scene = RfScene(ues, [600.0, 200.0, 25.0], Environment(model="UMa", los="los", shadowing=False), carrier_hz=FC,
+    ues = six_ues(rng, tx_power_dbm)
+    # subband SNRs of ~7-10 dB and ~15-18 dB (the √M/(1−√M) estimate is meant for moderate SNR, paper §IV-A);
+    # UMa LOS with multipath and shadowing, noise from the pool
+    scene = RfScene(ues, [600.0, 200.0, 25.0], Environment(model="UMa", los="los", shadowing=True), carrier_hz=FC,
                     rng=rng.spawn(1)[0])  # fmt: skip
     pose = UavPose(position_enu=[0.0, 0.0, 25.0], yaw=0.3)
     sdr = VirtualPluto(scene, StandaloneTimeline(interval_s=0.0, pose=pose), rng=rng.spawn(1)[0], rx_lo=FC)
@@ -67,5 +69,5 @@ def test_onboard_chain_identifies_all_six_ues_and_its_snr_matches_the_link_budge
             budget = 10 * np.log10(sum(10 ** (lk["snr_db"] / 10) for lk in links
                                        if lk["antenna"] == ant and subband_of[lk["ue_id"]] == sb))  # fmt: skip
             est = [m.snr_db for m in meas if m.antenna == ant and m.subband == sb]
-            assert 3.0 < budget < 20.0  # the estimator's range of validity (moderate SNR)
+            assert 3.0 < budget < 20.0  # the estimator's range of validity
             assert np.median(est) == pytest.approx(budget, abs=1.5), (ant, sb)
