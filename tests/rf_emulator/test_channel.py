@@ -146,3 +146,18 @@ def test_array_forms_agree_with_the_scalar_functions(model):
                                                                         for d, h in zip(d2, h_ut)])  # fmt: skip
         assert np.allclose(ch.shadow_sigma_array(model, los, d2, 25.0, h_ut, FC),
                            [ch.shadow_sigma_db(model, los, d, 25.0, h, FC) for d, h in zip(d2, h_ut)])  # fmt: skip
+
+
+def test_scene_takes_los_from_buildings_and_adds_car_loss():
+    bld = ch.Building(((10, -5), (20, -5), (20, 5), (10, 5)), height_m=15.0)
+    ues = [Ue(1, SrsConfig(c_srs=1, b_srs=1, n_shift=1), position_enu=[0.0, 0.0, 1.5]),
+           Ue(2, SrsConfig(c_srs=1, b_srs=1, n_shift=1, n_cs=3), position_enu=[0.0, 0.0, 1.5], in_car=True)]
+    scene = RfScene(ues, [500.0, 0, 25], Environment(model="UMi", buildings=(bld,)), rng=np.random.default_rng(0))
+    behind = scene.link_report(0.0, UavPose(position_enu=[40.0, 0.0, 25.0]))
+    clear = scene.link_report(0.0, UavPose(position_enu=[0.0, 40.0, 25.0]))
+    assert not behind[0]["los"] and clear[0]["los"]
+    d3 = math.hypot(40.0, 23.5)
+    assert behind[0]["pathloss_db"] == pytest.approx(ch.pathloss_38901("UMi", False, 40.0, d3, 25.0, 1.5, 2.4e9))
+    assert behind[2]["o2i_db"] > 0 and behind[0]["o2i_db"] == 0  # the UE in the car
+    assert behind[2]["mean_rx_power_dbm"] == pytest.approx(
+        behind[0]["mean_rx_power_dbm"] - behind[2]["o2i_db"] + behind[0]["shadowing_db"] - behind[2]["shadowing_db"])
