@@ -292,8 +292,11 @@ class SrsReceiver:
         return self._lanes[antenna][subband].cfo_hz
 
     def process(self, buffers: list[np.ndarray], capture_time: float) -> list[Measurement]:
-        """Feed one rx() result: one complex array per antenna, all of equal length; ``capture_time`` is the
-        vehicle time (s) of their first sample. Returns the measurements of every SRS occasion completed."""
+        """Feed one rx() result: one complex array per antenna, all of equal length (a bare 1-D array, as rx()
+        returns with one channel enabled, is one antenna; a 2-D array is one row per antenna); ``capture_time`` is
+        the vehicle time (s) of their first sample. Returns the measurements of every SRS occasion completed."""
+        if isinstance(buffers, np.ndarray):  # rx() with one channel enabled returns a bare array
+            buffers = [buffers] if buffers.ndim == 1 else list(buffers)
         if not isinstance(buffers, (list, tuple)) or not buffers:
             raise ValueError("buffers must be a non-empty list of per-antenna complex arrays")
         arrays = [np.asarray(b, dtype=complex) for b in buffers]

@@ -253,6 +253,9 @@ def test_receiver_rejects_bad_input():
     rx.process([np.zeros(100), np.zeros(100)], 0.0)
     with pytest.raises(ValueError, match="antennas"):
         rx.process([np.zeros(100)], 100 / FS)
+    with pytest.raises(ValueError, match="antennas"):
+        rx.process(np.zeros(100), 200 / FS)  # a bare array is one antenna
+    assert rx.process(np.zeros((2, 100)), 300 / FS) == []
     with pytest.raises(ValueError, match="M_th"):
         SrsReceiver([UeSrs("a", SrsConfig())], FS, 10, m_th=1.5)
     with pytest.raises(ValueError, match="whole samples"):
