@@ -440,9 +440,18 @@ class RfScene:
         dv = ant_pos[None] - ue_pos[:, :, None, :]  # (U, m, 2, 3)
         l_dir = np.linalg.norm(dv, axis=-1)
         u_dep = dv / l_dir[..., None]
-        sv_ue = s_pos[:, None, :, :] - ue_pos[:, :, None, :]  # (U, m, P, 3)
-        l_us = np.linalg.norm(sv_ue, axis=-1)
-        dep_s = sv_ue / np.maximum(l_us[..., None], 1e-9)
+        static = all(self._states[i].ue.waypoints is None for i in group)
+        hop_cache = self.__dict__.setdefault("_first_hop", {})
+        if static and group in hop_cache:  # UE → scatterer legs do not move with the UAV
+            l_us, f_ts = hop_cache[group]
+        else:
+            sv_ue = s_pos[:, None, :, :] - ue_pos[:, :, None, :]  # (U, m, P, 3)
+            l_us = np.linalg.norm(sv_ue, axis=-1)
+            dep_s = sv_ue / np.maximum(l_us[..., None], 1e-9)
+            f_ts = np.where(iso[:, None, None], 1.0, dipole_field(axes[:, None, None, :], dep_s)[0])  # (U, m, P)
+            if static:
+                l_us, f_ts = l_us[:, :1], f_ts[:, :1]
+                hop_cache[group] = (l_us, f_ts)
         sv = s_pos[:, None, None, :, :] - ant_pos[None, :, :, None, :]  # (U, m, 2, P, 3)
         l_sa = np.linalg.norm(sv, axis=-1)
         arr_s = sv / np.maximum(l_sa[..., None], 1e-9)
@@ -450,9 +459,7 @@ class RfScene:
         g = np.ones(length.shape)
         ax = axes[:, None, None, :]
         f_t, pol_t = dipole_field(ax, u_dep)  # (U, m, 2), (U, m, 2, 3)
-        f_ts, _ = dipole_field(axes[:, None, None, :], dep_s)  # (U, m, P)
         f_t = np.where(iso[:, None, None], 1.0, f_t)
-        f_ts = np.where(iso[:, None, None], 1.0, f_ts)
         g[..., 0] *= f_t
         g[..., 1:] *= f_ts[:, :, None, :]
         for a, dip in enumerate(self.antennas.antennas):
