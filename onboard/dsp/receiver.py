@@ -483,7 +483,7 @@ class SrsReceiver:
             lane.acq_pos = base + det.index - sb.cp
             return False
         one = np.array([a], dtype=np.int64), np.array([sb.index], dtype=np.int64), np.array([window], dtype=np.int64)
-        res = self._process_windows(ext, ext_start, *one, fresh=True)
+        res = self._acquisition_cfo(ext, ext_start, one)
         t = self._time_of(window)
         if res.count[0] == 0:
             self.stats["rejections"] += 1
@@ -511,9 +511,26 @@ class SrsReceiver:
         lane.pending = [(window, m) for m in found]
         return True
 
+    def _acquisition_cfo(self, ext: _Ext, ext_start: int, one: tuple) -> _Batch:
+        """Identify an acquisition window without a prior offset. ∠P gives the offset only modulo fs/L (60 kHz
+        at 3.84 MS/s); the whole multiples (a crystal tens of ppm off at 2.4 GHz) are found by trying the
+        neighbouring ones and keeping the one whose de-spread channel has the strongest component."""
+        n_lanes = self._n_ant * len(self.subbands)
+        key = int(one[0][0]) * len(self.subbands) + int(one[1][0])
+        prior = np.zeros(n_lanes)
+        res = self._process_windows(ext, ext_start, *one, prior=prior)
+        base, span = float(res.cfo[0]), self.sample_rate / self.half
+        best, best_gamma = res, float(res.gamma[0, 0]) if res.count[0] else -np.inf
+        for k in (-1, 1, -2, 2):
+            prior[key] = base + k * span
+            trial = self._process_windows(ext, ext_start, *one, prior=prior)
+            if trial.count[0] and float(trial.gamma[0, 0]) > best_gamma + 3.0:
+                best, best_gamma = trial, float(trial.gamma[0, 0])
+        return best
+
     def _process_windows(
         self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
-        fresh: bool = False,
+        prior: np.ndarray | None = None,
     ) -> _Batch:  # fmt: skip
         """Metric, CFO, de-spreading, Matching Pursuit and UE assignment for a batch of rows (antenna, subband,
         window start); rows of one lane share its frequency-offset estimate (the phase of their summed P)."""
@@ -524,9 +541,7 @@ class SrsReceiver:
         lane_key = ant * len(self.subbands) + sbi
         n_lanes = self._n_ant * len(self.subbands)
         # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
-        if fresh:  # acquisition: no prior, the estimate is unambiguous within ±fs/(2L)
-            prior = np.zeros(n_lanes)
-        else:
+        if prior is None:  # each lane's running estimate (acquisition passes its own hypotheses)
             prior = np.array([lane.cfo_hz for lanes in self._lanes for lane in lanes])
         n = np.arange(2 * big_l)
         seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
@@ -546,8 +561,7 @@ class SrsReceiver:
         residual = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
         lane_sb = np.arange(n_lanes) % len(self.subbands)
         derot = self._mix[lane_sb] * np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
-        span = self.sample_rate / big_l  # keep the offset within the metric's unambiguous ±fs/(2L)
-        cfo = ((prior + residual + span / 2) % span - span / 2)[lane_key]
+        cfo = (prior + residual)[lane_key]
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
         ident = seg[:, h : h + big_l] * derot[lane_key]
         c = scipy.fft.fft(ident, axis=1)[:, :m_sc] * self._despread[sbi]  # de-spread c[m] of the window [w, w + L)

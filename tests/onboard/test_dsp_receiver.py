@@ -285,3 +285,14 @@ def test_no_false_detection_on_traffic_only_10k_slots():
         scene = build_scene(ues, 500, rng.spawn(1)[0], n_antennas=1, start_slot=(500 * k) % 20)
         assert rx.process([scene.samples[0]], k * 500 * SLOT / FS) == []
     assert rx.stats["acquisitions"] == 0 and rx.stats["measurements"] == 0
+
+
+def test_receiver_cfo_beyond_the_half_symbol_ambiguity():
+    """25 ppm at 2.48 GHz is 62 kHz: beyond ±fs/(2L) = ±30 kHz, resolved at acquisition."""
+    ues = [SceneUe("a", SrsConfig(**LO, n_cs=2), snr_db=10, delay=733.4),
+           SceneUe("b", SrsConfig(**HI, n_cs=5), snr_db=10, delay=729.1)]  # fmt: skip
+    scene = build_scene(ues, 60, np.random.default_rng(23), rx_cfo_hz=62_000.0)
+    rx, found = run(scene, ues)
+    assert all(abs(rx.cfo_hz(a, b) - 62_000) < 600 for a in (0, 1) for b in (0, 1))
+    counts = Counter((m.ue_id, m.eta) for _, m in found)
+    assert counts[("a", 2)] >= 2 * 57 and counts[("b", 5)] >= 2 * 57
