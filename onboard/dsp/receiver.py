@@ -141,6 +141,15 @@ class _Ext:
             return self.bufs[a][p - self.h :]
         return np.concatenate((self.hist[a][p:], self.bufs[a]))
 
+    def span(self, a: int, first: int, stop: int) -> np.ndarray:
+        """Samples [first, stop) of antenna ``a`` (a view unless they straddle history and buffer)."""
+        p, q = first - self.start, stop - self.start
+        if p >= self.h:
+            return self.bufs[a][p - self.h : q - self.h]
+        if q <= self.h:
+            return self.hist[a][p:q]
+        return np.concatenate((self.hist[a][p:], self.bufs[a][: q - self.h]))
+
     def gather(self, ant: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
         """(B, width) windows: row r holds antenna ant[r] from absolute index first[r]."""
         out = np.empty((len(first), width), dtype=complex)
@@ -212,6 +221,8 @@ class SrsReceiver:
     YOUNG_TRACK = 32
     """Occasions after acquisition during which a track is updated every YOUNG_BATCH occasions (drift learning)."""
     YOUNG_BATCH = 4
+    ACQ_CHUNK_SLOTS = 4
+    """Slots of samples filtered and searched at a time during acquisition."""
     MAX_BATCH = 40
     """Most occasions of one track predicted ahead and processed together before its filter is updated."""
 
@@ -467,15 +478,23 @@ class SrsReceiver:
         """Search lane (a, sb) from its resume position; on a confirmed detection start the track.
         Returns True if the lane's state changed such that searching again may find more."""
         filt = self.filters[sb.index]
-        lo = max(lane.acq_pos - filt.delay, ext_start)  # raw sample feeding the first window position
-        z = filt.apply(ext.tail(a, lo))  # z[i] ↔ raw lo + i + delay
-        if len(z) == 0:
-            return False
-        base = lo + filt.delay
-        det, nxt = find_first(z, self.half, sb.cp, self.m_th, self.delta, start=max(lane.acq_pos - base, 0))
-        lane.acq_pos = base + nxt
-        if det is None:
-            return False
+        chunk = self.ACQ_CHUNK_SLOTS * self.slot_samples
+        while True:  # search chunk by chunk: the cost follows the samples up to the detection
+            lo = max(lane.acq_pos - filt.delay, ext_start)  # raw sample feeding the first window position
+            hi = min(ext.end, lo + chunk + filt.numtaps + 2 * self.half + 4 * sb.cp)
+            z = filt.apply(ext.span(a, lo, hi))  # z[i] ↔ raw lo + i + delay
+            if len(z) == 0:
+                return False
+            base = lo + filt.delay
+            det, nxt = find_first(z, self.half, sb.cp, self.m_th, self.delta, start=max(lane.acq_pos - base, 0))
+            progress = base + nxt > lane.acq_pos
+            lane.acq_pos = max(lane.acq_pos, base + nxt)
+            if det is not None:
+                break
+            if hi >= ext.end:
+                return False
+            if not progress:  # a peak at the chunk's end waits for its refinement window: take a longer chunk
+                chunk *= 2
         window = int(base + det.index + (sb.cp + 1) // 2)  # plateau centre + CP/2 → useful-part start
         lo_w, hi_w = self._segment_bounds(window)
         ext_end = ext.end

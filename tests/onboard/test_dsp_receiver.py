@@ -296,3 +296,15 @@ def test_receiver_cfo_beyond_the_half_symbol_ambiguity():
     assert all(abs(rx.cfo_hz(a, b) - 62_000) < 600 for a in (0, 1) for b in (0, 1))
     counts = Counter((m.ue_id, m.eta) for _, m in found)
     assert counts[("a", 2)] >= 2 * 57 and counts[("b", 5)] >= 2 * 57
+
+
+@pytest.mark.parametrize("lead", [5500, 5650, 5760, 5800, 13400])
+def test_acquisition_across_search_chunks(lead):
+    """Noise first, then the SRS: the chunked acquisition search finds the first occasion wherever it falls."""
+    ues = [SceneUe("a", SrsConfig(**LO, n_cs=1), snr_db=12, delay=0.0)]
+    scene = build_scene(ues, 12, np.random.default_rng(24), n_antennas=1, lead_samples=lead)
+    rx, found = run(scene, ues, buffer=10**6)
+    arrivals = complete_occasions(scene, "a")
+    hits = match(found, "a", 0, arrivals)
+    assert all(h is not None for h in hits), [h is not None for h in hits]
+    assert rx.stats["acquisitions"] == 1
