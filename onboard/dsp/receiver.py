@@ -612,20 +612,19 @@ class SrsReceiver:
         if rows.size == 0:
             return
         r = rows + row_offset
-        idx = (win[rows] - self._buf_start).tolist()
-        times = (self._buf_time + (win[rows] - self._buf_start) / self.sample_rate).tolist()
-        snr = res.snr_db[r].tolist()
+        rel = win[rows] - self._buf_start
+        times = self._buf_time + rel / self.sample_rate
+        b = sb.index
         for s_ in range(len(sb.shifts)):
             j = res.best[r, s_]
             ok = j >= 0
-            if not np.any(ok):
+            if not ok.any():
                 continue
-            jj = np.where(ok, j, 0)
-            gam = res.gamma[r, jj].tolist()
-            eps = res.eps[r, jj].tolist()
-            ue_id, eta, b = sb.ue_ids[s_], sb.shifts[s_], sb.index
-            out.extend([_measurement(times[q], idx[q], a, b, ue_id, eta, gam[q], eps[q], snr[q])
-                        for q in np.flatnonzero(ok).tolist()])  # fmt: skip
+            rk, jk = r[ok], j[ok]
+            ue_id, eta = sb.ue_ids[s_], sb.shifts[s_]
+            out.extend([_measurement(t, i, a, b, ue_id, eta, g, e, q) for t, i, g, e, q in zip(
+                times[ok].tolist(), rel[ok].tolist(), res.gamma[rk, jk].tolist(), res.eps[rk, jk].tolist(),
+                res.snr_db[rk].tolist())])  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
