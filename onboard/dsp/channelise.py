@@ -5,8 +5,10 @@ and a strong neighbouring subband inflates R[n]; so every subband is separated b
 
 * for acquisition, a streaming complex band-pass FIR (scipy.signal) over the subband's comb span
   (:class:`BandFilter`);
-* at a known timing, an exact frequency-domain selection of the subband's comb bins in the half-symbol DFTs
-  (:func:`comb_spectra`), which the sync metric, CFO and identification then use.
+* at a known timing, an exact selection of the subband's 2M bins in the N-point DFT of the window centred in the
+  CP (:func:`band_mask`): within the CP every subcarrier is orthogonal over N samples, so the other subbands
+  vanish, whereas a half-symbol (L-point) DFT would leak the other comb's subcarriers, which fall half-way between
+  its bins, into ours. The sync metric, the CFO and the identification then work on that band-limited window.
 """
 
 from __future__ import annotations
@@ -180,30 +182,9 @@ class BandFilter:
         return scipy.signal.oaconvolve(x, self.taps, mode="valid")
 
 
-def comb_spectra(segments: np.ndarray, k0_baseband: np.ndarray, m_sc: int, fft_size: int, k_tc: int = 2):
-    """Comb-bin spectra of consecutive half-symbol windows (the L-point DFT and κ[m] map of paper §IV-B).
-
-    Parameters
-    ----------
-    segments : numpy.ndarray
-        (B, n_halves·L) complex windows, L = fft_size / K_TC; row r starts at a sample whose absolute index
-        phase is irrelevant (a constant phase per row).
-    k0_baseband : numpy.ndarray
-        (B,) first subcarrier offset from the LO of each row's subband.
-    m_sc : int
-        Active subcarriers M_SRS.
-
-    Returns
-    -------
-    numpy.ndarray
-        (B, n_halves, M) complex: Y[m] = Σ_n y[n] e^{−j2π(k0 + K_TC m) n / N} over each half, i.e. the L-point
-        DFT bin κ[m] after mixing the comb's first subcarrier to DC (which also removes the sign flip of odd k0).
-    """
-    segments = np.asarray(segments)
-    big_l = fft_size // k_tc
-    b, width = segments.shape
-    n_halves = width // big_l
-    n = np.arange(n_halves * big_l)
-    mix = np.exp(-2j * np.pi * np.outer(k0_baseband, n) / fft_size)
-    spectra = np.fft.fft((segments[:, : n_halves * big_l] * mix).reshape(b, n_halves, big_l), axis=2)
-    return spectra[:, :, :m_sc]
+def band_mask(subband: Subband, fft_size: int) -> np.ndarray:
+    """0/1 weights over the N FFT bins keeping the subband: its comb subcarriers and the bins between them,
+    k0 − 1 … k0 + K_TC·M − 2 from the LO (2M bins for K_TC = 2: a noise bandwidth of M·K_TC·Δf)."""
+    mask = np.zeros(fft_size)
+    mask[(subband.k0_baseband - 1 + np.arange(subband.k_tc * subband.m_sc)) % fft_size] = 1.0
+    return mask

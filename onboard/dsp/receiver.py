@@ -1,10 +1,12 @@
 """`SrsReceiver`: rx() buffers in, per-UE per-antenna per-occasion `Measurement`s out (paper §IV-A to §IV-D).
 
-Per antenna and per subband the receiver is either *acquiring* — the streaming metric M[n] on the channelised
-subband (:mod:`.channelise`, :mod:`.sync`) until a peak passes M_th and the detection is confirmed by the BIC —
-or *tracking* — only the predicted SRS windows are examined (:mod:`.track`): the half-symbol comb spectra give the
-subband metric (SNR) and the phase of P (the frequency offset, removed before identification), then Matching
-Pursuit identifies the UEs (:mod:`.identify`). All windows of a buffer are processed as one batch.
+Per antenna and per subband (a *lane*) the receiver is either *acquiring* — the streaming metric M[n] on the
+band-filtered subband (:mod:`.channelise`, :mod:`.sync`) until a peak passes M_th, the BIC supports the
+identification of that occasion and the next occasion confirms it — or *tracking* — only the predicted SRS
+windows are examined (:mod:`.track`): the subband's bins of the N-point DFT over the window centred in the CP give
+the band-limited halves, hence the subband metric (SNR) and the phase of P (the frequency offset, removed before
+identification); the half-symbol window then gives c[m] and Matching Pursuit identifies the UEs
+(:mod:`.identify`). The windows of all lanes are processed in batches.
 
 Stream continuity: consecutive ``process`` calls whose ``capture_time`` continues the previous buffer (within
 half a sample) form one stream and an SRS straddling two buffers is still found; any jump is a gap after which
@@ -28,7 +30,7 @@ import scipy.fft
 
 from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
 
-from .channelise import BandFilter, Subband, build_subbands
+from .channelise import BandFilter, Subband, band_mask, build_subbands
 from .identify import assign_shifts, matching_pursuit
 from .sync import cfo_from_p, find_first, snr_from_metric
 from .track import Tracker
@@ -273,9 +275,7 @@ class SrsReceiver:
             self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
         n = np.arange(self.half)
         self._mix = np.stack([np.exp(-2j * np.pi * sb.k0_baseband * n / self.fft_size) for sb in self.subbands])
-        self._band_mask = np.zeros((len(self.subbands), self.fft_size))
-        for sb in self.subbands:  # comb tones and the bins between them: 2·M bins, M·K_TC·Δf of noise bandwidth
-            self._band_mask[sb.index, (sb.k0_baseband - 1 + np.arange(sb.k_tc * sb.m_sc)) % self.fft_size] = 1.0
+        self._band_mask = np.stack([band_mask(sb, self.fft_size) for sb in self.subbands])
         self._half_sign = np.array([(-1.0) ** (sb.k0_baseband % 2) for sb in self.subbands])
         self._despread = np.stack([np.conj(sb.base) * (np.sqrt(sb.m_sc) / self.half) for sb in self.subbands])
         self.on_event = on_event

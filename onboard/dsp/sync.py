@@ -90,8 +90,8 @@ def snr_from_metric(m: np.ndarray | float) -> np.ndarray | float:
 def cfo_from_p(p: np.ndarray | complex, big_l: int, sample_rate: float) -> np.ndarray | float:
     """Frequency offset (Hz) from the phase of P: y[n+L] = y[n] e^{j2πfL/fs} ⇒ f = −∠P · fs / (2πL).
 
-    Unambiguous within ±fs/(2L) (±30 kHz at 3.84 MS/s, L = 64); P must come from a stream in which the comb's
-    halves repeat without sign flip (see :func:`onboard.dsp.channelise.comb_spectra`).
+    Unambiguous within ±fs/(2L) (±30 kHz at 3.84 MS/s, L = 64); P must be taken with the comb's half-symbol sign
+    removed (a comb with odd k0 repeats negated: multiply P by −1).
     """
     return -np.angle(p) * sample_rate / (2 * np.pi * big_l)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from onboard.dsp.channelise import BandFilter, build_subbands
+from onboard.dsp.channelise import BandFilter, band_mask, build_subbands
 from onboard.dsp.identify import assign_shifts, matching_pursuit
 from onboard.dsp.sync import cfo_from_p, detections, find_first, half_correlation, metric, smooth, snr_from_metric
 from onboard.dsp.track import Tracker
@@ -193,3 +193,16 @@ def test_channelisation_keeps_the_metric_of_subbands_with_odd_and_even_k0():
     for sb in build_subbands([("a", lo), ("b", hi)], FS, 10):
         z = BandFilter(sb, FS, 1).apply(x)
         assert metric(*half_correlation(z, 64)).max() > 0.8
+
+
+def test_band_mask_keeps_own_comb_and_drops_the_neighbours():
+    cfgs = [("lo", SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1)),
+            ("hi", SrsConfig(c_srs=1, b_srs=1, n_rrc=1, n_shift=1, k_tc_bar=1))]  # fmt: skip
+    sbs = build_subbands(cfgs, FS, 10)
+    masks = [band_mask(sb, 128) for sb in sbs]
+    for mask, (_, cfg) in zip(masks, cfgs):
+        assert mask.sum() == 48
+        own = (cfg.subcarriers() - 60) % 128
+        assert np.all(mask[own] == 1)
+    for mask, (_, cfg) in zip(masks, cfgs[::-1]):
+        assert np.all(mask[(cfg.subcarriers() - 60) % 128] == 0)
