@@ -541,3 +541,22 @@ def main(argv: list[str]) -> int:
         print_summary(result.summary)
         print(f"  logs: {out / 'world.mcap'}, {out / 'flight.mcap'}; summary: {out / 'summary.json'}")
     return 0 if result.summary["completed"] else 1
+
+
+def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, Any]:
+    """summary.json recomputed from a run directory's logs (e.g. after the summary format grew a field).
+
+    The scenario defaults to the shipped one named in the old summary, at its seed; wall-clock figures are kept.
+    """
+    from tools.worldlog import iter_topic, link_tracks
+
+    run_dir = Path(run_dir)
+    old = json.loads((run_dir / "summary.json").read_text())
+    sc = scenario or scenario_mod.load(old["scenario"]).with_seed(int(old["seed"]))
+    captures = [(m["t_start"], m["east"], m["north"], m["up"]) for _, _, m in iter_topic(run_dir / "world.mcap",
+                                                                                           "/captures")]
+    rows, result = _flight_rows(run_dir / "flight.mcap")
+    return summarise(sc, result or {}, links=link_tracks(run_dir / "world.mcap"), captures=captures,
+                     measurements=rows, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
+                     clock=old["clock"], onboard=old["onboard"], completed=old["completed"],
+                     out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""))
