@@ -35,7 +35,7 @@ from onboard.nr import N_SC_RB, SYMBOLS_PER_SLOT, slot_duration, slots_per_frame
 from onboard.nr.srs import DEFAULT_N_RB_GRID
 
 from . import channel as ch
-from .antenna import Dipole, UavAntennas, dipole_field
+from .antenna import UavAntennas, dipole_field
 from .pose import UavPose, body_to_enu
 from .ue import Interferer, Ue
 
@@ -239,11 +239,6 @@ class RfScene:
             self._pool = ((z[0] + 1j * z[1]) / np.sqrt(2)).astype(np.complex64)
 
     # ------------------------------------------------------------------ large scale
-    def _large_scale(self, st: _UeState, t: np.ndarray, uav_pos: np.ndarray) -> dict[str, np.ndarray]:
-        """Per time sample: LOS state, path loss, shadowing, O2I (dB) between one UE and the UAV centre."""
-        out = self._large_scale_all((self._states.index(st),), t, uav_pos)
-        return {k: v[0] for k, v in out.items()}
-
     def _field_stack(self, group: tuple[int, ...]):
         cache = self.__dict__.setdefault("_fields", {})
         if group not in cache:
@@ -286,57 +281,6 @@ class RfScene:
             sf = np.zeros(d2.shape)
         o2i = np.broadcast_to(np.array([st.o2i_db for st in sts])[:, None], d2.shape)
         return {"los": los, "pathloss_db": pl, "shadowing_db": sf, "o2i_db": o2i, "ue_pos": ue_pos, "d_3d": d3}
-
-    # ------------------------------------------------------------------ small scale
-    def _paths(self, st: _UeState, los: bool, ue_pos: np.ndarray, ant_pos: np.ndarray, ant_axes: np.ndarray):
-        """Path lengths L (n, 2, P) m and amplitude factors g (n, 2, P) (antennas, polarisation, path power).
-
-        ue_pos (n, 3); ant_pos, ant_axes (n, 2, 3). Path 0 is the direct one.
-        """
-        sc = st.scat[los]
-        multipath = self.env.multipath
-        s = sc.positions if multipath else np.zeros((0, 3))
-        pw = np.concatenate([[sc.los_power if (multipath and los) else 1.0], sc.powers if multipath else []])
-        if multipath and not los:
-            pw[0] = 0.0
-        ue_ant: Dipole = st.ue.antenna
-        uav_iso = [a.isotropic for a in self.antennas.antennas]
-        # direct
-        dv = ant_pos - ue_pos[:, None, :]  # (n, 2, 3)
-        l_dir = np.linalg.norm(dv, axis=-1)
-        u_dep = dv / l_dir[..., None]
-        # scattered: UE → scatterer → antenna
-        l_us = np.linalg.norm(s - ue_pos[:, None, :], axis=-1)  # (n, P-1)
-        sv = s[None, None, :, :] - ant_pos[:, :, None, :]  # (n, 2, P-1, 3) antenna → scatterer
-        l_sa = np.linalg.norm(sv, axis=-1)
-        u_arr_s = sv / np.maximum(l_sa[..., None], 1e-9)
-        length = np.concatenate([l_dir[..., None], l_us[:, None, :] + l_sa], axis=-1)
-        n, _, p = length.shape
-        g = np.ones((n, 2, p))
-        # UE antenna pattern toward the first hop
-        dep_s = (s[None, :, :] - ue_pos[:, None, :]) / np.maximum(l_us[..., None], 1e-9)  # (n, P-1, 3)
-        if not ue_ant.isotropic:
-            f_t_dir, pol_t = dipole_field(ue_ant.axis, u_dep)  # (n, 2), (n, 2, 3)
-            f_t_s, _ = dipole_field(ue_ant.axis, dep_s)
-            g[..., 0] *= f_t_dir
-            g[..., 1:] *= f_t_s[:, None, :]
-        for a in range(2):
-            if uav_iso[a]:
-                continue
-            axis = ant_axes[:, a, :]  # (n, 3)
-            f_r, pol_r = dipole_field(axis, -u_dep[:, a, :])
-            match = np.abs(np.sum(pol_r * pol_t[:, a, :], axis=-1)) if not ue_ant.isotropic else 1.0
-            g[:, a, 0] *= f_r * match
-            if p > 1:
-                f_rs, pol_rs = dipole_field(axis[:, None, :], u_arr_s[:, a])
-                e1 = np.cross(u_arr_s[:, a], np.array([0.0, 0.0, 1.0]))
-                e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
-                e2 = np.cross(u_arr_s[:, a], e1)
-                pol_in = np.cos(sc.pol_angle)[None, :, None] * e1 + np.sin(sc.pol_angle)[None, :, None] * e2
-                g[:, a, 1:] *= f_rs * np.sum(pol_in * pol_rs, axis=-1)
-        g *= np.sqrt(pw)[None, None, :]
-        phase0 = np.concatenate([[0.0], sc.phases if multipath else []])
-        return length, g, phase0
 
     # ------------------------------------------------------------------ poses
     def _pose_grid(self, t_start: float, t_end: float, pose_fn: Callable[[float], UavPose], t_lo: float, t_hi: float):
@@ -786,26 +730,37 @@ class RfScene:
         """Per UE id: (2, M) complex channel on its SRS subcarriers at ``t_s`` (amplitude ratio rx/tx, √W per √W),
         with large-scale loss, antennas and multipath; the phase reference is the UE's transmitted symbol and the
         delay reference its direct path to the UAV centre (the common arrival delay is excluded)."""
+        h, _, _, _, _ = self._responses(t_s, pose)
+        return {st.ue.ue_id: hu for st, hu in zip(self._states, h)}
+
+    def _responses(self, t_s: float, pose: UavPose):
+        """Every UE's channel on its SRS subcarriers at one instant, geometry vectorised over UEs.
+
+        Returns h (list of (2, M_u) complex), the large-scale dict of ``_large_scale_all`` (U, 1), path lengths
+        (U, 2, 1 + P) m, UE positions (U, 3) and the antenna positions (2, 3)."""
         pos = pose.position_enu[None, :]
         ant_pos, ant_axes = self._antenna_world(pos, pose.rotation[None])
-        out = {}
-        for st in self._states:
-            out[st.ue.ue_id] = self._response(st, t_s, pos, ant_pos, ant_axes)[0]
-        return out
-
-    def _response(self, st: _UeState, t_s, pos, ant_pos, ant_axes):
-        ls = self._large_scale(st, np.array([t_s]), pos)
-        los = bool(ls["los"][0])
-        ue_pos = ls["ue_pos"]
-        length, g, phase0 = self._paths(st, los, ue_pos, ant_pos, ant_axes)
-        amp_ls = 10 ** (-(ls["pathloss_db"][0] + ls["shadowing_db"][0] + ls["o2i_db"][0]) / 20)
-        f_u = self.carrier_hz + st.ue.cfo_hz
-        f_sc = (st.cfg.subcarriers(0) - st.n_sc // 2) * subcarrier_spacing(st.cfg.mu)
-        a = amp_ls * g[0] * np.exp(1j * (phase0 - 2 * np.pi * f_u * length[0] / ch.C))  # (2, P)
-        tau_c = float(np.linalg.norm(pos[0] - ue_pos[0])) / ch.C
-        excess = length[0] / ch.C - tau_c  # (2, P)
-        h = np.einsum("ap,apk->ak", a, np.exp(-2j * np.pi * excess[:, :, None] * f_sc[None, None, :]))
-        return h, ls, length, ue_pos
+        group = tuple(range(len(self._states)))
+        if not group:
+            return [], {}, np.zeros((0, 2, 1)), np.zeros((0, 3)), ant_pos[0]
+        ls = self._large_scale_all(group, np.array([t_s]), pos)
+        ue_pos = ls["ue_pos"]  # (U, 1, 3)
+        length, g = self._paths_all(group, ue_pos, ant_pos, ant_axes)  # (U, 1, 2, 1 + P)
+        length, g = length[:, 0], g[:, 0]
+        _, pw, ph0, _, _, _ = self._stack(group)
+        los = ls["los"][:, 0]
+        power = np.where(los[:, None], pw[1], pw[0])  # (U, 1 + P)
+        amp_ls = 10 ** (-(ls["pathloss_db"][:, 0] + ls["shadowing_db"][:, 0] + ls["o2i_db"][:, 0]) / 20)
+        f_u = self.carrier_hz + np.array([st.ue.cfo_hz for st in self._states])
+        a = (amp_ls[:, None] * np.sqrt(power))[:, None, :] * g \
+            * np.exp(1j * (ph0[:, None, :] - 2 * np.pi * f_u[:, None, None] * length / ch.C))  # (U, 2, 1 + P)
+        tau_c = np.linalg.norm(pos[0][None] - ue_pos[:, 0], axis=-1) / ch.C  # (U,)
+        excess = length / ch.C - tau_c[:, None, None]
+        h = []
+        for u, st in enumerate(self._states):
+            f_sc = (st.cfg.subcarriers(0) - st.n_sc // 2) * subcarrier_spacing(st.cfg.mu)
+            h.append(np.einsum("ap,apk->ak", a[u], np.exp(-2j * np.pi * excess[u][:, :, None] * f_sc)))  # (2, M)
+        return h, ls, length, ue_pos[:, 0], ant_pos[0]
 
     def link_report(self, t_s: float, pose: UavPose) -> list[dict]:
         """Per UE per antenna: propagation truth at ``t_s`` for the world log and checks.
@@ -818,26 +773,26 @@ class RfScene:
         the receiver's √M/(1−√M) convention).
         """
         out = []
-        pos = pose.position_enu[None, :]
-        ant_pos, ant_axes = self._antenna_world(pos, pose.rotation[None])
-        for st in self._states:
-            h, ls, length, ue_pos = self._response(st, t_s, pos, ant_pos, ant_axes)
-            los = bool(ls["los"][0])
+        h_all, ls, length_all, ue_all, ant_pos = self._responses(t_s, pose)
+        for u, st in enumerate(self._states):
+            h, length, ue_pos = h_all[u], length_all[u], ue_all[u]
+            los = bool(ls["los"][u, 0])
             f_u = self.carrier_hz + st.ue.cfo_hz
             df = subcarrier_spacing(st.cfg.mu)
-            d_gnb = float(np.linalg.norm(self.gnb - ue_pos[0]))
+            d_gnb = float(np.linalg.norm(self.gnb - ue_pos))
             b_sub = N_SC_RB * st.cfg.m_srs_b * df
             noise_dbm = 10 * math.log10(self.noise_power_w(b_sub)) + 30
             p_tx = st.ue.tx_power_dbm
-            pl, sf, o2i = (float(ls[k][0]) for k in ("pathloss_db", "shadowing_db", "o2i_db"))
+            pl, sf, o2i = (float(ls[k][u, 0]) for k in ("pathloss_db", "shadowing_db", "o2i_db"))
+            p_h = np.mean(h.real**2 + h.imag**2, axis=-1)  # (2,)
             for ant in range(2):
-                p_rx = p_tx + 10 * math.log10(float(np.mean(np.abs(h[ant]) ** 2)) + 1e-30)
-                u_dir = (ant_pos[0, ant] - ue_pos[0]) / length[0, ant, 0]
+                p_rx = p_tx + 10 * math.log10(float(p_h[ant]) + 1e-30)
+                u_dir = (ant_pos[ant] - ue_pos) / length[ant, 0]
                 out.append({
                     "ue_id": st.ue.ue_id, "antenna": ant, "los": los,
                     "pathloss_db": pl, "path_loss_db": pl, "shadowing_db": sf, "o2i_db": o2i,
-                    "distance_m": float(length[0, ant, 0]),
-                    "delay_s": float(length[0, ant, 0] / ch.C - d_gnb / ch.C + st.ue.timing_error_s(t_s)),
+                    "distance_m": float(length[ant, 0]),
+                    "delay_s": float(length[ant, 0] / ch.C - d_gnb / ch.C + st.ue.timing_error_s(t_s)),
                     "doppler_hz": float(-np.dot(pose.velocity_enu - st.ue.velocity(t_s), u_dir) * f_u / ch.C),
                     "mean_rx_power_dbm": p_tx - pl - sf - o2i,
                     "rx_power_dbm": float(p_rx), "snr_db": float(p_rx - noise_dbm),
