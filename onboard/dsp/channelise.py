@@ -179,7 +179,7 @@ class BandFilter:
         """Filter ``x`` ('valid' part only): len(x) − numtaps + 1 samples; output i ↔ input i + delay."""
         if len(x) < self.numtaps:
             return np.zeros(0, dtype=complex)
-        return scipy.signal.oaconvolve(x, self.taps, mode="valid")
+        return scipy.signal.convolve(x, self.taps, mode="valid", method="direct")  # the short FIR: direct is fastest
 
 
 def band_mask(subband: Subband, fft_size: int) -> np.ndarray:
