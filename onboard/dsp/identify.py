@@ -98,31 +98,34 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     table_spec = _atom_spectra(m_sc, n_fft)
     freq = np.full((b, max_components), np.nan)
     amp = np.zeros((b, max_components), dtype=complex)
-    bic = np.empty((b, max_components + 1))
     log_m = np.log(m_sc)
     res = c.copy()
     energy = np.einsum("ij,ij->i", c, np.conj(c)).real
-    bic[:, 0] = m_sc * np.log(np.maximum(energy / m_sc, 1e-300))
     r = np.arange(b)[:, None]
     around = np.array([-1, 0, 1])
     scale = _ATOM_GRID / n_fft
     spec = scipy.fft.fft(res, n=n_fft, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for i in range(1, max_components + 1):
-            mag = np.abs(spec)
-            k = np.argmax(mag, axis=1)
-            left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
-            denom = left - 2 * centre + right
-            shift = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)  # parabolic peak, |shift| <= 1/2
-            g = np.rint((k + shift) * scale).astype(np.int64) & (_ATOM_GRID - 1)
-            atoms = table[g]
-            a_hat = np.einsum("ij,ij->i", res, atoms.conj()) * (1.0 / m_sc)
-            res -= a_hat[:, None] * atoms
-            spec -= a_hat[:, None] * table_spec[g]
-            energy = np.maximum(energy - m_sc * (a_hat.real**2 + a_hat.imag**2), 1e-300)
-            bic[:, i] = 2 * i * log_m + m_sc * np.log(energy * (1.0 / m_sc))
-            freq[:, i - 1] = g * (1.0 / _ATOM_GRID)
-            amp[:, i - 1] = a_hat
+    energies = np.empty((b, max_components + 1))
+    energies[:, 0] = energy
+    grid = np.empty((b, max_components), dtype=np.int64)
+    mask = _ATOM_GRID - 1
+    for i in range(1, max_components + 1):
+        mag = np.abs(spec)
+        k = np.argmax(mag, axis=1)
+        left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
+        denom = left - 2 * centre + right
+        shift = np.divide(0.5 * (left - right), denom, out=np.zeros(b), where=denom < 0)  # parabola, |shift| <= 1/2
+        g = ((k + shift) * scale + 0.5).astype(np.int64) & mask
+        atoms = table[g]
+        a_hat = np.einsum("ij,ij->i", res, atoms.conj()) * (1.0 / m_sc)
+        res -= a_hat[:, None] * atoms
+        spec -= a_hat[:, None] * table_spec[g]
+        energy = energy - m_sc * np.abs(a_hat) ** 2
+        energies[:, i] = energy
+        grid[:, i - 1] = g
+        amp[:, i - 1] = a_hat
+    bic = 2 * log_m * np.arange(max_components + 1) + m_sc * np.log(np.maximum(energies / m_sc, 1e-300))
+    freq[:] = grid * (1.0 / _ATOM_GRID)
     count = np.argmin(bic, axis=1)
     beyond = np.arange(max_components)[None, :] >= count[:, None]
     freq[beyond] = np.nan
