@@ -21,15 +21,16 @@ def half_correlation(z: np.ndarray, big_l: int) -> tuple[np.ndarray, np.ndarray]
     count = len(z) - 2 * big_l + 1
     if count <= 0:
         return np.zeros(0, dtype=complex), np.zeros(0)
-    prod = z[:-big_l] * np.conj(z[big_l:])
-    cs = np.empty(len(prod) + 1, dtype=complex)
+    cs = np.empty(len(z) - big_l + 1, dtype=complex)
     cs[0] = 0
-    np.cumsum(prod, out=cs[1:])
+    np.multiply(z[:-big_l], z[big_l:].conj(), out=cs[1:])
+    np.cumsum(cs[1:], out=cs[1:])
     p = cs[big_l : big_l + count] - cs[:count]
-    energy = z.real * z.real + z.imag * z.imag
-    ce = np.empty(len(energy) + 1)
+    ce = np.empty(len(z) + 1)
     ce[0] = 0
-    np.cumsum(energy, out=ce[1:])
+    flat = z.view(float).reshape(-1, 2) if z.flags.c_contiguous else np.column_stack((z.real, z.imag))
+    np.einsum("ij,ij->i", flat, flat, out=ce[1:])  # |z|²
+    np.cumsum(ce[1:], out=ce[1:])
     e1 = ce[big_l:] - ce[: len(ce) - big_l]  # Σ_{l<L} |z[n+l]|² for n = 0 .. len(z)−L
     r = 0.5 * (e1[:count] + e1[big_l : big_l + count])
     return p, r
