@@ -10,6 +10,9 @@ antenna-port baseband in √W (from ``RfScene.synthesise``, thermal noise includ
 Butterworth, corner ``rx_rf_bandwidth``/2, the TIA + BBF) → gain (manual or AGC) against full scale → DC offset →
 12-bit ADC: round, clip I and Q to −2048…2047. The LO and the sample clock share one crystal with ``lo_ppm``
 error: the scene is asked for the band at ``rx_lo·(1+ppm·1e-6)`` sampled at ``sample_rate·(1+ppm·1e-6)``.
+Where the scene says ``supports_rx_filter`` (``RfScene``) the analog low-pass is handed to it
+(``synthesise(..., rx_filter=AnalogLowpass)``) and applied where the signal is made, in its frequency domain (per
+OFDM symbol, on the noise pool once); other scenes get it here, by FFT over the buffer with a 64-sample lead.
 
 Full scale: a CW tone of ``full_scale_dbm − gain_db`` dBm at the antenna port has amplitude 2048 (0 dBFS).
 
@@ -159,6 +162,23 @@ class Ad9361RxModel:
             raise ValueError("Ad9361RxModel: AGC targets must be in −40…0 dBFS (mean) and −20…0 dBFS (peak)")
         if self.filter_order not in (1, 2, 3, 4, 5):
             raise ValueError(f"Ad9361RxModel.filter_order: {self.filter_order} not in 1…5")
+
+
+@dataclass(frozen=True)
+class AnalogLowpass:
+    """The AD9361's analog receive low-pass (TIA + BBF) as a Butterworth of ``order`` with corner ``corner_hz``.
+
+    Calling it with baseband frequencies (Hz, array) gives the complex response there; hashable, so a scene can
+    cache what it filtered with it (``RfScene.synthesise(..., rx_filter=…)``).
+    """
+
+    order: int
+    corner_hz: float
+
+    def __call__(self, f_hz: np.ndarray) -> np.ndarray:
+        z, p, k = scipy.signal.butter(self.order, 2 * np.pi * self.corner_hz, analog=True, output="zpk")
+        _, h = scipy.signal.freqs_zpk(z, p, k, worN=2 * np.pi * np.asarray(f_hz, float))
+        return h
 
 
 def _as_number(value: Any, what: str) -> float:
@@ -580,18 +600,19 @@ class VirtualPluto:
             raise OSError(errno.ENOMEM, f"Cannot allocate memory (rx_buffer_size {n})")
         return int(n), tuple(self._rx_enabled)
 
+    def _analog_filter(self, fs_hz: float) -> AnalogLowpass | None:
+        """The analog Butterworth (corner rx_rf_bandwidth/2), or None when it is flat over the sampled band."""
+        corner = self._rf_bw / 2
+        if corner >= 2.0 * fs_hz:
+            return None  # far outside the sampled band: flat
+        return AnalogLowpass(self.model.filter_order, float(corner))
+
     def _lowpass(self, n: int, fs_hz: float) -> np.ndarray | None:
         """Frequency response (n,) on the FFT grid of the analog Butterworth (corner rx_rf_bandwidth/2), or None."""
         key = (self._rf_bw, n, round(fs_hz, 3))
         if key not in self._sos_cache:
-            corner = self._rf_bw / 2
-            if corner >= 2.0 * fs_hz:
-                self._sos_cache[key] = None  # far outside the sampled band: flat
-            else:
-                z, p, k = scipy.signal.butter(self.model.filter_order, 2 * np.pi * corner, analog=True, output="zpk")
-                f = np.fft.fftfreq(n, 1 / fs_hz)
-                _, h = scipy.signal.freqs_zpk(z, p, k, worN=2 * np.pi * f)
-                self._sos_cache[key] = h.astype(np.complex64)
+            filt = self._analog_filter(fs_hz)
+            self._sos_cache[key] = None if filt is None else filt(np.fft.fftfreq(n, 1 / fs_hz)).astype(np.complex64)
             if len(self._sos_cache) > 16:
                 self._sos_cache.pop(next(iter(self._sos_cache)))
         return self._sos_cache.get(key)
@@ -617,8 +638,12 @@ class VirtualPluto:
         duration = n / fs_nom
         t0 = float(self.timeline.next_capture(duration))
         self.last_capture_start_s = t0
-        lead = self._LEAD
-        if getattr(self.scene, "supports_reuse", False):
+        in_scene = getattr(self.scene, "supports_rx_filter", False)  # the scene applies the filter where it
+        lead = 0 if in_scene else self._LEAD  # builds the signal (its frequency domain); otherwise we filter here
+        if in_scene:
+            x = self.scene.synthesise(t0, n, fs, self._lo * k, self.timeline.pose, reuse_buffer=True,
+                                      rx_filter=self._analog_filter(fs))  # fmt: skip
+        elif getattr(self.scene, "supports_reuse", False):
             x = self.scene.synthesise(t0 - lead / fs, n + lead, fs, self._lo * k, self.timeline.pose, reuse_buffer=True)
         else:
             x = self.scene.synthesise(t0 - lead / fs, n + lead, fs, self._lo * k, self.timeline.pose)
@@ -626,7 +651,7 @@ class VirtualPluto:
         if x.shape != (2, n + lead):
             raise RuntimeError(f"scene.synthesise returned shape {x.shape}, expected (2, {n + lead})")
         n_fft = scipy.fft.next_fast_len(n + lead + 32)  # zero-padded: the filter's tail falls in the padding
-        h = self._lowpass(n_fft, fs)
+        h = None if in_scene else self._lowpass(n_fft, fs)
         out = np.empty((len(chans), n, 2), dtype=np.int16)
         for i, ch in enumerate(chans):
             y = x[ch]

@@ -16,6 +16,11 @@ Paper §III-C, eq. (Rx_signal): y_ℓ(t) = Σ_u Σ_p a_{p,u,ℓ} z_u(t − τ_{p
   bank of complex Gaussians drawn once from the scene's generator, read in 16384-sample blocks at random offsets
   and rotations (the technique of GNU Radio's fastnoise source; it keeps noise from dominating the run time).
   ``noise="exact"`` draws every sample; ``noise="off"`` disables noise.
+- the receiver's analog low-pass, when the caller gives it (``rx_filter``, as ``VirtualPluto`` does), multiplies
+  each subcarrier by its response at the subcarrier's baseband frequency, and filters the noise pool once: per
+  OFDM symbol this is a cyclic filtering, equal to the linear one within the FFT windows (to about −45 dB: the
+  response is cut at ±f_s/2 in both) but without the few-sample ramps at the first CP samples and after the
+  symbol's end.
 
 Large-scale quantities (path loss, LOS state, shadowing) are evaluated along the capture every ``pose_step_s``
 (default 5 ms) at the UAV's centre; small-scale ones per slot per antenna.
@@ -304,8 +309,11 @@ class RfScene:
     # ------------------------------------------------------------------ synthesis
     supports_reuse = True  # synthesise(..., reuse_buffer=True) is understood (VirtualPluto uses it)
 
+    supports_rx_filter = True  # synthesise(..., rx_filter=H) applies the receiver's analog response (VirtualPluto)
+
     def synthesise(self, t0_s: float, n_samples: int, sample_rate: float, lo_hz: float,
-                   pose_fn: Callable[[float], UavPose], reuse_buffer: bool = False) -> np.ndarray:  # fmt: skip
+                   pose_fn: Callable[[float], UavPose], reuse_buffer: bool = False,
+                   rx_filter: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:  # fmt: skip
         """Baseband at the two antenna ports over [t0, t0 + n/fs), complex64 (2, n) in √W.
 
         Parameters
@@ -315,6 +323,12 @@ class RfScene:
         pose_fn : t → UavPose of the UAV during the capture.
         reuse_buffer : return a view into a work buffer that the next call overwrites (saves the page faults of
         fresh memory on every capture); default False: a fresh array.
+        rx_filter : optional receiver analog response, a hashable callable f (Hz, baseband, array) → complex gain.
+            When given, the output is the band after that filter, applied where the signal is made: on each UE's
+            subcarriers at their baseband frequency (CFO and LO offset included) before the IFFT — a cyclic
+            filtering of each OFDM symbol, equal to the linear one wherever the filter's memory fits in the CP
+            (the AD9361's Butterworth rings down in a few samples, the CP is 9) —, on each interferer at its
+            offset, and on the noise pool once (``noise="exact"``: over the capture by FFT).
         """
         n = int(n_samples)
         fs = float(sample_rate)
@@ -334,12 +348,12 @@ class RfScene:
         out[:, :margin] = 0
         out[:, margin + n :] = 0
         y = out[:, margin : margin + n]
-        self._write_noise(y, fs)
+        self._write_noise(y, fs, rx_filter)
         tp, pos, vel, rot = self._pose_grid(t0_s - 2e-3, t1 + 2e-3, pose_fn, t0_s, t1)
         if self._states:
-            self._add_ues(out, margin, t0_s, n, fs, lo_hz, tp, pos, vel, rot)
+            self._add_ues(out, margin, t0_s, n, fs, lo_hz, tp, pos, vel, rot, rx_filter)
         for intf, prm in zip(self.interferers, self._intf_params):
-            self._add_interferer(y, intf, prm, t0_s, fs, lo_hz, tp, pos, rot)
+            self._add_interferer(y, intf, prm, t0_s, fs, lo_hz, tp, pos, rot, rx_filter)
         return y
 
     # ------------------------------------------------------------------ vectorised synthesis (all UEs at once)
@@ -425,7 +439,7 @@ class RfScene:
                 g[:, :, a, 1:] *= f_rs * np.sum((c * e1 + s * e2) * pol_rs, axis=-1)
         return length, g
 
-    def _add_ues(self, out, margin, t0, n, fs, lo_hz, tp, pos, vel, rot):
+    def _add_ues(self, out, margin, t0, n, fs, lo_hz, tp, pos, vel, rot, rx_filter=None):
         """Add every UE's uplink to ``out`` (2, n + 2·margin): channel per slot in the frequency domain, one IFFT
         batch per numerology group, slice adds where the symbols land."""
         groups: dict[int, list[int]] = {}
@@ -499,8 +513,10 @@ class RfScene:
             wm = _geometric(-2 * np.pi * mid * f_band[:, 0][:, None, None], -2 * np.pi * mid * df, n_b)
             h = np.matmul(np.ascontiguousarray(a.transpose(0, 2, 1, 3)), wm)  # (U, 2, S, n_b)
             h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b)[:, None]
-            h = h.astype(np.complex64)
             d_off = f_u - lo_hz  # CFO and LO offset at baseband
+            if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
+                h *= rx_filter(f_band + d_off[:, None])[:, None, None, :]
+            h = h.astype(np.complex64)
             scale = np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft))
             tab = self._layout_table(nfft, mu)
             if (~traffic).any():
@@ -680,7 +696,7 @@ class RfScene:
     def _tx_scale(self, st: _UeState) -> float:
         return math.sqrt(10 ** ((st.ue.tx_power_dbm - 30) / 10))
 
-    def _add_interferer(self, y, intf: Interferer, prm, t0, fs, lo_hz, tp, pos, rot):
+    def _add_interferer(self, y, intf: Interferer, prm, t0, fs, lo_hz, tp, pos, rot, rx_filter=None):
         f, ph, theta0 = prm
         n = y.shape[1]
         t_c = t0 + 0.5 * n / fs
@@ -691,6 +707,8 @@ class RfScene:
         pl = ch.pathloss_38901(self.env.model, True, d2, float(d.mean()), max(float(pos[i, 2]), 1.0),
                                max(float(intf.position_enu[2]), 0.5), self.carrier_hz)  # fmt: skip
         amp = math.sqrt(10 ** ((intf.power_dbm - 30 - pl) / 10))
+        if rx_filter is not None:  # a narrowband tone: the response at its offset (its envelope varies over ms)
+            amp = amp * complex(rx_filter(np.array([self.carrier_hz + intf.offset_hz - lo_hz]))[0])
         tc = t0 + np.arange(0, n + 4096, 4096) / fs
         env_c = 1 + intf.depth * np.sum(np.sin(2 * np.pi * f[0][None, :] * tc[:, None] + ph[0]), axis=1) / 3
         wander = theta0 + np.sum(np.sin(2 * np.pi * f[1][None, :] * tc[:, None] + ph[1]), axis=1)
@@ -704,8 +722,22 @@ class RfScene:
         """Thermal noise (W) in ``bandwidth_hz`` at the antenna port: k·T0·B·F."""
         return ch.thermal_noise_w(bandwidth_hz, self.noise_figure_db)
 
-    def _write_noise(self, y, fs):
-        """Fill y (2, n) with the thermal noise of the sampled band (zeros with noise="off")."""
+    def _filtered_pool(self, rx_filter, fs: float) -> np.ndarray:
+        """The noise pool through ``rx_filter`` (cyclic, by one FFT of the pool; cached per filter and rate)."""
+        if rx_filter is None:
+            return self._pool
+        cache = self.__dict__.setdefault("_pool_cache", {})
+        key = (rx_filter, round(fs, 3))
+        if key not in cache:
+            if len(cache) >= 2:
+                cache.pop(next(iter(cache)))
+            m = len(self._pool)
+            resp = rx_filter(np.fft.fftfreq(m, 1 / fs)).astype(np.complex64)
+            cache[key] = scipy.fft.ifft(scipy.fft.fft(self._pool) * resp).astype(np.complex64)
+        return cache[key]
+
+    def _write_noise(self, y, fs, rx_filter=None):
+        """Fill y (2, n) with the thermal noise of the sampled band (zeros with noise="off"), through rx_filter."""
         if self.noise == "off":
             y[...] = 0
             return
@@ -714,7 +746,11 @@ class RfScene:
         if self.noise == "exact":
             z = self._noise_rng.standard_normal((2, 2, n), dtype=np.float32)
             y[...] = sigma * np.sqrt(np.float32(0.5)) * (z[:, 0] + 1j * z[:, 1])
+            if rx_filter is not None:
+                resp = rx_filter(np.fft.fftfreq(n, 1 / fs)).astype(np.complex64)
+                y[...] = scipy.fft.ifft(scipy.fft.fft(y, axis=-1) * resp, axis=-1)
             return
+        pool = self._filtered_pool(rx_filter, fs)
         rng = self._noise_rng
         n_blk = (n + _NOISE_BLOCK - 1) // _NOISE_BLOCK
         offs = rng.integers(0, _NOISE_POOL, (2, n_blk))
@@ -723,7 +759,7 @@ class RfScene:
             for b in range(n_blk):
                 s = b * _NOISE_BLOCK
                 e = min(n, s + _NOISE_BLOCK)
-                np.multiply(self._pool[offs[a, b] : offs[a, b] + (e - s)], turns[a, b], out=y[a, s:e])
+                np.multiply(pool[offs[a, b] : offs[a, b] + (e - s)], turns[a, b], out=y[a, s:e])
 
     # ------------------------------------------------------------------ report
     def channel_response(self, t_s: float, pose: UavPose) -> dict:
