@@ -676,7 +676,11 @@ class VirtualPluto:
     def rx(self):
         """Receive one buffer per enabled channel: complex arrays of 12-bit sample values (list, or one array)."""
         raw, _ = self.capture()
-        data = [raw[i, :, 0] + 1j * raw[i, :, 1] for i in range(raw.shape[0])]
+        data = []
+        for i in range(raw.shape[0]):  # complex128 like pyadi-iio, filled in one cast from the int16 I/Q pairs
+            c = np.empty(raw.shape[1], np.complex128)
+            c.view(np.float64).reshape(-1, 2)[...] = raw[i]
+            data.append(c)
         return data[0] if len(data) == 1 else data
 
     def __repr__(self) -> str:

@@ -515,7 +515,7 @@ class RfScene:
             h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b)[:, None]
             d_off = f_u - lo_hz  # CFO and LO offset at baseband
             if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
-                h *= rx_filter(f_band + d_off[:, None])[:, None, None, :]
+                h *= self._filter_on_bands(rx_filter, f_band + d_off[:, None])[:, None, None, :]
             h = h.astype(np.complex64)
             scale = np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft))
             tab = self._layout_table(nfft, mu)
@@ -525,6 +525,16 @@ class RfScene:
             if traffic.any():
                 self._with_traffic(out, margin, [i for i in range(u_n) if traffic[i]], sts, ks, occ, h, n_k, bins,
                                    nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
+
+    def _filter_on_bands(self, rx_filter, f: np.ndarray) -> np.ndarray:
+        """rx_filter(f) for the (U, n_b) baseband frequencies of the UEs' bands (cached: fixed for a scene and LO)."""
+        cache = self.__dict__.setdefault("_band_filter", {})
+        key = (rx_filter, f.shape, f.tobytes())
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = rx_filter(f)
+        return cache[key]
 
     def _slot_map(self, nfft: int, spf: int, sis: int, tab) -> np.ndarray:
         """Indices into a slot's 14 IFFT outputs that lay them out with their cyclic prefixes (shared objects for
@@ -621,6 +631,9 @@ class RfScene:
                 if len(q) > 1 and np.all(d == d[0]) and d[0] >= length and st_q[0] + len(q) * d[0] <= out.shape[1]:
                     view = out[:, st_q[0] : st_q[0] + len(q) * d[0]].reshape(2, len(q), d[0])
                     view[:, :, :length] += sym[:, q]
+                elif len(q) > 1 and np.all(np.abs(d) >= length):  # not overlapping: one gather-scatter add
+                    idx = (st_q[:, None] + np.arange(length)).ravel()
+                    out[:, idx] += sym[:, q].reshape(2, -1)
                 else:
                     for qq, start in zip(q.tolist(), st_q.tolist()):
                         out[:, start : start + length] += sym[:, qq]
