@@ -113,7 +113,7 @@ def _terminate(proc: subprocess.Popen) -> None:
         return
     proc.terminate()
     try:
-        proc.wait(timeout=5)
+        proc.wait(timeout=2)  # arducopter blocked on a physics reply takes ~2 s to act on SIGTERM
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
