@@ -39,6 +39,7 @@ from sitl.ardupilot.relay import TcpRelay
 from sitl.json_bridge import (
     DEFAULT_ESC,
     INSTANCE_PORT_STRIDE,
+    MAX_INSTANCE,
     EscRange,
     JsonBridge,
     JsonBridgeServer,
@@ -84,6 +85,27 @@ def find_arducopter(path: str | os.PathLike | None = None) -> Path:
     if not os.access(binary, os.X_OK):
         raise ArduCopterNotFound(f"arducopter binary from {source} is not executable: {binary}")
     return binary.resolve()
+
+
+def _port_free(port: int, kind: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance(first: int = 0) -> int:
+    """The first arducopter instance from ``first`` on whose ports (MAVLink TCP 5760/5762/5763 and SIM_JSON UDP
+    9002, + 10·instance) are free on 127.0.0.1 here (a namespaced arducopter takes only the outer TCP ports and
+    the UDP port inside its namespace, but a plain one takes both on every interface)."""
+    for instance in range(first, MAX_INSTANCE + 1):
+        base = mavlink_tcp_port(instance)
+        if all(_port_free(base + k, socket.SOCK_STREAM) for k in SERIAL_TCP_OFFSETS) and \
+                _port_free(json_port(instance), socket.SOCK_DGRAM):
+            return instance
+    raise OSError(f"no arducopter instance in {first}..{MAX_INSTANCE} has its ports free on 127.0.0.1")
 
 
 @dataclass(frozen=True)
@@ -414,4 +436,5 @@ __all__ = [
     "ArduPilotSitl",
     "INSTANCE_PORT_STRIDE",
     "find_arducopter",
+    "free_instance",
 ]

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl.ardupilot import DEFAULTS_FILE
-from sitl.ardupilot.launcher import ArduCopterOptions, ArduPilotSitl, find_arducopter
+from sitl.ardupilot.launcher import ArduCopterOptions, ArduPilotSitl, find_arducopter, free_instance
 from sitl.json_bridge import FlightModelPhysics
 
 COPTER_MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
@@ -39,8 +39,8 @@ class ArduPilotVehicle:
         ``sitl.flight_model.Wind`` and ``BatteryConfig``.
     binary : path, optional
         arducopter; default from the ``ARDUCOPTER`` environment variable.
-    instance : int
-        arducopter instance (ports 5760/9002 + 10·instance).
+    instance : int or None
+        arducopter instance (ports 5760/9002 + 10·instance); None takes the first one with free ports.
     speedup : float
         arducopter ``--speedup``: its pacing ceiling against the wall clock (lockstep gates it anyway).
     isolation : str
@@ -51,9 +51,9 @@ class ArduPilotVehicle:
         Raw MAVLink both ways (world log).
     """
 
-    def __init__(self, home, rng: np.random.Generator, *, wind=None, battery=None, binary=None, instance: int = 0,
-                 speedup: float = 1000.0, isolation: str = "auto", defaults: Sequence[Path] = (),
-                 workdir: Path | None = None, heading_deg: float = 0.0,
+    def __init__(self, home, rng: np.random.Generator, *, wind=None, battery=None, binary=None,
+                 instance: int | None = 0, speedup: float = 1000.0, isolation: str = "auto",
+                 defaults: Sequence[Path] = (), workdir: Path | None = None, heading_deg: float = 0.0,
                  on_mavlink: Callable[[float, str, bytes], None] | None = None) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -62,6 +62,8 @@ class ArduPilotVehicle:
         self.physics = FlightModelPhysics.create(home, rng_fm, heading_deg=heading_deg, **kwargs)
         self.flight_model = self.physics.fm
         self.home = self.physics.home
+        if instance is None:
+            instance = free_instance()
         options = ArduCopterOptions(binary=find_arducopter(binary), home=(*self.home, heading_deg), instance=instance,
                                     speedup=speedup, isolation=isolation, defaults=(DEFAULTS_FILE, *defaults),
                                     workdir=workdir)

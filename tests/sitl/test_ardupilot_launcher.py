@@ -250,7 +250,7 @@ def test_ardupilot_vehicle_has_the_builtin_vehicles_interface(stand_in, monkeypa
     from sitl.ardupilot.vehicle import ArduPilotVehicle
 
     monkeypatch.setenv("ARDUCOPTER", str(stand_in))
-    with ArduPilotVehicle(HOME[:3], np.random.default_rng(1), instance=_free_instance()) as vehicle:
+    with ArduPilotVehicle(HOME[:3], np.random.default_rng(1), instance=None) as vehicle:
         vehicle.advance_to(0.5)
         assert vehicle.time == pytest.approx(0.5, abs=1 / 1200 + 1e-12)
         truth = vehicle.truth()
