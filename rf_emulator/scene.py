@@ -579,6 +579,23 @@ class RfScene:
     def _srs_only(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
         """UEs without traffic: only their SRS symbols are synthesised."""
         n_b = h.shape[-1]
+        static = all(sts[u].static_srs for u in rows_u)
+        key = (tuple(rows_u), occ.tobytes(), occ.shape, nfft, n_b)
+        rows_cache = self.__dict__.setdefault("_srs_rows", {})
+        hit = rows_cache.get(key) if static else None
+        if hit is None:
+            hit = self._srs_rows_for(rows_u, sts, ks, occ, nfft, spf, n_b)
+            if static and hit is not None:
+                if len(rows_cache) > 16:
+                    rows_cache.clear()
+                rows_cache[key] = hit
+        if hit is None:
+            return
+        ru, rs, rsym, rx = hit
+        self._srs_place(out, margin, ru, rs, rsym, rx, h, n_k, bins, ks, nfft, spf, tab, d_off, scale, t0, fs)
+
+    def _srs_rows_for(self, rows_u, sts, ks, occ, nfft, spf, n_b):
+        """Rows (UE, slot, symbol, frequency-domain content on the band) of the SRS symbols in a capture."""
         ru, rs, rsym, rx = [], [], [], []
         for u in rows_u:
             st = sts[u]
@@ -598,9 +615,13 @@ class RfScene:
                     rsym.append(np.array([sym]))
                     rx.append(v[None])
         if not ru or sum(len(r) for r in ru) == 0:
-            return
+            return None
         ru, rs, rsym = np.concatenate(ru), np.concatenate(rs), np.concatenate(rsym)
-        rx = np.concatenate(rx)
+        order = np.argsort(ru, kind="stable")  # rows grouped by UE (one add per UE below)
+        return ru[order], rs[order], rsym[order], np.concatenate(rx)[order]
+
+    def _srs_place(self, out, margin, ru, rs, rsym, rx, h, n_k, bins, ks, nfft, spf, tab, d_off, scale, t0, fs):
+        """The SRS rows through the channel, one IFFT batch, CP, CFO, added where each symbol lands."""
         y = rx[None] * h[ru, :, rs, :].transpose(1, 0, 2)  # (2, R, n_b)
         r_n = len(ru)
         spec = np.zeros((2, r_n, nfft), np.complex64)
@@ -623,19 +644,26 @@ class RfScene:
             sym *= (ph[:, None] * ramp).astype(np.complex64)[None]
             length = cp + nfft
             starts_sel = p0[sel]
-            ue_sel = ru[sel]
-            for u in np.unique(ue_sel):  # per UE: evenly spaced symbols are added through one strided view
-                q = np.nonzero(ue_sel == u)[0]
+            ue_sel = ru[sel]  # sorted: each UE's rows are one run
+            cut = np.flatnonzero(np.diff(ue_sel)) + 1
+            for q0, q1 in zip(np.r_[0, cut].tolist(), np.r_[cut, len(ue_sel)].tolist()):
+                q = slice(q0, q1)  # one UE: evenly spaced symbols through one strided view, else one scatter
                 st_q = starts_sel[q]
                 d = np.diff(st_q)
-                if len(q) > 1 and np.all(d == d[0]) and d[0] >= length and st_q[0] + len(q) * d[0] <= out.shape[1]:
-                    view = out[:, st_q[0] : st_q[0] + len(q) * d[0]].reshape(2, len(q), d[0])
-                    view[:, :, :length] += sym[:, q]
-                elif len(q) > 1 and np.all(np.abs(d) >= length):  # not overlapping: one gather-scatter add
-                    idx = (st_q[:, None] + np.arange(length)).ravel()
-                    out[:, idx] += sym[:, q].reshape(2, -1)
+                if q1 - q0 > 1 and np.all(d >= length):  # runs of evenly spaced symbols (the spacing changes by a
+                    brk = np.r_[0, np.flatnonzero(np.diff(d)) + 1, len(d)].tolist()  # sample where drift or TA does)
+                    sq = st_q.tolist()
+                    for r0, r1 in zip(brk[:-1], brk[1:]):
+                        r1 = r1 + 1 if r1 == len(d) else r1  # the last run takes the last symbol
+                        step, n_r = sq[r0 + 1] - sq[r0] if r1 - r0 > 1 else length, r1 - r0
+                        if sq[r0] + n_r * step > out.shape[1]:
+                            for qq in range(r0, r1):
+                                out[:, sq[qq] : sq[qq] + length] += sym[:, q0 + qq]
+                            continue
+                        view = out[:, sq[r0] : sq[r0] + n_r * step].reshape(2, n_r, step)
+                        view[:, :, :length] += sym[:, q0 + r0 : q0 + r1]
                 else:
-                    for qq, start in zip(q.tolist(), st_q.tolist()):
+                    for qq, start in zip(range(q0, q1), st_q.tolist()):
                         out[:, start : start + length] += sym[:, qq]
 
     def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
