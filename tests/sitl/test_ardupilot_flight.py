@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from sitl.ardupilot.launcher import ARDUCOPTER_ENV, ArduCopterOptions, ArduPilotSitl, find_arducopter
+from sitl.ardupilot.launcher import ARDUCOPTER_ENV, ArduCopterOptions, ArduPilotSitl, find_arducopter, free_instance
 from sitl.json_bridge import FlightModelPhysics, mavlink_tcp_port
 
 pytestmark = [
@@ -131,7 +131,7 @@ class Gcs:
 def flight(tmp_path_factory):
     binary = find_arducopter()
     physics = FlightModelPhysics.create(GROUND, np.random.default_rng(2026))
-    instance = 40
+    instance = free_instance(40)
     options = ArduCopterOptions(binary=binary, home=(*physics.home, 0.0), instance=instance, speedup=50,
                                 workdir=tmp_path_factory.mktemp("arducopter"))
     vehicle = ArduPilotSitl(options, physics)

@@ -35,7 +35,7 @@ def test_ci_smoke_with_arducopter_finds_every_ue(tmp_path, monkeypatch):
         wind = Wind(north_mps=vn, east_mps=ve, turbulence=w.turbulence, turbulence_wind_20ft_mps=w.speed_ms)
         b = scenario.uav.battery
         battery = BatteryConfig(cells=b.cells, capacity_mah=b.capacity_mah, initial_remaining=b.charge)
-        vehicle = ArduPilotVehicle(world.home_geodetic(scenario), rng, wind=wind, battery=battery, instance=41,
+        vehicle = ArduPilotVehicle(world.home_geodetic(scenario), rng, wind=wind, battery=battery, instance=None,
                                    on_mavlink=on_mavlink, workdir=tmp_path / "arducopter")
         built.append(vehicle)
         return vehicle

@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from sitl.ardupilot import DEFAULTS_FILE
-from sitl.ardupilot.launcher import ARDUCOPTER_ENV, ArduCopterOptions, ArduCopterProcess, ArduPilotSitl, find_arducopter
+from sitl.ardupilot.launcher import (
+    ARDUCOPTER_ENV,
+    ArduCopterOptions,
+    ArduCopterProcess,
+    ArduPilotSitl,
+    find_arducopter,
+    free_instance,
+)
 from sitl.json_bridge import FlightModelPhysics, JsonBridgeServer
 
 pytestmark = [
@@ -30,8 +37,8 @@ def _options(tmp_path, instance: int, *extra_parms: str) -> ArduCopterOptions:
         extra.write_text("\n".join(extra_parms) + "\n")
         defaults.append(extra)
     physics_home = FlightModelPhysics.create(GROUND).home
-    return ArduCopterOptions(binary=find_arducopter(), home=(*physics_home, 0.0), instance=instance, speedup=100,
-                             defaults=tuple(defaults), workdir=tmp_path / "w")
+    return ArduCopterOptions(binary=find_arducopter(), home=(*physics_home, 0.0), instance=free_instance(instance),
+                             speedup=100, defaults=tuple(defaults), workdir=tmp_path / "w")
 
 
 def test_a_restarted_arducopter_resets_the_physics(tmp_path):
