@@ -82,3 +82,24 @@ def test_no_time_sync_is_accepted(tmp_path):
         sitl.advance_to(2.0)
         assert sitl.bridge.stats.steps == 2400 and sitl.bridge.stats.frame_rate == 1200
     assert "no_time_sync" in (sitl.process.workdir / "arducopter.log").read_text()
+
+
+def test_lockstep_without_commands_is_bit_for_bit_repeatable(tmp_path):
+    """With no MAVLink input, arducopter under the synthetic clock is deterministic: same servo outputs, same
+    trajectory, step for step (commands from a client land on frames that depend on scheduling)."""
+    import hashlib
+
+    def run(k: int) -> tuple[str, int]:
+        digest, count = hashlib.sha256(), [0]
+
+        def on_step(rec) -> None:
+            digest.update(repr((rec.frame_count, rec.pwm, rec.state.position, rec.state.quaternion)).encode())
+            count[0] += 1
+
+        options = _options(tmp_path / str(k), 46)
+        with ArduPilotSitl(options, FlightModelPhysics.create(GROUND, np.random.default_rng(7)), on_step=on_step) as s:
+            s.advance_to(10.0)
+        return digest.hexdigest(), count[0]
+
+    first, second = run(0), run(1)
+    assert first == second and first[1] == 12000
