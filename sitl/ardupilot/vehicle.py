@@ -40,7 +40,7 @@ class ArduPilotVehicle:
     binary : path, optional
         arducopter; default from the ``ARDUCOPTER`` environment variable.
     instance : int or None
-        arducopter instance (ports 5760/9002 + 10·instance); None takes the first one with free ports.
+        arducopter instance (ports 5760/9002 + 10·instance); None (default) takes the first one with free ports.
     speedup : float
         arducopter ``--speedup``: its pacing ceiling against the wall clock (lockstep gates it anyway).
     isolation : str
@@ -52,7 +52,7 @@ class ArduPilotVehicle:
     """
 
     def __init__(self, home, rng: np.random.Generator, *, wind=None, battery=None, binary=None,
-                 instance: int | None = 0, speedup: float = 1000.0, isolation: str = "auto",
+                 instance: int | None = None, speedup: float = 1000.0, isolation: str = "auto",
                  defaults: Sequence[Path] = (), workdir: Path | None = None, heading_deg: float = 0.0,
                  on_mavlink: Callable[[float, str, bytes], None] | None = None) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav
