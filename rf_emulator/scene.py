@@ -92,6 +92,24 @@ def _geometric(phase0: np.ndarray, step: np.ndarray, n: int) -> np.ndarray:
     return np.cumprod(out, axis=-1)
 
 
+def _lay_out_symbols(td: np.ndarray, cps, sig: np.ndarray) -> None:
+    """sig[..., :] = the slot's symbols td[..., q, :] (IFFT outputs) each preceded by its last cps[q] samples."""
+    nfft = td.shape[-1]
+    cps = [int(c) for c in cps]
+    o, q = 0, 0
+    while q < len(cps):
+        c = cps[q]
+        e = q
+        while e + 1 < len(cps) and cps[e + 1] == c:
+            e += 1
+        run = e - q + 1  # symbols q..e share one CP length: one strided copy for all of them
+        v = sig[..., o : o + run * (c + nfft)].reshape(sig.shape[:-1] + (run, c + nfft))
+        v[..., :c] = td[..., q : e + 1, nfft - c :]
+        v[..., c:] = td[..., q : e + 1, :]
+        o += run * (c + nfft)
+        q = e + 1
+
+
 class _UeState:
     """What the scene keeps per UE: random fields, scatterers, O2I loss, precomputed frequency-domain content."""
 
@@ -177,6 +195,18 @@ class _UeState:
             if u >= tr.duty:
                 return self._traffic_bank[16]
         return self._traffic_bank[k % 16]
+
+    def traffic_slots(self, ks: np.ndarray, fft_size: int) -> np.ndarray | None:
+        """``traffic_slot`` for every absolute slot of ``ks`` at once: (S, 14, len(band)), or None."""
+        tr = self.ue.traffic
+        if tr is None:
+            return None
+        self.traffic_slot(int(ks[0]), fft_size)  # builds the bank
+        idx = ks % 16
+        if tr.duty < 1.0:  # the same hash as traffic_slot, in uint64 (exact modulo 2^32)
+            h = (ks.astype(np.uint64) * np.uint64(2654435761) + np.uint64(self._duty_seed)) % np.uint64(2**32)
+            idx = np.where(h.astype(np.float64) / 2**32 >= tr.duty, 16, idx)
+        return self._traffic_bank[idx]
 
 
 class RfScene:
@@ -626,7 +656,8 @@ class RfScene:
         r_n = len(ru)
         spec = np.zeros((2, r_n, nfft), np.complex64)
         spec[:, np.arange(r_n)[:, None], bins[ru]] = y
-        td = scipy.fft.ifft(spec, axis=-1) * scale[ru][None, :, None]
+        td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True)
+        td *= scale[ru][None, :, None]
         lay = self._layout_arrays(nfft, ks[0] // spf * 0 + 0, spf, tab)
         sis = ks[rs] % spf
         starts, cps = lay[0][sis, rsym], lay[1][sis, rsym]
@@ -673,9 +704,8 @@ class RfScene:
         x = np.zeros((len(rows_u), s_n, SYMBOLS_PER_SLOT, n_b), np.complex64)
         for r, u in enumerate(rows_u):
             st = sts[u]
-            for s, k in enumerate(ks.tolist()):
-                tr = st.traffic_slot(k, nfft)
-                x[r, s, :, : tr.shape[1]] = tr
+            tr = st.traffic_slots(ks, nfft)
+            x[r, :, :, : tr.shape[-1]] = tr
             occ_s = np.nonzero(occ[u])[0]
             if st.static_srs:
                 for sym, v in self._static_srs(st, nfft, n_b):
@@ -691,7 +721,7 @@ class RfScene:
         hh = (h[ru] * ph[:, None, :, None].astype(np.complex64)).transpose(1, 0, 2, 3)[:, :, :, None, :]
         for r in range(len(ru)):
             spec[:, r, :, :, bins[ru[r]]] = (x[None, r] * hh[:, r]).transpose(3, 0, 1, 2)
-        td = scipy.fft.ifft(spec, axis=-1).reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT * nfft)
+        td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True).reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT * nfft)
         maps = [self._slot_map(nfft, spf, k % spf, tab) for k in ks.tolist()]
         lens = np.array([len(m) for m in maps])
         slot_len = int(lens.max())
@@ -699,10 +729,11 @@ class RfScene:
         sig = np.empty((2, len(ru), s_n, slot_len), np.complex64) if same else \
             np.zeros((2, len(ru), s_n, slot_len), np.complex64)  # fmt: skip
         ramps = self._ramps(d_off[ru], fs, slot_len).astype(np.complex64)  # CFO within the slot
-        for r in range(len(ru)):
-            if same:
-                np.multiply(td[:, r][..., maps[0]], ramps[r], out=sig[:, r])
-            else:
+        if same:  # every slot laid out alike: CPs and bodies by strided slice copies, then the CFO ramp
+            _lay_out_symbols(td.reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT, nfft), tab[int(ks[0]) % spf][1], sig)
+            np.multiply(sig, ramps[None, :, None, :], out=sig)
+        else:
+            for r in range(len(ru)):
                 for s, gm in enumerate(maps):
                     sig[:, r, s, : len(gm)] = td[:, r, s, gm] * ramps[r, : len(gm)]
         for r, u in enumerate(rows_u):
