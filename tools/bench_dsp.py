@@ -4,6 +4,14 @@ A continuous two-antenna 3.84 MS/s stream carrying 6 UEs in 2 subbands (three cy
 parity) with SRS in every slot is synthesised first (not timed), then fed to the receiver in rx()-sized buffers.
 ``realtime_factor`` is stream seconds processed per wall-clock second on one core; every SRS occasion is
 processed (the paper's field system managed one measurement per second).
+
+The mission case is timed too: the lockstep mission (``helifly_6ue``) hands the receiver one 38400-sample (10 ms)
+two-antenna capture every second of sim time, so every capture follows a gap and every lane starts in acquisition.
+``capture_ms`` is the wall time per such capture (``capture_cpu_ms`` its CPU time: steadier on a shared machine)
+and ``mission_realtime_factor`` the sim seconds per wall second of the receiver alone (1 s per capture), for the
+6 UEs at a field-like SNR (15–35 dB per UE; the helifly mission measures 25–45 dB per subband), arriving anywhere
+in the slot but within ±2 samples of each other (timing advance aligns them at the gNB), with a receiver offset
+of 6 ppm at 866 MHz.
 """
 
 from __future__ import annotations
@@ -61,8 +69,57 @@ def _time_receiver(cfgs, scene, buffer_samples: int, repeats: int) -> dict:
     }
 
 
+MISSION_CAPTURE = 38400
+MISSION_INTERVAL_S = 1.0
+
+
+def _mission_captures(n_captures: int, seed: int = 2027) -> tuple[list, list[list[np.ndarray]]]:
+    """``n_captures`` independent 10 ms two-antenna captures of the 6-UE layout (each its own draw of arrival
+    times, SNRs and phases, as captures 1 s apart are)."""
+    cfgs = six_ue_configs()
+    rng = np.random.default_rng(seed)
+    slots = MISSION_CAPTURE // 1920
+    captures = []
+    for _ in range(n_captures):
+        arrival = float(rng.uniform(0.0, 1920.0))  # the capture starts anywhere in the slot
+        ues = [SceneUe(ue_id, cfg, snr_db=float(rng.uniform(15.0, 35.0)), delay=arrival + float(rng.uniform(-2, 2)),
+                       cfo_hz=float(rng.uniform(-300, 300))) for ue_id, cfg in cfgs]  # fmt: skip
+        scene = build_scene(ues, slots, rng.spawn(1)[0], sample_rate=SAMPLE_RATE, n_rb_grid=N_RB_GRID,
+                            rx_cfo_hz=5200.0, quantise=True)  # fmt: skip
+        captures.append([a for a in scene.samples])
+    return cfgs, captures
+
+
+def _time_mission(cfgs, captures, repeats: int) -> dict:
+    best_wall = best_cpu = float("inf")
+    n_meas = 0
+    stats: dict = {}
+    for _ in range(repeats):
+        rx = SrsReceiver([UeSrs(u, c) for u, c in cfgs], SAMPLE_RATE, N_RB_GRID)
+        wall = cpu = 0.0
+        n_meas = 0
+        for k, bufs in enumerate(captures):
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            n_meas += len(rx.process(bufs, k * MISSION_INTERVAL_S))
+            wall += time.perf_counter() - wall0
+            cpu += time.process_time() - cpu0
+        best_wall, best_cpu = min(best_wall, wall), min(best_cpu, cpu)
+        stats = rx.stats
+    n = len(captures)
+    return {
+        "capture_ms": round(1e3 * best_wall / n, 3),
+        "capture_cpu_ms": round(1e3 * best_cpu / n, 3),
+        "mission_realtime_factor": round(n * MISSION_INTERVAL_S / best_wall, 1),
+        "mission_cpu_realtime_factor": round(n * MISSION_INTERVAL_S / best_cpu, 1),
+        "mission_captures": n,
+        "mission_measurements_per_capture": round(n_meas / n, 1),
+        "mission_acquisitions_per_capture": round(stats["acquisitions"] / n, 2),
+    }
+
+
 def run(quick: bool = False) -> dict:
-    """Benchmark the chain; returns a dict whose ``realtime_factor`` is for 65536-sample buffers.
+    """Benchmark the chain; returns a dict whose ``realtime_factor`` is for 65536-sample buffers (continuous
+    stream) and whose ``capture_ms`` / ``mission_realtime_factor`` are for the mission's discontinuous captures.
 
     The machine may be shared: the best of a few repeats is reported (wall and CPU time).
     """
@@ -81,6 +138,8 @@ def run(quick: bool = False) -> dict:
     if not quick:
         big = _time_receiver(cfgs, scene, 262144, repeats)
         result["realtime_factor_262144"] = big["realtime_factor"]
+    mission_cfgs, captures = _mission_captures(8 if quick else 40)
+    result.update(_time_mission(mission_cfgs, captures, repeats))
     return result
 
 
