@@ -84,12 +84,22 @@ class Environment:
         object.__setattr__(self, "buildings", tuple(self.buildings))
 
 
-def _geometric(phase0: np.ndarray, step: np.ndarray, n: int) -> np.ndarray:
+def _geometric(phase0: np.ndarray, step: np.ndarray, n: int, dtype=complex) -> np.ndarray:
     """exp(j(phase0 + k·step)) for k = 0..n−1 along a new last axis, by repeated multiplication (two exps)."""
-    out = np.empty(phase0.shape + (n,), complex)
+    out = np.empty(phase0.shape + (n,), dtype)
     out[..., 0] = np.exp(1j * phase0)
     out[..., 1:] = np.exp(1j * step)[..., None]
-    return np.cumprod(out, axis=-1)
+    return np.cumprod(out, axis=-1, out=out)
+
+
+def _expj64(phase: np.ndarray) -> np.ndarray:
+    """exp(j·phase) as complex64: the phase reduced modulo 2π in float64 first, then cos/sin in float32
+    (error ~1e-6 rad; the carrier phases here are thousands of radians)."""
+    p = np.remainder(phase, 2 * np.pi).astype(np.float32)
+    out = np.empty(phase.shape, np.complex64)
+    np.cos(p, out=out.real)
+    np.sin(p, out=out.imag)
+    return out
 
 
 def _lay_out_symbols(td: np.ndarray, cps, sig: np.ndarray) -> None:
@@ -284,12 +294,22 @@ class RfScene:
             cache[group] = (k, phi, fields[0][0].scale)
         return cache[group]
 
+    def _ue_positions(self, group: tuple[int, ...], t: np.ndarray) -> np.ndarray:
+        """UE positions (U, m, 3) at times t (m,), m; static UEs from one cached table."""
+        sts = [self._states[i] for i in group]
+        if all(st.ue.waypoints is None for st in sts):
+            cache = self.__dict__.setdefault("_static_pos", {})
+            if group not in cache:
+                cache[group] = np.stack([np.asarray(st.ue.position_enu, float) for st in sts])
+            return np.broadcast_to(cache[group][:, None, :], (len(sts), len(t), 3))
+        return np.stack([np.broadcast_to(st.ue.position_enu, (len(t), 3)) if st.ue.waypoints is None else
+                         np.stack([st.ue.position(float(ti)) for ti in t]) for st in sts]).astype(float)  # fmt: skip
+
     def _large_scale_all(self, group: tuple[int, ...], t: np.ndarray, uav_pos: np.ndarray) -> dict[str, np.ndarray]:
         """Large scale of a group of UEs over time samples: (U, m) arrays and ue_pos (U, m, 3)."""
         env = self.env
         sts = [self._states[i] for i in group]
-        ue_pos = np.stack([np.broadcast_to(st.ue.position_enu, uav_pos.shape) if st.ue.waypoints is None else
-                           np.stack([st.ue.position(float(ti)) for ti in t]) for st in sts]).astype(float)  # fmt: skip
+        ue_pos = self._ue_positions(group, t)
         d_vec = uav_pos[None] - ue_pos
         d2 = np.hypot(d_vec[..., 0], d_vec[..., 1])
         d3 = np.linalg.norm(d_vec, axis=-1)
@@ -323,7 +343,7 @@ class RfScene:
         (the harness knows the past, not the future) and positions are extrapolated with the velocity outside."""
         m = max(2, int(math.ceil((t_end - t_start) / self.pose_step_s)) + 1)
         tp = t_start + np.arange(m) * self.pose_step_s
-        tq = np.clip(tp, t_lo, t_hi)
+        tq = np.minimum(np.maximum(tp, t_lo), t_hi)
         poses = [pose_fn(float(t)) for t in tq]
         vel = np.stack([p.velocity_enu for p in poses])
         pos = np.stack([p.position_enu for p in poses]) + vel * (tp - tq)[:, None]
@@ -504,11 +524,10 @@ class RfScene:
             n_ls = max(2, int(math.ceil((tp[-1] - tp[0]) / LARGE_SCALE_STEP_S)) + 1)
             i_ls = np.unique(np.rint(np.linspace(0, last, n_ls)).astype(int))
             ls = self._large_scale_all(group, tp[i_ls], pos[i_ls])
-            to_ls = np.clip(np.searchsorted(i_ls, np.arange(len(tp)) - 0.5 * np.diff(i_ls).min()), 0, len(i_ls) - 1)
+            to_ls = np.minimum(np.searchsorted(i_ls, np.arange(len(tp)) - 0.5 * np.diff(i_ls).min()), len(i_ls) - 1)
             los_g = ls["los"][:, to_ls]  # (U, m)
             amp_g = (10 ** (-(ls["pathloss_db"] + ls["shadowing_db"] + ls["o2i_db"]) / 20))[:, to_ls]
-            ue_g = np.stack([np.broadcast_to(st.ue.position_enu, pos.shape) if st.ue.waypoints is None else
-                             np.stack([st.ue.position(float(t)) for t in tp]) for st in sts]).astype(float)  # fmt: skip
+            ue_g = self._ue_positions(group, tp)
             length_g, g_g = self._paths_all(group, ue_g, ant_pos_g, ant_axes_g)
             tau_c_g = np.linalg.norm(pos[None] - ue_g, axis=-1) / ch.C  # (U, m)
             d_gnb_g = np.linalg.norm(self.gnb - ue_g, axis=-1)
@@ -516,7 +535,7 @@ class RfScene:
             # per slot (middle), interpolated between pose samples
             t_k = ks * t_slot
             t_mid = t_k + 0.5 * t_slot
-            uu = np.clip((t_mid - tp[0]) / self.pose_step_s, 0, last - 1e-9)
+            uu = np.minimum(np.maximum((t_mid - tp[0]) / self.pose_step_s, 0.0), last - 1e-9)
             i0 = np.minimum(np.floor(uu).astype(int), last - 1)
             w = (uu - i0)[None, :, None, None]
             near = np.where(uu - i0 < 0.5, i0, i0 + 1)
@@ -538,15 +557,17 @@ class RfScene:
             # capture folded in at the band centre
             phase = ph0[:, None, None, :] - 2 * np.pi * f_u[:, None, None, None] * length / ch.C \
                 - 2 * np.pi * (excess - mid[:, None]) * f_band.mean(axis=1)[:, None, None, None]  # fmt: skip
-            a = g * np.exp(1j * phase)
+            a = _expj64(phase)  # complex64 from here on (the output is complex64 and 12-bit)
+            a *= g.astype(np.float32)
             # e^{−j2πfδ} on the band's subcarriers (evenly spaced: a geometric sequence per path)
-            wm = _geometric(-2 * np.pi * mid * f_band[:, 0][:, None, None], -2 * np.pi * mid * df, n_b)
+            wm = _geometric(-2 * np.pi * mid * f_band[:, 0][:, None, None], -2 * np.pi * mid * df, n_b, np.complex64)
             h = np.matmul(np.ascontiguousarray(a.transpose(0, 2, 1, 3)), wm)  # (U, 2, S, n_b)
-            h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b)[:, None]
+            h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b,
+                            np.complex64)[:, None]  # fmt: skip
             d_off = f_u - lo_hz  # CFO and LO offset at baseband
             if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
                 h *= self._filter_on_bands(rx_filter, f_band + d_off[:, None])[:, None, None, :]
-            h = h.astype(np.complex64)
+            h = h.astype(np.complex64, copy=False)
             scale = np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft))
             tab = self._layout_table(nfft, mu)
             if (~traffic).any():
