@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
+from numpy.lib.stride_tricks import as_strided
 from scipy.special import ndtr
 
 from onboard.nr import N_SC_RB, SYMBOLS_PER_SLOT, slot_duration, slots_per_frame, subcarrier_spacing, symbol_layout
@@ -708,12 +709,9 @@ class RfScene:
                     for r0, r1 in zip(brk[:-1], brk[1:]):
                         r1 = r1 + 1 if r1 == len(d) else r1  # the last run takes the last symbol
                         step, n_r = sq[r0 + 1] - sq[r0] if r1 - r0 > 1 else length, r1 - r0
-                        if sq[r0] + n_r * step > out.shape[1]:
-                            for qq in range(r0, r1):
-                                out[:, sq[qq] : sq[qq] + length] += sym[:, q0 + qq]
-                            continue
-                        view = out[:, sq[r0] : sq[r0] + n_r * step].reshape(2, n_r, step)
-                        view[:, :, :length] += sym[:, q0 + r0 : q0 + r1]
+                        view = as_strided(out[:, sq[r0] :], (2, n_r, length),
+                                          (out.strides[0], step * out.strides[1], out.strides[1]))  # fmt: skip
+                        view += sym[:, q0 + r0 : q0 + r1]
                 else:
                     for qq, start in zip(range(q0, q1), st_q.tolist()):
                         out[:, start : start + length] += sym[:, qq]
