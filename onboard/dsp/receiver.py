@@ -188,6 +188,15 @@ class _Batch:
     gamma: np.ndarray  # (B, I) dB
     eps: np.ndarray  # (B, I) samples
 
+    def take(self, rows: np.ndarray) -> _Batch:
+        """The batch of the given rows."""
+        return _Batch(**{k: v[rows] for k, v in vars(self).items()})
+
+    @staticmethod
+    def concat(batches: Sequence[_Batch]) -> _Batch:
+        """Rows of the batches one after the other."""
+        return _Batch(**{k: np.concatenate([vars(b)[k] for b in batches]) for k in vars(batches[0])})
+
 
 class SrsReceiver:
     """The onboard SRS chain: channelise → sync → identify → track.
@@ -373,13 +382,16 @@ class SrsReceiver:
         ext_end = ext.end
         out: list[Measurement] = []
         for _round in range(4096):  # bounded: each round finishes, changes a lane's mode or advances a young track
-            # acquisition on every lane that is not tracking
-            for a in range(self._n_ant):
-                for sb in self.subbands:
-                    lane = self._lanes[a][sb.index]
-                    while not lane.tracker.locked:
-                        if not self._acquire(a, sb, lane, ext, ext_start, out):
-                            break
+            # acquisition on every lane that is not tracking: search each, then identify the detections together
+            searching = [(a, sb) for a in range(self._n_ant) for sb in self.subbands
+                         if not self._lanes[a][sb.index].tracker.locked]  # fmt: skip
+            while searching:
+                found = []
+                for a, sb in searching:
+                    window = self._search(a, sb, self._lanes[a][sb.index], ext, ext_start)
+                    if window is not None:
+                        found.append((a, sb, *window))
+                searching = self._acquire(found, ext, ext_start) if found else []
             # tracking: every predicted window that fits, all lanes in one batch
             lanes, wins = [], []
             capped = False
@@ -474,9 +486,9 @@ class SrsReceiver:
         lane.acq_pos = w + self.half
         return False
 
-    def _acquire(self, a: int, sb: Subband, lane: _Lane, ext: _Ext, ext_start: int, out: list) -> bool:
-        """Search lane (a, sb) from its resume position; on a confirmed detection start the track.
-        Returns True if the lane's state changed such that searching again may find more."""
+    def _search(self, a: int, sb: Subband, lane: _Lane, ext: _Ext, ext_start: int) -> tuple[int, float] | None:
+        """Search lane (a, sb) from its resume position for the next metric peak whose occasion is held entirely;
+        returns (window start, smoothed metric) or None (resume position kept for the next call)."""
         filt = self.filters[sb.index]
         chunk = self.ACQ_CHUNK_SLOTS * self.slot_samples
         while True:  # search chunk by chunk: the cost follows the samples up to the detection
@@ -484,7 +496,7 @@ class SrsReceiver:
             hi = min(ext.end, lo + chunk + filt.numtaps + 2 * self.half + 4 * sb.cp)
             z = filt.apply(ext.span(a, lo, hi))  # z[i] ↔ raw lo + i + delay
             if len(z) == 0:
-                return False
+                return None
             base = lo + filt.delay
             det, nxt = find_first(z, self.half, sb.cp, self.m_th, self.delta, start=max(lane.acq_pos - base, 0))
             progress = base + nxt > lane.acq_pos
@@ -492,76 +504,118 @@ class SrsReceiver:
             if det is not None:
                 break
             if hi >= ext.end:
-                return False
+                return None
             if not progress:  # a peak at the chunk's end waits for its refinement window: take a longer chunk
                 chunk *= 2
         window = int(base + det.index + (sb.cp + 1) // 2)  # plateau centre + CP/2 → useful-part start
         lo_w, hi_w = self._segment_bounds(window)
-        ext_end = ext.end
-        if hi_w > ext_end or lo_w < ext_start:  # not all samples yet: resume at this peak next time
+        if hi_w > ext.end or lo_w < ext_start:  # not all samples yet: resume at this peak next time
             lane.acq_pos = base + det.index - sb.cp
-            return False
-        one = np.array([a], dtype=np.int64), np.array([sb.index], dtype=np.int64), np.array([window], dtype=np.int64)
-        res = self._acquisition_cfo(ext, ext_start, one)
-        t = self._time_of(window)
-        if res.count[0] == 0:
-            self.stats["rejections"] += 1
-            self._emit(SyncEvent("rejected", t, a, sb.index, window - self._buf_start, metric=det.metric))
-            lane.acq_pos = window + self.half
-            return True
-        lane.cfo_hz = float(res.cfo[0])
-        refined = int(round(window + float(res.eps_ref[0])))
-        lo_r, hi_r = self._segment_bounds(refined)
-        if refined != window and lo_r >= ext_start and hi_r <= ext_end:
-            # fine sync on the strongest component, then identify this occasion again from there (§IV-C)
-            again = self._process_windows(ext, ext_start, *one[:2], np.array([refined], dtype=np.int64))
-            if again.count[0] > 0:
-                res, window = again, refined
-        self.stats["detections"] += 1
-        self.stats["occasions"] += 1
-        lane.cfo_hz = float(res.cfo[0])
-        lane.tracker.start(window + float(res.eps_ref[0]))
-        # tentative until the next occasion confirms it (a noise peak that passed the BIC rarely passes twice)
-        lane.tentative, lane.resume = True, window + self.half
-        lane.pending_event = SyncEvent("acquired", self._time_of(window), a, sb.index, window - self._buf_start,
-                                       metric=det.metric, snr_db=float(res.snr_db[0]), cfo_hz=lane.cfo_hz)  # fmt: skip
-        found: list[Measurement] = []
-        self._measurements(a, sb, window, res, 0, found)
-        lane.pending = [(window, m) for m in found]
-        return True
+            return None
+        return window, det.metric
 
-    def _acquisition_cfo(self, ext: _Ext, ext_start: int, one: tuple) -> _Batch:
-        """Identify an acquisition window without a prior offset. ∠P gives the offset only modulo fs/L (60 kHz
-        at 3.84 MS/s); the whole multiples (a crystal tens of ppm off at 2.4 GHz) are found by trying the
-        neighbouring ones and keeping the one whose de-spread channel has the strongest component."""
-        n_lanes = self._n_ant * len(self.subbands)
-        key = int(one[0][0]) * len(self.subbands) + int(one[1][0])
-        prior = np.zeros(n_lanes)
-        res = self._process_windows(ext, ext_start, *one, prior=prior)
-        base, span = float(res.cfo[0]), self.sample_rate / self.half
-        best, best_gamma = res, float(res.gamma[0, 0]) if res.count[0] else -np.inf
-        for k in (-1, 1, -2, 2):
-            prior[key] = base + k * span
-            trial = self._process_windows(ext, ext_start, *one, prior=prior)
-            if trial.count[0] and float(trial.gamma[0, 0]) > best_gamma + 3.0:
-                best, best_gamma = trial, float(trial.gamma[0, 0])
-        return best
+    def _acquire(self, found: list, ext: _Ext, ext_start: int) -> list:
+        """Identify the detections ``found`` = [(antenna, subband, window, metric)] of searching lanes, all in a
+        few batches; start a (tentative) track on each one the BIC supports. Returns the lanes to search again
+        (those whose detection was rejected)."""
+        n = len(found)
+        ant = np.array([f[0] for f in found], dtype=np.int64)
+        sbi = np.array([f[1].index for f in found], dtype=np.int64)
+        win = np.array([f[2] for f in found], dtype=np.int64)
+        res = self._acquisition_cfo(ext, ext_start, ant, sbi, win)
+        again_search = []
+        refine = []
+        for i, (a, sb, window, metric_) in enumerate(found):
+            lane = self._lanes[a][sb.index]
+            if res.count[i] == 0:
+                self.stats["rejections"] += 1
+                self._emit(SyncEvent("rejected", self._time_of(window), a, sb.index, window - self._buf_start,
+                                     metric=metric_))  # fmt: skip
+                lane.acq_pos = window + self.half
+                again_search.append((a, sb))
+                continue
+            lane.cfo_hz = float(res.cfo[i])
+            refined = int(round(window + float(res.eps_ref[i])))
+            lo_r, hi_r = self._segment_bounds(refined)
+            if refined != window and lo_r >= ext_start and hi_r <= ext.end:
+                refine.append((i, refined))
+        rows = np.arange(n)
+        windows = win.copy()
+        if refine:
+            # fine sync on the strongest component, then identify this occasion again from there (§IV-C)
+            idx = np.array([i for i, _ in refine], dtype=np.int64)
+            ref = np.array([w for _, w in refine], dtype=np.int64)
+            again = self._process_windows(ext, ext_start, ant[idx], sbi[idx], ref, prior=res.cfo[idx],
+                                          group=np.arange(len(idx)))
+            ok = again.count > 0
+            rows[idx[ok]] = n + np.flatnonzero(ok)
+            windows[idx[ok]] = ref[ok]
+            res = _Batch.concat([res, again])
+        for i, (a, sb, _, metric_) in enumerate(found):
+            if res.count[i] == 0:
+                continue
+            lane = self._lanes[a][sb.index]
+            r, window = int(rows[i]), int(windows[i])
+            self.stats["detections"] += 1
+            self.stats["occasions"] += 1
+            lane.cfo_hz = float(res.cfo[r])
+            lane.tracker.start(window + float(res.eps_ref[r]))
+            # tentative until the next occasion confirms it (a noise peak that passed the BIC rarely passes twice)
+            lane.tentative, lane.resume = True, window + self.half
+            lane.pending_event = SyncEvent("acquired", self._time_of(window), a, sb.index, window - self._buf_start,
+                                           metric=metric_, snr_db=float(res.snr_db[r]), cfo_hz=lane.cfo_hz)  # fmt: skip
+            pending: list[Measurement] = []
+            self._measurements_rows(a, sb, np.array([window]), np.array([0]), res, pending, row_offset=r)
+            lane.pending = [(window, m) for m in pending]
+        return again_search
+
+    def _acquisition_cfo(self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray
+                         ) -> _Batch:  # fmt: skip
+        """Identify acquisition windows (one row per lane) without a prior offset. ∠P gives the offset only modulo
+        fs/L (60 kHz at 3.84 MS/s); the whole multiples (a crystal tens of ppm off at 2.4 GHz) are found by trying
+        the neighbouring ones and keeping the one whose de-spread channel has the strongest component (3 dB
+        better than the best so far). All rows and hypotheses are processed in two batches."""
+        n = len(win)
+        rows = np.arange(n)
+        res = self._process_windows(ext, ext_start, ant, sbi, win, prior=np.zeros(n), group=rows)
+        span = self.sample_rate / self.half
+        ks = (-1, 1, -2, 2)
+        trial = self._process_windows(
+            ext, ext_start, np.tile(ant, len(ks)), np.tile(sbi, len(ks)), np.tile(win, len(ks)),
+            prior=np.concatenate([res.cfo + k * span for k in ks]), group=np.arange(n * len(ks)),
+        )  # fmt: skip
+        choice = rows.copy()
+        best_gamma = np.where(res.count > 0, res.gamma[:, 0], -np.inf)
+        for j in range(len(ks)):  # in this order, as one lane at a time would try them
+            t = j * n + rows
+            better = (trial.count[t] > 0) & (trial.gamma[t, 0] > best_gamma + 3.0)
+            choice = np.where(better, n + t, choice)
+            best_gamma = np.where(better, trial.gamma[t, 0], best_gamma)
+        return _Batch.concat([res, trial]).take(choice)
 
     def _process_windows(
         self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
-        prior: np.ndarray | None = None,
+        prior: np.ndarray | None = None, group: np.ndarray | None = None,
     ) -> _Batch:  # fmt: skip
         """Metric, CFO, de-spreading, Matching Pursuit and UE assignment for a batch of rows (antenna, subband,
-        window start); rows of one lane share its frequency-offset estimate (the phase of their summed P)."""
+        window start); rows of one group share a frequency-offset estimate (the phase of their summed P).
+
+        By default a group is a lane, with the lane's running estimate as ``prior``; acquisition passes one group
+        per row (``group``: the group of each row, 0 … G−1) and ``prior`` (G,) its own hypotheses in Hz."""
         n_rows = len(win)
         big_l, h = self.half, self._cp_half
         seg = ext.gather(ant, win - h, 2 * big_l)
         m_sc = self.subbands[0].m_sc
-        lane_key = ant * len(self.subbands) + sbi
-        n_lanes = self._n_ant * len(self.subbands)
-        # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
-        if prior is None:  # each lane's running estimate (acquisition passes its own hypotheses)
+        if group is None:
+            lane_key = ant * len(self.subbands) + sbi
+            n_lanes = self._n_ant * len(self.subbands)
             prior = np.array([lane.cfo_hz for lanes in self._lanes for lane in lanes])
+            lane_sb = np.arange(n_lanes) % len(self.subbands)
+        else:
+            lane_key, n_lanes = group, len(prior)
+            lane_sb = np.zeros(n_lanes, dtype=np.int64)
+            lane_sb[group] = sbi
+        # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
         n = np.arange(2 * big_l)
         seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
         # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
@@ -578,7 +632,6 @@ class SrsReceiver:
             lane_key, weights=p.imag, minlength=n_lanes
         )
         residual = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
-        lane_sb = np.arange(n_lanes) % len(self.subbands)
         derot = self._mix[lane_sb] * np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
         cfo = (prior + residual)[lane_key]
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
@@ -601,9 +654,6 @@ class SrsReceiver:
             best[:, s_] = np.where(score[rows, j] >= 0, j, -1)
         return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
                       gamma=gamma, eps=eps)  # fmt: skip
-
-    def _measurements(self, a: int, sb: Subband, window: int, res: _Batch, i: int, out: list) -> None:
-        self._measurements_rows(a, sb, np.array([window]), np.array([0]), res, out, row_offset=i)
 
     def _measurements_rows(
         self, a: int, sb: Subband, win: np.ndarray, rows: np.ndarray, res: _Batch, out: list, row_offset: int = 0
