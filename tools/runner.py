@@ -183,6 +183,12 @@ def summarise(scenario: Scenario, result: dict, *,
         return None if xy is None else (xy[0] + mission_origin[0], xy[1] + mission_origin[1])
 
     t_end = float(result.get("t_end") or sim_time_s)
+    try:
+        from onboard.mission_config import MissionConfig
+
+        cfg = MissionConfig.from_dict(m, source=scenario.source)
+    except (ImportError, ValueError):
+        cfg = None
     misid_counts = identification_errors(rows, links) if links is not None else {}
     ues_out = []
     for ue in scenario.ues:
@@ -206,7 +212,7 @@ def summarise(scenario: Scenario, result: dict, *,
         if steer is not None:
             nearest = min(scenario.ues, key=lambda o: math.hypot(steer["east"] - o.position_at(t_est)[0],
                                                                  steer["north"] - o.position_at(t_est)[1])).id
-        oracle = _oracle(scenario, m, ue.id, links, captures, true) if links and captures else None
+        oracle = _oracle(scenario, cfg, ue.id, links, captures, true) if links and captures and cfg else None
         misid = misid_counts.get(ue.id, 0)
         n_rows = len(per_ue_rows.get(ue.id, []))
         identified = bool(est.get("found")) and misid <= MISID_MAX_FRACTION * max(n_rows, 1)
@@ -267,15 +273,10 @@ def summarise(scenario: Scenario, result: dict, *,
     return summary
 
 
-def _oracle(scenario: Scenario, mission: dict, ue_id: str, links, captures, true) -> dict | None:
+def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> dict | None:
     """Mean-shift (Alg. 2) on the true best-antenna power along the flown captures (see :func:`summarise`)."""
-    try:
-        from onboard.localise import mean_shift_localise
-        from onboard.mission_config import MissionConfig
+    from onboard.localise import mean_shift_localise
 
-        cfg = MissionConfig.from_dict(mission, source=scenario.source)
-    except (ImportError, ValueError):
-        return None
     tracks = links.get(ue_id) or {}
     if not tracks:
         return None
@@ -344,28 +345,35 @@ class RunResult:
 
 
 def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
-    """All measurement rows and the /result of a flight.mcap (empty when there is none)."""
+    """All measurement rows and the /result of a flight.mcap (empty when there is none), in one pass.
+
+    When onboard was stopped before writing /result, the result is rebuilt from its last /estimates and phase.
+    """
     if not flight_path.is_file():
         return [], None
-    from onboard.log import iter_topic
+    from tools.replay import _file_order
 
+    wanted = {"/measurements", "/result", "/estimates", "/mission/state"}
     rows: list[dict] = []
-    for _, msg in iter_topic(flight_path, "/measurements"):
-        rows.extend(msg.get("measurements", []))
-    result = None
-    for _, msg in iter_topic(flight_path, "/result"):
-        result = msg
-    if result is None:  # onboard was stopped before it could write /result: its last estimates and phase
-        last_est, phase, t = None, None, None
-        for _, msg in iter_topic(flight_path, "/estimates"):
+    result = last_est = None
+    phase = t_phase = None
+    for topic, enc, _log_time, data in _file_order(flight_path):
+        if topic not in wanted or enc != "json":
+            continue
+        msg = json.loads(data)
+        if topic == "/measurements":
+            rows.extend(msg.get("measurements", []))
+        elif topic == "/result":
+            result = msg
+        elif topic == "/estimates":
             last_est = msg
-        for _, msg in iter_topic(flight_path, "/mission/state"):
-            phase, t = msg.get("phase"), msg.get("t")
-        if last_est is not None or phase is not None:
-            ues = (last_est or {}).get("ues", [])
-            result = {"phase": phase or (last_est or {}).get("phase"), "mission_time_s": None,
-                      "reason": "no /result in flight.mcap (onboard stopped)",
-                      "t_end": (last_est or {}).get("t", t), "estimates": {u["ue_id"]: u for u in ues}}
+        else:
+            phase, t_phase = msg.get("phase"), msg.get("t")
+    if result is None and (last_est is not None or phase is not None):
+        ues = (last_est or {}).get("ues", [])
+        result = {"phase": phase or (last_est or {}).get("phase"), "mission_time_s": None,
+                  "reason": "no /result in flight.mcap (onboard stopped)",
+                  "t_end": (last_est or {}).get("t", t_phase), "estimates": {u["ue_id"]: u for u in ues}}
     return rows, result
 
 

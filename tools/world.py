@@ -557,6 +557,7 @@ class World:
         self.log = WorldLog(log_path) if log_path is not None else None
         self.link_tracks: dict[str, dict[int, list[tuple[float, float, float]]]] = {u.id: {} for u in scenario.ues}
         self.capture_positions: list[tuple[float, float, float, float]] = []
+        self._static_geo: dict[str, tuple[float, float, float]] = {}
         self._user_on_capture = on_capture
         self._parser = None
         self.mavlink_counts = {"in": 0, "out": 0}
@@ -625,8 +626,12 @@ class World:
                                          "east": p[0], "north": p[1], "up": p[2],
                                          "lost_before": cap.lost_before}, t)
             for ue in self.scenario.ues:
-                lat, lon, alt = enu_to_geodetic(self.scenario, *ue.position_at(t))
-                self.log.fix("/ue/truth", ue.id, lat, lon, alt, t)
+                geo = self._static_geo.get(ue.id)
+                if geo is None:
+                    geo = enu_to_geodetic(self.scenario, *ue.position_at(t))
+                    if ue.is_static:
+                        self._static_geo[ue.id] = geo
+                self.log.fix("/ue/truth", ue.id, *geo, t)
             self.log.write("/links", {"t": t, "links": [{**lk, "ue_id": str(lk["ue_id"])} for lk in links]}, t)
         if self._user_on_capture is not None:
             self._user_on_capture(cap)
