@@ -604,7 +604,7 @@ class RfScene:
         if key not in cache:
             if len(cache) > 8:
                 cache.clear()
-            cache[key] = np.exp(2j * np.pi * d_off[:, None] * np.arange(length)[None, :] / fs)
+            cache[key] = np.exp(2j * np.pi * d_off[:, None] * np.arange(length)[None, :] / fs).astype(np.complex64)
         return cache[key]
 
     def _static_srs(self, st: _UeState, nfft: int, n_b: int):
@@ -673,48 +673,55 @@ class RfScene:
         return ru[order], rs[order], rsym[order], np.concatenate(rx)[order]
 
     def _srs_place(self, out, margin, ru, rs, rsym, rx, h, n_k, bins, ks, nfft, spf, tab, d_off, scale, t0, fs):
-        """The SRS rows through the channel, one IFFT batch, CP, CFO, added where each symbol lands."""
+        """The SRS rows (sorted by UE) through the channel, one IFFT batch, then per UE its symbols with their CP
+        and CFO ramp added where they land (evenly spaced runs through one strided view)."""
         y = rx[None] * h[ru, :, rs, :].transpose(1, 0, 2)  # (2, R, n_b)
         r_n = len(ru)
+        cut = np.flatnonzero(np.diff(ru)) + 1
+        runs = list(zip(np.r_[0, cut].tolist(), np.r_[cut, r_n].tolist()))  # each UE's rows
         spec = np.zeros((2, r_n, nfft), np.complex64)
-        spec[:, np.arange(r_n)[:, None], bins[ru]] = y
+        for q0, q1 in runs:  # a UE's band is contiguous on the FFT grid but for one wrap through bin 0
+            b = bins[ru[q0]]
+            w = np.flatnonzero(np.diff(b) < 0)
+            k = int(w[0]) + 1 if len(w) else len(b)
+            spec[:, q0:q1, b[0] : b[0] + k] = y[:, q0:q1, :k]
+            if k < len(b):
+                spec[:, q0:q1, b[k] : b[k] + len(b) - k] = y[:, q0:q1, k:]
         td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True)
-        td *= scale[ru][None, :, None]
-        lay = self._layout_arrays(nfft, ks[0] // spf * 0 + 0, spf, tab)
+        lay = self._layout_arrays(nfft, 0, spf, tab)
         sis = ks[rs] % spf
         starts, cps = lay[0][sis, rsym], lay[1][sis, rsym]
         p0 = n_k[ru, rs] + starts + margin
-        for cp in np.unique(cps):
-            sel = np.nonzero(cps == cp)[0]
-            ok = (p0[sel] >= 0) & (p0[sel] + cp + nfft <= out.shape[1])
-            sel = sel[ok]
-            if len(sel) == 0:
-                continue
-            sym = np.concatenate([td[:, sel, nfft - cp :], td[:, sel, :]], axis=-1)  # (2, R', cp + N)
-            dof = d_off[ru[sel]]
-            ph = np.exp(2j * np.pi * dof * (t0 + (p0[sel] - margin) / fs))  # at each symbol's first sample
-            ramp = self._ramps(d_off, fs, cp + nfft)[ru[sel]]  # per-UE CFO ramp over a symbol
-            sym *= (ph[:, None] * ramp).astype(np.complex64)[None]
+        # power scale and the CFO phase at each symbol's first sample, per row
+        fac = np.exp(2j * np.pi * d_off[ru] * (t0 + (p0 - margin) / fs)) * scale[ru]
+        td *= fac.astype(np.complex64)[None, :, None]
+        ok = (p0 >= 0) & (p0 + cps + nfft <= out.shape[1])
+        ramps = self._ramps(d_off, fs, nfft + int(cps.max()))  # per-UE CFO ramp over a symbol, complex64
+        for q0, q1 in runs:
+            u = int(ru[q0])
+            cp = int(cps[q0])
             length = cp + nfft
-            starts_sel = p0[sel]
-            ue_sel = ru[sel]  # sorted: each UE's rows are one run
-            cut = np.flatnonzero(np.diff(ue_sel)) + 1
-            for q0, q1 in zip(np.r_[0, cut].tolist(), np.r_[cut, len(ue_sel)].tolist()):
-                q = slice(q0, q1)  # one UE: evenly spaced symbols through one strided view, else one scatter
-                st_q = starts_sel[q]
-                d = np.diff(st_q)
-                if q1 - q0 > 1 and np.all(d >= length):  # runs of evenly spaced symbols (the spacing changes by a
-                    brk = np.r_[0, np.flatnonzero(np.diff(d)) + 1, len(d)].tolist()  # sample where drift or TA does)
-                    sq = st_q.tolist()
-                    for r0, r1 in zip(brk[:-1], brk[1:]):
-                        r1 = r1 + 1 if r1 == len(d) else r1  # the last run takes the last symbol
-                        step, n_r = sq[r0 + 1] - sq[r0] if r1 - r0 > 1 else length, r1 - r0
-                        view = as_strided(out[:, sq[r0] :], (2, n_r, length),
-                                          (out.strides[0], step * out.strides[1], out.strides[1]))  # fmt: skip
-                        view += sym[:, q0 + r0 : q0 + r1]
-                else:
-                    for qq, start in zip(range(q0, q1), st_q.tolist()):
-                        out[:, start : start + length] += sym[:, qq]
+            st_q = p0[q0:q1]
+            d = np.diff(st_q)
+            if q1 - q0 > 1 and ok[q0:q1].all() and (cps[q0:q1] == cp).all() and np.all(d >= length):
+                r_lo, r_hi = ramps[u, :cp], ramps[u, cp:length]
+                brk = np.r_[0, np.flatnonzero(np.diff(d)) + 1, len(d)].tolist()  # the spacing changes by a sample
+                sq = st_q.tolist()  # where drift or a TA update does
+                for r0, r1 in zip(brk[:-1], brk[1:]):
+                    r1 = r1 + 1 if r1 == len(d) else r1  # the last run takes the last symbol
+                    step, n_r = sq[r0 + 1] - sq[r0] if r1 - r0 > 1 else length, r1 - r0
+                    view = as_strided(out[:, sq[r0] :], (2, n_r, length),
+                                      (out.strides[0], step * out.strides[1], out.strides[1]))  # fmt: skip
+                    body = td[:, q0 + r0 : q0 + r1]
+                    view[..., :cp] += body[..., nfft - cp :] * r_lo
+                    view[..., cp:] += body * r_hi
+            else:
+                for qq in range(q0, q1):
+                    if not ok[qq]:
+                        continue
+                    c = int(cps[qq])
+                    seg = np.concatenate([td[:, qq, nfft - c :], td[:, qq]], axis=-1) * ramps[u, : c + nfft]
+                    out[:, p0[qq] : p0[qq] + c + nfft] += seg
 
     def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
         """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
@@ -747,7 +754,7 @@ class RfScene:
         same = all(m is maps[0] for m in maps)
         sig = np.empty((2, len(ru), s_n, slot_len), np.complex64) if same else \
             np.zeros((2, len(ru), s_n, slot_len), np.complex64)  # fmt: skip
-        ramps = self._ramps(d_off[ru], fs, slot_len).astype(np.complex64)  # CFO within the slot
+        ramps = self._ramps(d_off[ru], fs, slot_len)  # CFO within the slot (complex64)
         if same:  # every slot laid out alike: CPs and bodies by strided slice copies, then the CFO ramp
             _lay_out_symbols(td.reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT, nfft), tab[int(ks[0]) % spf][1], sig)
             np.multiply(sig, ramps[None, :, None, :], out=sig)
