@@ -15,6 +15,9 @@ Figures (stream seconds per wall second; > 1 is faster than real time):
     ``RfScene.synthesise`` alone (the Pluto's receive model excluded);
 ``realtime_factor_1s``
     through the virtual Pluto with one-second buffers (the per-buffer overhead amortised), SRS only;
+``capture_ms_discontinuous``, ``capture_link_ms_discontinuous``
+    wall milliseconds per 38400-sample capture taken every second (the lockstep mission's pattern: nothing is
+    shared with the previous capture), without and with the ``link_report`` the harness logs per capture;
 ``cpu_*``
     the same from process CPU time (less sensitive to other load on the machine).
 
@@ -86,6 +89,21 @@ def run(quick: bool = False) -> dict:
         wall, cpu = _time(synth, n_calls)
         out[f"scene_realtime_factor{tag}"] = round(streamed / wall, 2)
         out[f"cpu_scene_realtime_factor{tag}"] = round(streamed / cpu, 2)
+    scene = build_scene(False)
+    timeline = StandaloneTimeline(interval_s=1.0, pose=_pose)
+    sdr = VirtualPluto(scene, timeline, rng=np.random.default_rng(1), rx_lo=FC, rx_buffer_size=BUFFER,
+                       rx_rf_bandwidth=FS)  # fmt: skip
+
+    def with_link(sdr=sdr, scene=scene, timeline=timeline):
+        sdr.rx()
+        t = sdr.last_capture_start_s
+        scene.link_report(t, _pose(t))
+
+    n_disc = 10 if quick else 40
+    for tag, fn in (("", sdr.rx), ("_link", with_link)):
+        wall, cpu = _time(fn, n_disc)
+        out[f"capture{tag}_ms_discontinuous"] = round(wall / n_disc * 1e3, 2)
+        out[f"cpu_capture{tag}_ms_discontinuous"] = round(cpu / n_disc * 1e3, 2)
     if not quick:
         scene = build_scene(False)
         sdr = VirtualPluto(scene, StandaloneTimeline(interval_s=0.0, pose=_pose), rng=np.random.default_rng(1),
