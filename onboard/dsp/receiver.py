@@ -232,8 +232,10 @@ class SrsReceiver:
     YOUNG_TRACK = 32
     """Occasions after acquisition during which a track is updated every YOUNG_BATCH occasions (drift learning)."""
     YOUNG_BATCH = 4
-    ACQ_CHUNK_SLOTS = 4
-    """Slots of samples filtered and searched at a time during acquisition."""
+    ACQ_CHUNK_SLOTS = 16
+    """Most slots of samples filtered and searched at a time during acquisition: a search starts with one SRS
+    period (at least a slot; where the first occasion of a capture lies) and doubles the chunk while it finds
+    nothing."""
     MAX_BATCH = 40
     """Most occasions of one track predicted ahead and processed together before its filter is updated."""
 
@@ -490,7 +492,8 @@ class SrsReceiver:
         """Search lane (a, sb) from its resume position for the next metric peak whose occasion is held entirely;
         returns (window start, smoothed metric) or None (resume position kept for the next call)."""
         filt = self.filters[sb.index]
-        chunk = self.ACQ_CHUNK_SLOTS * self.slot_samples
+        most = self.ACQ_CHUNK_SLOTS * self.slot_samples
+        chunk = min(sb.periodicity, self.ACQ_CHUNK_SLOTS) * self.slot_samples
         while True:  # search chunk by chunk: the cost follows the samples up to the detection
             lo = max(lane.acq_pos - filt.delay, ext_start)  # raw sample feeding the first window position
             hi = min(ext.end, lo + chunk + filt.numtaps + 2 * self.half + 4 * sb.cp)
@@ -505,8 +508,8 @@ class SrsReceiver:
                 break
             if hi >= ext.end:
                 return None
-            if not progress:  # a peak at the chunk's end waits for its refinement window: take a longer chunk
-                chunk *= 2
+            # a longer chunk next (always when a peak at the chunk's end waits for its refinement window)
+            chunk = 2 * chunk if not progress else min(2 * chunk, most)
         window = int(base + det.index + (sb.cp + 1) // 2)  # plateau centre + CP/2 → useful-part start
         lo_w, hi_w = self._segment_bounds(window)
         if hi_w > ext.end or lo_w < ext_start:  # not all samples yet: resume at this peak next time

@@ -298,7 +298,7 @@ def test_receiver_cfo_beyond_the_half_symbol_ambiguity():
     assert counts[("a", 2)] >= 2 * 57 and counts[("b", 5)] >= 2 * 57
 
 
-@pytest.mark.parametrize("lead", [5500, 5650, 5760, 5800, 13400])
+@pytest.mark.parametrize("lead", [0, 90, 150, 1900, 3700, 5500, 5650, 5760, 5800, 13400])
 def test_acquisition_across_search_chunks(lead):
     """Noise first, then the SRS: the chunked acquisition search finds the first occasion wherever it falls."""
     ues = [SceneUe("a", SrsConfig(**LO, n_cs=1), snr_db=12, delay=0.0)]
