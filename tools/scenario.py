@@ -178,10 +178,9 @@ class Battery:
 
 @dataclass(frozen=True)
 class Uav:
-    """UAV home (ENU m about the origin; ``up`` is ground height there) and heading (deg from north)."""
+    """UAV home (ENU m about the origin; ``up`` is ground height there, the UAV starts there facing north)."""
 
     home: tuple[float, float, float]
-    heading_deg: float
     battery: Battery
 
 
@@ -624,8 +623,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
                       b.number("charge", 1.0, lo=0.0, hi=1.0))
     b.finish()
     home = t.vector("home", (2, 3), (0.0, 0.0, 0.0))
-    uav = Uav(home=home if len(home) == 3 else (*home, 0.0), heading_deg=t.number("heading_deg", 0.0, lo=0, hi=360),
-              battery=battery)
+    uav = Uav(home=home if len(home) == 3 else (*home, 0.0), battery=battery)
     t.finish()
 
     t = top.table("radio")
