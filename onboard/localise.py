@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -31,7 +32,9 @@ __all__ = [
     "MeanShiftResult",
     "PathLossFit",
     "UeEstimate",
+    "dipole_gain_db",
     "fit_path_loss",
+    "fit_path_loss_dipole",
     "linear_gamma",
     "mean_shift_localise",
     "weighted_mean_shift",
@@ -141,6 +144,7 @@ class PathLossFit:
     sigma_db : robust scale of the residuals (1.4826·MAD), dB
     n : samples fitted
     success : a convergence criterion was met (False when stopped by ``max_nfev``)
+    ue_axis : (azimuth, elevation) rad of the UE dipole's axis (pattern-aware fit), or None
     """
 
     position: np.ndarray
@@ -150,6 +154,7 @@ class PathLossFit:
     sigma_db: float
     n: int
     success: bool
+    ue_axis: tuple[float, float] | None = None
 
     @property
     def position_cov(self) -> np.ndarray:
@@ -162,6 +167,30 @@ def _model(theta, pos, ue_z):
     dz = pos[:, 2] - ue_z
     d2 = np.maximum(dx * dx + dy * dy + dz * dz, 1e-6)
     return theta[2] - 5.0 * theta[3] * np.log10(d2), dx, dy, d2
+
+
+#: Floor of the UE dipole's power pattern in the pattern-aware fit (−15 dB below the 2.15 dBi peak): a null is
+#: filled by the other UAV antenna's polarisation, the scattered paths and the pattern of a real handset.
+DIPOLE_FLOOR = 10 ** (-15 / 10)
+
+
+def dipole_gain_db(axis_az_el: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Power pattern (dB, 0 at broadside) of a half-wave dipole with axis (azimuth, elevation) rad toward the unit
+    ``directions`` (R, 3): 10·log₁₀(F² + floor), F = cos(π/2·cos θ)/sin θ (the UE's random dipole, §V-A)."""
+    az, el = axis_az_el
+    a = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    c = np.clip(directions @ a, -1.0, 1.0)
+    s2 = np.maximum(1.0 - c * c, 1e-12)
+    f2 = np.cos(0.5 * np.pi * c) ** 2 / s2
+    return 10.0 * np.log10(f2 + DIPOLE_FLOOR)
+
+
+def _dipole_starts() -> list[tuple[float, float]]:
+    """Axis (azimuth, elevation) starts of the pattern-aware fit: vertical, horizontal ×3, tilted 45° ×4."""
+    out = [(0.0, 0.5 * np.pi)]
+    out += [(k * np.pi / 3, 0.0) for k in range(3)]
+    out += [(k * np.pi / 2, 0.25 * np.pi) for k in range(4)]
+    return out
 
 
 def fit_path_loss(
@@ -247,6 +276,99 @@ def fit_path_loss(
     if not np.all(np.isfinite(cov)):
         cov = np.full((4, 4), np.inf)
     return PathLossFit(theta[:2].copy(), float(theta[2]), float(theta[3]), cov, sigma, n, bool(res.success))
+
+
+def _irls_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
+    z = (r / f_scale) ** 2
+    if loss == "linear":
+        return np.ones(r.size)
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    return 1.0 / (1.0 + z * z)  # arctan
+
+
+def fit_path_loss_dipole(
+    positions: np.ndarray,
+    gamma_db: np.ndarray,
+    start: np.ndarray,
+    ue_height: float = 0.0,
+    loss: str = "soft_l1",
+    f_scale_db: float = 3.0,
+    bounds_xy: tuple[tuple[float, float], tuple[float, float]] | None = None,
+    exponent: float | None = 2.0,
+    max_nfev: int = 80,
+) -> PathLossFit:
+    """Pattern-aware path-loss fit: γ_dB[r] = P₀ − 10·n·log₁₀ d_r + G_dip(a; u_r), beyond the paper.
+
+    The UE's antenna is a half-wave dipole of unknown axis a (§V-A: random orientation), so the power the UAV sees
+    is the path loss *times the dipole's pattern toward the UAV* (:func:`dipole_gain_db`, u_r the unit vector
+    UE → UAV): a vertical dipole has its null straight up, where the plain fit expects the maximum. Unknowns:
+    east, north, P₀, the axis (azimuth, elevation) and — when ``exponent`` is None — n (otherwise fixed: 2 is free
+    space, the LOS picture at 25 m over an open field). The best of the UAV's two orthogonal leg dipoles is taken
+    as polarisation-blind. Started from ``start`` with every axis of :func:`_dipole_starts`; the lowest robust
+    cost wins. Covariance as :func:`fit_path_loss` (sandwich, σ̂ = 1.4826·MAD), over (east, north, P₀, n); the
+    n row/column is zero when n is fixed.
+    """
+    pos = np.asarray(positions, dtype=float)
+    g = np.asarray(gamma_db, dtype=float)
+    n = g.size
+    if pos.shape != (n, 3):
+        raise ValueError(f"positions must be ({n}, 3), got {pos.shape}")
+    free_n = exponent is None
+    k = 6 if free_n else 5
+    if n < k + 1:
+        raise ValueError(f"the pattern-aware fit has {k} unknowns and needs at least {k + 1} samples, got {n}")
+    start = np.asarray(start, dtype=float)
+
+    def unpack(th):
+        return th[0], th[1], th[2], (th[5] if free_n else exponent), th[3:5]
+
+    def model(th):
+        x, y, p0, ne, ax = unpack(th)
+        dv = pos - np.array([x, y, ue_height])
+        d = np.maximum(np.linalg.norm(dv, axis=1), 1e-3)
+        return p0 - 10.0 * ne * np.log10(d) + dipole_gain_db(ax, dv / d[:, None])
+
+    lo = [-np.inf, -np.inf, -np.inf, -4 * np.pi, -np.pi]
+    hi = [np.inf, np.inf, np.inf, 4 * np.pi, np.pi]
+    if free_n:
+        lo.append(1.0)
+        hi.append(8.0)
+    lo, hi = np.array(lo), np.array(hi)
+    if bounds_xy is not None:
+        (lo[0], hi[0]), (lo[1], hi[1]) = bounds_xy
+    xy0 = np.clip(start, lo[:2] + 1e-6, hi[:2] - 1e-6)
+    best = None
+    for az, el in _dipole_starts():
+        th0 = np.array([xy0[0], xy0[1], 0.0, az, el] + ([2.0] if free_n else []))
+        th0[2] = float(np.median(g - (model(th0) - th0[2])))
+        res = least_squares(lambda th: g - model(th), th0, bounds=(lo, hi), loss=loss, f_scale=f_scale_db,
+                            x_scale=np.array([5.0, 5.0, 3.0, 0.5, 0.5] + ([0.3] if free_n else [])),
+                            max_nfev=max_nfev)
+        if best is None or res.cost < best.cost:
+            best = res
+    th, r, J = best.x, best.fun, -best.jac
+    w = _irls_weights(r, loss, f_scale_db)
+    sigma = 1.4826 * float(np.median(np.abs(r)))
+    A = J.T @ (w[:, None] * J)
+    B = J.T @ ((w * w)[:, None] * J)
+    try:
+        Ai = np.linalg.inv(A)
+        full = sigma**2 * (Ai @ B @ Ai) * (n / max(n - k, 1))
+    except np.linalg.LinAlgError:
+        full = np.full((k, k), np.inf)
+    idx = [0, 1, 2] + ([5] if free_n else [])
+    cov = np.zeros((4, 4))
+    cov[np.ix_(range(len(idx)), range(len(idx)))] = full[np.ix_(idx, idx)]
+    if not np.all(np.isfinite(cov)):
+        cov = np.full((4, 4), np.inf)
+    x, y, p0, ne, ax = unpack(th)
+    return PathLossFit(np.array([x, y]), float(p0), float(ne), cov, sigma, n, bool(best.success),
+                       (float(ax[0]), float(ax[1])))
 
 
 def bin_samples(t: np.ndarray, gamma_db: np.ndarray, pos: np.ndarray, bin_s: float):
@@ -371,10 +493,17 @@ class Localiser:
     ----------
     config : onboard.mission_config.MissionConfig
         Uses ``detection`` (γ_th, gamma_scale), ``localise`` and ``area`` (bounds of the fit, lat/lon).
+    fit_model : ``"log_distance"`` (:func:`fit_path_loss`, the default) or ``"dipole"``
+        (:func:`fit_path_loss_dipole`, free exponent); None reads ``config.localise.fit_model`` when the
+        configuration has that key.
     """
 
-    def __init__(self, config):
+    def __init__(self, config, fit_model: str | None = None):
         self.config = config
+        fm = fit_model if fit_model is not None else getattr(config.localise, "fit_model", "log_distance")
+        if fm not in ("log_distance", "dipole"):
+            raise ValueError(f"localise.fit_model must be 'log_distance' or 'dipole', got {fm!r}")
+        self.fit_model = fm
         self.samples: dict[str, _UeSamples] = defaultdict(_UeSamples)
         self._cache: dict[str, tuple[int, UeEstimate, bool]] = {}
         a = config.area
@@ -446,10 +575,12 @@ class Localiser:
                 est.p0_db, est.exponent, est.sigma_db = old.p0_db, old.exponent, old.sigma_db
             elif fit and n >= max(8, lc.min_measurements):
                 tb, gb, pb = bin_samples(self.arrays(ue_id)[0], g, pos, lc.fit_bin_s)
+                dip = self.fit_model == "dipole"
+                fitter = partial(fit_path_loss_dipole, exponent=None) if dip else fit_path_loss
                 try:
-                    fit = fit_path_loss(
+                    fit = fitter(
                         pb, gb, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
-                    ) if len(gb) >= 5 else None
+                    ) if len(gb) >= (7 if dip else 5) else None
                 except (ValueError, np.linalg.LinAlgError):
                     fit = None
                 # a fit stopped by max_nfev is kept (its best point so far): it still carries a covariance
