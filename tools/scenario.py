@@ -190,13 +190,14 @@ class Radio:
 
     ``capture_interval_s`` is the time from one rx() capture start to the next (buffer length plus the
     USB/processing gap: 1 s in the paper's field system, §VI-B); 0 means continuous (each buffer starts where the
-    previous ended). ``lo_error_ppm`` is the crystal's frequency error (None: drawn, ±25 ppm).
+    previous ended). ``lo_error_ppm`` is the crystal's frequency error (None: drawn, ±25 ppm). ``dc_offset`` is the
+    rms residual DC offset as a fraction of full scale (None: the AD9361 model's default).
     """
 
     noise_figure_db: float
     lo_error_ppm: float | None
     capture_interval_s: float
-    dc_offset: float
+    dc_offset: float | None
     full_scale_dbm: float | None
 
 
@@ -641,7 +642,8 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
         full_scale = t._check_number("full_scale_dbm", full_scale, -100.0, 30.0, False, "")
     radio = Radio(noise_figure_db=t.number("noise_figure_db", 7.0, lo=0, hi=30),
                   lo_error_ppm=lo_ppm, capture_interval_s=interval,
-                  dc_offset=t.number("dc_offset", 0.0, lo=0.0, hi=0.5, why="fraction of full scale"),
+                  dc_offset=None if t.raw("dc_offset", None) is None else
+                  t.number("dc_offset", lo=0.0, hi=0.1, why="rms fraction of full scale"),
                   full_scale_dbm=full_scale)
     t.finish()
 

@@ -525,11 +525,11 @@ def build_pluto(scenario: Scenario, scene: Any, timeline: Any, rng: np.random.Ge
     radio = scenario.radio
     if radio.lo_error_ppm is not None:
         ppm = radio.lo_error_ppm
-    kw: dict[str, Any] = {"lo_ppm": ppm, "dc_offset_lsb": radio.dc_offset * 2048.0}
+    kw: dict[str, Any] = {"lo_ppm": ppm}
+    if radio.dc_offset is not None:
+        kw["dc_offset_lsb"] = radio.dc_offset * 2048.0
     if radio.full_scale_dbm is not None:
         kw["full_scale_dbm"] = radio.full_scale_dbm
-    if radio.dc_offset == 0.0:
-        kw.pop("dc_offset_lsb")
     return VirtualPluto(scene, timeline, r_dev, Ad9361RxModel(**kw), rx_lo=int(round(scenario.gnb.carrier_hz)))
 
 
