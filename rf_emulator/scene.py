@@ -745,8 +745,14 @@ class RfScene:
         # the power scale and each slot's CFO phase at its first sample go in with the channel
         ph = np.exp(2j * np.pi * d_off[ru, None] * (t0 + n_k[ru] / fs)) * scale[ru, None]  # (U', S)
         hh = (h[ru] * ph[:, None, :, None].astype(np.complex64)).transpose(1, 0, 2, 3)[:, :, :, None, :]
-        for r in range(len(ru)):
-            spec[:, r, :, :, bins[ru[r]]] = (x[None, r] * hh[:, r]).transpose(3, 0, 1, 2)
+        for r in range(len(ru)):  # the band as (at most two, around bin 0) slices of the FFT grid
+            prod = x[None, r] * hh[:, r]  # (2, S, 14, n_b)
+            b = bins[ru[r]]
+            w = np.flatnonzero(np.diff(b) < 0)
+            k = int(w[0]) + 1 if len(w) else len(b)
+            spec[:, r, :, :, b[0] : b[0] + k] = prod[..., :k]
+            if k < len(b):
+                spec[:, r, :, :, b[k] : b[k] + len(b) - k] = prod[..., k:]
         td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True).reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT * nfft)
         maps = [self._slot_map(nfft, spf, k % spf, tab) for k in ks.tolist()]
         lens = np.array([len(m) for m in maps])
