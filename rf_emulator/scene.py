@@ -87,10 +87,11 @@ class Environment:
 
 def _geometric(phase0: np.ndarray, step: np.ndarray, n: int, dtype=complex) -> np.ndarray:
     """exp(j(phase0 + k·step)) for k = 0..n−1 along a new last axis, by repeated multiplication (two exps)."""
-    out = np.empty(phase0.shape + (n,), dtype)
-    out[..., 0] = np.exp(1j * phase0)
-    out[..., 1:] = np.exp(1j * step)[..., None]
-    return np.cumprod(out, axis=-1, out=out)
+    out = np.empty((n,) + phase0.shape, dtype)  # accumulated along the first axis: one vectorised pass per k
+    out[0] = np.exp(1j * phase0)
+    out[1:] = np.exp(1j * step)[None]
+    np.cumprod(out, axis=0, out=out)
+    return np.moveaxis(out, 0, -1)
 
 
 def _expj64(phase: np.ndarray) -> np.ndarray:
@@ -697,31 +698,36 @@ class RfScene:
         td *= fac.astype(np.complex64)[None, :, None]
         ok = (p0 >= 0) & (p0 + cps + nfft <= out.shape[1])
         ramps = self._ramps(d_off, fs, nfft + int(cps.max()))  # per-UE CFO ramp over a symbol, complex64
+        ok_l, cps_l, p0_l, ru_l = ok.tolist(), cps.tolist(), p0.tolist(), ru.tolist()
+        n_out = out.shape[1]
         for q0, q1 in runs:
-            u = int(ru[q0])
-            cp = int(cps[q0])
+            u = ru_l[q0]
+            cp = cps_l[q0]
             length = cp + nfft
-            st_q = p0[q0:q1]
-            d = np.diff(st_q)
-            if q1 - q0 > 1 and ok[q0:q1].all() and (cps[q0:q1] == cp).all() and np.all(d >= length):
+            sq = p0_l[q0:q1]
+            d = [b - a for a, b in zip(sq[:-1], sq[1:])]
+            if q1 - q0 > 1 and all(ok_l[q0:q1]) and all(c == cp for c in cps_l[q0:q1]) and min(d) >= length:
                 r_lo, r_hi = ramps[u, :cp], ramps[u, cp:length]
-                brk = np.r_[0, np.flatnonzero(np.diff(d)) + 1, len(d)].tolist()  # the spacing changes by a sample
-                sq = st_q.tolist()  # where drift or a TA update does
+                # runs of evenly spaced symbols (the spacing changes by a sample where drift or a TA update does)
+                brk = [0] + [i for i in range(1, len(d)) if d[i] != d[i - 1]] + [len(d)]
                 for r0, r1 in zip(brk[:-1], brk[1:]):
                     r1 = r1 + 1 if r1 == len(d) else r1  # the last run takes the last symbol
                     step, n_r = sq[r0 + 1] - sq[r0] if r1 - r0 > 1 else length, r1 - r0
-                    view = as_strided(out[:, sq[r0] :], (2, n_r, length),
-                                      (out.strides[0], step * out.strides[1], out.strides[1]))  # fmt: skip
+                    if sq[r0] + n_r * step <= n_out:
+                        view = out[:, sq[r0] : sq[r0] + n_r * step].reshape(2, n_r, step)[..., :length]
+                    else:
+                        view = as_strided(out[:, sq[r0] :], (2, n_r, length),
+                                          (out.strides[0], step * out.strides[1], out.strides[1]))  # fmt: skip
                     body = td[:, q0 + r0 : q0 + r1]
                     view[..., :cp] += body[..., nfft - cp :] * r_lo
                     view[..., cp:] += body * r_hi
             else:
                 for qq in range(q0, q1):
-                    if not ok[qq]:
+                    if not ok_l[qq]:
                         continue
-                    c = int(cps[qq])
+                    c = cps_l[qq]
                     seg = np.concatenate([td[:, qq, nfft - c :], td[:, qq]], axis=-1) * ramps[u, : c + nfft]
-                    out[:, p0[qq] : p0[qq] + c + nfft] += seg
+                    out[:, p0_l[qq] : p0_l[qq] + c + nfft] += seg
 
     def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
         """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
