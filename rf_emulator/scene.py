@@ -472,23 +472,22 @@ class RfScene:
         f_t = np.where(iso[:, None, None], 1.0, f_t)
         g[..., 0] *= f_t
         g[..., 1:] *= f_ts[:, :, None, :]
-        for a, dip in enumerate(self.antennas.antennas):
-            if dip.isotropic:
-                continue
-            axis = ant_axes[:, a, :]  # (m, 3)
-            f_r, pol_r = dipole_field(axis[None], -u_dep[:, :, a, :])  # (U, m)
-            match = np.where(iso[:, None], 1.0, np.abs(np.sum(pol_r * pol_t[:, :, a, :], axis=-1)))
-            g[:, :, a, 0] *= f_r * match
+        iso_a = np.array([dip.isotropic for dip in self.antennas.antennas])
+        if not iso_a.all():  # both UAV antennas in one evaluation (an isotropic one keeps factor 1)
+            f_r, pol_r = dipole_field(ant_axes[None], -u_dep)  # (U, m, 2), (U, m, 2, 3)
+            match = np.where(iso[:, None, None], 1.0, np.abs(np.sum(pol_r * pol_t, axis=-1)))
+            g[..., 0] *= np.where(iso_a, 1.0, f_r * match)
             if length.shape[-1] > 1:
-                arr = arr_s[:, :, a]  # (U, m, P, 3)
-                f_rs, pol_rs = dipole_field(axis[None, :, None, :], arr)
+                arr = arr_s  # (U, m, 2, P, 3)
+                f_rs, pol_rs = dipole_field(ant_axes[None, :, :, None, :], arr)
                 e1 = np.stack([arr[..., 1], -arr[..., 0], np.zeros(arr.shape[:-1])], axis=-1)  # arr × up
                 e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
                 e2 = np.stack([arr[..., 1] * e1[..., 2] - arr[..., 2] * e1[..., 1],
                                arr[..., 2] * e1[..., 0] - arr[..., 0] * e1[..., 2],
                                arr[..., 0] * e1[..., 1] - arr[..., 1] * e1[..., 0]], axis=-1)  # fmt: skip
-                c, s = np.cos(pol)[:, None, :, None], np.sin(pol)[:, None, :, None]
-                g[:, :, a, 1:] *= f_rs * np.sum((c * e1 + s * e2) * pol_rs, axis=-1)
+                c, s = np.cos(pol)[:, None, None, :, None], np.sin(pol)[:, None, None, :, None]
+                fac = f_rs * np.sum((c * e1 + s * e2) * pol_rs, axis=-1)  # (U, m, 2, P)
+                g[..., 1:] *= np.where(iso_a[:, None], 1.0, fac)
         return length, g
 
     def _add_ues(self, out, margin, t0, n, fs, lo_hz, tp, pos, vel, rot, rx_filter=None):
