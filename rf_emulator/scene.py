@@ -510,16 +510,13 @@ class RfScene:
             t_slot = slot_duration(mu)
             spf = slots_per_frame(mu)
             ks = np.arange(int(math.floor((t0 - 2e-5) / t_slot)) - 1, int(math.ceil((t0 + n / fs + 2e-5) / t_slot)) + 1)
-            u_n, s_n = len(sts), len(ks)
-            traffic = np.array([st.ue.traffic is not None for st in sts])
-            occ = np.stack([(ks - st.cfg.offset) % st.cfg.periodicity == 0 for st in sts])  # (U, S) §6.4.1.4.4
+            s_n = len(ks)
+            cst = self._group_constants(group, nfft, df, lo_hz, rx_filter)
+            traffic, n_b, f_band, bins, f_u, d_off = (cst[k] for k in ("traffic", "n_b", "f_band", "bins", "f_u",
+                                                                          "d_off"))  # fmt: skip
+            occ = (ks[None, :] - cst["srs_offset"]) % cst["srs_period"] == 0  # (U, S) §6.4.1.4.4
             if not (occ.any() or traffic.any()):
                 continue
-            # band of each UE, padded to a common width
-            n_b = max(len(st.band) for st in sts)
-            band = np.stack([st.band[0] + np.arange(n_b) for st in sts])  # padding carries no content
-            f_band = (band - sts[0].n_sc // 2) * df  # (U, n_b)
-            bins = (band - sts[0].n_sc // 2) % nfft
             # large scale and geometry on the pose grid
             # large scale every LARGE_SCALE_STEP_S at most (it varies over metres, not millimetres)
             n_ls = max(2, int(math.ceil((tp[-1] - tp[0]) / LARGE_SCALE_STEP_S)) + 1)
@@ -546,18 +543,18 @@ class RfScene:
             power = np.where(los[..., None], pw[1][:, None, :], pw[0][:, None, :])  # (U, S, P)
             g *= (amp_g[:, near][..., None] * np.sqrt(power))[:, :, None, :]
             tau_c = tau_c_g[:, i0] + (tau_c_g[:, i0 + 1] - tau_c_g[:, i0]) * w[:, :, 0, 0]  # (U, S)
-            drift = np.stack([st.ue.timing_error_s(t_k) for st in sts])
+            # transmit-timing error from clock drift since the last TA update (Ue.timing_error_s, for all UEs)
+            drift = -cst["drift"] * np.mod(t_k[None] - cst["ta_phase"], cst["ta_period"])
             arrival = t_k[None] - d_gnb_g[:, near] / ch.C + drift + tau_c  # slot start at the UAV centre
             x = (arrival - t0) * fs
             n_k = np.floor(x).astype(np.int64)
             frac = x - n_k
-            f_u = self.carrier_hz + np.array([st.ue.cfo_hz for st in sts])
             excess = length / ch.C - tau_c[:, :, None, None]  # (U, S, 2, P)
             mid = excess[:, s_n // 2]  # (U, 2, P)
             # carrier phase of each path (its motion is the Doppler), with the excess-delay change across the
             # capture folded in at the band centre
             phase = ph0[:, None, None, :] - 2 * np.pi * f_u[:, None, None, None] * length / ch.C \
-                - 2 * np.pi * (excess - mid[:, None]) * f_band.mean(axis=1)[:, None, None, None]  # fmt: skip
+                - 2 * np.pi * (excess - mid[:, None]) * cst["f_mean"]  # fmt: skip
             a = _expj64(phase)  # complex64 from here on (the output is complex64 and 12-bit)
             a *= g.astype(np.float32)
             # e^{−j2πfδ} on the band's subcarriers (evenly spaced: a geometric sequence per path)
@@ -565,28 +562,50 @@ class RfScene:
             h = np.matmul(np.ascontiguousarray(a.transpose(0, 2, 1, 3)), wm)  # (U, 2, S, n_b)
             h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b,
                             np.complex64)[:, None]  # fmt: skip
-            d_off = f_u - lo_hz  # CFO and LO offset at baseband
             if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
-                h *= self._filter_on_bands(rx_filter, f_band + d_off[:, None])[:, None, None, :]
+                h *= cst["rx_response"]
             h = h.astype(np.complex64, copy=False)
-            scale = np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft))
+            scale = cst["scale"]
             tab = self._layout_table(nfft, mu)
-            if (~traffic).any():
-                self._srs_only(out, margin, [i for i in range(u_n) if not traffic[i]], sts, ks, occ, h, n_k, bins,
+            if cst["rows_srs"]:
+                self._srs_only(out, margin, cst["rows_srs"], sts, ks, occ, h, n_k, bins,
                                nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
-            if traffic.any():
-                self._with_traffic(out, margin, [i for i in range(u_n) if traffic[i]], sts, ks, occ, h, n_k, bins,
+            if cst["rows_traffic"]:
+                self._with_traffic(out, margin, cst["rows_traffic"], sts, ks, occ, h, n_k, bins,
                                    nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
 
-    def _filter_on_bands(self, rx_filter, f: np.ndarray) -> np.ndarray:
-        """rx_filter(f) for the (U, n_b) baseband frequencies of the UEs' bands (cached: fixed for a scene and LO)."""
-        cache = self.__dict__.setdefault("_band_filter", {})
-        key = (rx_filter, f.shape, f.tobytes())
-        if key not in cache:
-            if len(cache) > 8:
-                cache.clear()
-            cache[key] = rx_filter(f)
-        return cache[key]
+    def _group_constants(self, group: tuple[int, ...], nfft: int, df: float, lo_hz: float, rx_filter) -> dict:
+        """What a numerology group's synthesis needs that does not change between captures (cached)."""
+        cache = self.__dict__.setdefault("_group_const", {})
+        key = (group, nfft, df, lo_hz, rx_filter)
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+        sts = [self._states[i] for i in group]
+        traffic = np.array([st.ue.traffic is not None for st in sts])
+        n_b = max(len(st.band) for st in sts)  # band of each UE, padded to a common width
+        band = np.stack([st.band[0] + np.arange(n_b) for st in sts])  # padding carries no content
+        f_band = (band - sts[0].n_sc // 2) * df  # (U, n_b)
+        f_u = self.carrier_hz + np.array([st.ue.cfo_hz for st in sts])
+        d_off = f_u - lo_hz  # CFO and LO offset at baseband
+        hit = {
+            "traffic": traffic, "n_b": n_b, "f_band": f_band, "bins": (band - sts[0].n_sc // 2) % nfft,
+            "f_mean": f_band.mean(axis=1)[:, None, None, None], "f_u": f_u, "d_off": d_off,
+            "srs_offset": np.array([st.cfg.offset for st in sts])[:, None],
+            "srs_period": np.array([st.cfg.periodicity for st in sts])[:, None],
+            "drift": np.array([st.ue.drift_ppm * 1e-6 for st in sts])[:, None],
+            "ta_phase": np.array([st.ue.ta_phase_s for st in sts], float)[:, None],
+            "ta_period": np.array([st.ue.ta_period_s for st in sts], float)[:, None],
+            "scale": np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft)),
+            "rows_srs": [i for i in range(len(sts)) if not traffic[i]],
+            "rows_traffic": [i for i in range(len(sts)) if traffic[i]],
+            "rx_response": None if rx_filter is None else
+            rx_filter(f_band + d_off[:, None])[:, None, None, :],
+        }  # fmt: skip
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = hit
+        return hit
 
     def _slot_map(self, nfft: int, spf: int, sis: int, tab) -> np.ndarray:
         """Indices into a slot's 14 IFFT outputs that lay them out with their cyclic prefixes (shared objects for
