@@ -22,8 +22,11 @@ Paper §III-C, eq. (Rx_signal): y_ℓ(t) = Σ_u Σ_p a_{p,u,ℓ} z_u(t − τ_{p
   response is cut at ±f_s/2 in both) but without the few-sample ramps at the first CP samples and after the
   symbol's end.
 
-Large-scale quantities (path loss, LOS state, shadowing) are evaluated along the capture every ``pose_step_s``
-(default 5 ms) at the UAV's centre; small-scale ones per slot per antenna.
+Large-scale quantities (path loss, LOS state, shadowing) are evaluated along the capture every
+``LARGE_SCALE_STEP_S`` (50 ms; at least at its two ends) at the UAV's centre; the geometry of every path (lengths,
+antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms), interpolated to each slot's middle;
+small-scale quantities per slot per antenna. Arithmetic: geometry in float64, per-slot phasors and the signal in
+complex64 (phases reduced modulo 2π in float64 first).
 """
 
 from __future__ import annotations
