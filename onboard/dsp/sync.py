@@ -61,24 +61,39 @@ def detections(ms: np.ndarray, m_th: float, delta: float) -> np.ndarray:
     A flat top (steps |D| ≤ δ between the last rise and the first fall, as a clean CP plateau gives) counts as one
     peak, at its largest value.
     """
+    return _tops(ms, m_th, delta)[0]
+
+
+def _tops(ms: np.ndarray, m_th: float, delta: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`detections`, with for each peak the position of the rise that opens its top, and the position from
+    which a search continued with more samples must restart: the first rise after the last fall (a top whose
+    fall is not in ``ms`` yet), else the last position whose derivative was known (len(ms) − 2)."""
+    empty = np.zeros(0, dtype=np.int64)
     if len(ms) < 3:
-        return np.zeros(0, dtype=np.int64)
+        return empty, empty, 0
     d = np.diff(ms)
     state = np.where(d > delta, 1, np.where(d < -delta, -1, 0))
     steps = np.flatnonzero(state)
+    resume = len(ms) - 2
+    if steps.size:
+        sig = state[steps]
+        falls = np.flatnonzero(sig == -1)
+        after = falls[-1] + 1 if falls.size else 0  # steps after the last fall: all rises
+        if after < steps.size:
+            resume = int(steps[after])
     if steps.size < 2:
-        return np.zeros(0, dtype=np.int64)
-    sig = state[steps]
+        return empty, empty, resume
     turn = np.flatnonzero((sig[:-1] == 1) & (sig[1:] == -1))
     lo, hi = steps[turn] + 1, steps[turn + 1] + 1  # each top: after the last rise, up to the first fall
     # within a top every step is at most δ, so its maximum is at most ms[lo] + δ·(hi − lo − 1)
     maybe = ms[lo] + delta * (hi - lo - 1) >= m_th
-    peaks = []
+    peaks, rises = [], []
     for a, b in zip(lo[maybe].tolist(), hi[maybe].tolist()):
         n = a + int(np.argmax(ms[a:b]))
         if ms[n] >= m_th:
             peaks.append(n)
-    return np.asarray(peaks, dtype=np.int64)
+            rises.append(a - 1)
+    return np.asarray(peaks, dtype=np.int64), np.asarray(rises, dtype=np.int64), resume
 
 
 def snr_from_metric(m: np.ndarray | float) -> np.ndarray | float:
@@ -127,21 +142,21 @@ def find_first(
     -------
     detection, next_start
         The first detection (its index is the position n of the smoothed peak, ≈ the middle of the CP plateau,
-        refined to the maximum of the smoothed metric within the following 2·CP positions) or None, and the first
-        window position not yet fully examined (resume there when more samples arrive).
+        refined to the maximum of the smoothed metric within the following 2·CP positions) or None, and where to
+        resume when more samples arrive: the first window position not yet fully examined, or earlier, at the
+        rise of a peak whose fall or refinement window is not in ``z`` yet (so the search finds it wherever the
+        samples are cut).
     """
     seg = z[start:]
     p, r = half_correlation(seg, big_l)
     m = metric(p, r)
     ms = smooth(m, cp)  # ms[i] is centred on window position i + (cp − 1)/2
-    hits = detections(ms, m_th, delta)
-    # positions whose smoothed value and both derivatives were computable: i + 1 < len(ms)
-    examined = max(len(ms) - 2, 0)
-    for i in hits:
+    hits, rises, resume = _tops(ms, m_th, delta)
+    for i, rise in zip(hits.tolist(), rises.tolist()):
         hi = i + 2 * cp + 1
         if hi > len(ms):  # refinement window incomplete: wait for more samples
-            return None, start + int(i)
+            return None, start + rise
         j = i + int(np.argmax(ms[i:hi]))
         centre = j + (cp - 1) // 2
-        return Detection(index=start + centre, metric=float(ms[j])), start + int(j) + 1
-    return None, start + examined
+        return Detection(index=start + centre, metric=float(ms[j])), start + j + 1
+    return None, start + resume

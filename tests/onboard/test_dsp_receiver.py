@@ -95,6 +95,23 @@ def test_acquisition_detection_at_10db_every_capture():
     assert rx.stats["acquisitions"] >= 0.99 * (600 // 4)
 
 
+def test_every_capture_measures_its_first_occasion_wherever_it_falls():
+    """The mission's discontinuous captures start anywhere in the slot: acquisition (searched chunk by chunk) must
+    find the first complete occasion of each capture, whichever sample the SRS arrives at."""
+    ues = [SceneUe("a", SrsConfig(**LO, n_cs=4), snr_db=20, delay=0.0)]
+    rx = SrsReceiver([UeSrs(u.ue_id, u.srs) for u in ues], FS, 10)
+    rng = np.random.default_rng(25)
+    missed = []
+    for k, delay in enumerate(np.arange(0.0, SLOT, 11.3)):
+        scene = build_scene([SceneUe("a", ues[0].srs, snr_db=20, delay=delay)], 4, rng.spawn(1)[0], n_antennas=1,
+                            rx_cfo_hz=3000.0)  # fmt: skip
+        found = [(m.sample_index, m) for m in rx.process(list(scene.samples), 10.0 * k)]
+        hits = match(found, "a", 0, complete_occasions(scene, "a"))
+        if hits[0] is None:
+            missed.append(delay)
+    assert not missed, missed
+
+
 def test_u4_identified_without_error_inside_delay_bound():
     """U_b = 4 on shifts 0, 2, 4, 6: relative delays inside (−L/(2U), L/(2U)] = (−8, 8] samples.
 

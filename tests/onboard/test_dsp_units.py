@@ -67,6 +67,21 @@ def test_find_first_waits_for_the_refinement_window():
     assert det is not None and det.index == whole.index
 
 
+def test_find_first_resumed_after_any_cut_finds_the_same_peak():
+    """A search cut anywhere (the receiver searches chunk by chunk) and resumed where find_first says finds the
+    peak it finds in one pass, also when the cut falls between the rise of the metric and its fall."""
+    rng = np.random.default_rng(4)
+    x = np.concatenate([np.zeros(300), srs_waveform(SrsConfig(), FS), np.zeros(300)])
+    x = x + 0.05 * (rng.standard_normal(len(x)) + 1j * rng.standard_normal(len(x)))
+    whole, _ = find_first(x, 64, 9, 0.6, 1e-3)
+    assert whole is not None
+    for cut in range(1900, 2400, 3):
+        det, nxt = find_first(x[:cut], 64, 9, 0.6, 1e-3)
+        if det is None:
+            det, _ = find_first(x, 64, 9, 0.6, 1e-3, start=nxt)
+        assert det is not None and det.index == whole.index, cut
+
+
 # ------------------------------------------------------------------ Matching Pursuit + BIC (§IV-B, Algorithm 1)
 def test_matching_pursuit_recovers_components():
     m = np.arange(24)
