@@ -282,8 +282,12 @@ class SrsReceiver:
         self._beta, self._beta_rate, self._max_misses = beta, beta_rate, max_misses
         Tracker(period=1.0, beta=beta, beta_rate=beta_rate, max_misses=max_misses)  # validate the gains now
         self._shift_table = np.full((len(self.subbands), u_max), np.nan)
+        self._ue_table = np.full((len(self.subbands), u_max), None, dtype=object)  # UE id of (subband, slot)
+        self._eta_table = np.zeros((len(self.subbands), u_max), dtype=np.int64)
         for sb in self.subbands:
             self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
+            self._eta_table[sb.index, : len(sb.shifts)] = sb.shifts
+            self._ue_table[sb.index, : len(sb.shifts)] = sb.ue_ids
         n = np.arange(self.half)
         self._mix = np.stack([np.exp(-2j * np.pi * sb.k0_baseband * n / self.fft_size) for sb in self.subbands])
         self._band_mask = np.stack([band_mask(sb, self.fft_size) for sb in self.subbands])
@@ -430,30 +434,32 @@ class SrsReceiver:
             ant = np.concatenate([np.full(n, a, dtype=np.int64) for a, _, n in lanes])
             sbi = np.concatenate([np.full(n, b, dtype=np.int64) for _, b, n in lanes])
             res = self._process_windows(ext, ext_start, ant, sbi, win)
+            accepted_rows = res.count > 0
+            accepted_all = accepted_rows.tolist()
+            arrivals_all = np.where(accepted_rows, win + res.eps_ref, np.nan).tolist()
+            emit = np.zeros(len(win), dtype=bool)  # rows whose measurements are released
             lost_any = False
             first = 0
             for a, b, n in lanes:
                 lane = self._lanes[a][b]
-                sl = slice(first, first + n)
-                first += n
-                accepted = res.count[sl] > 0
-                if lane.tentative and not self._confirm(lane, a, b, bool(accepted[0]), out):
+                start, first = first, first + n
+                if lane.tentative and not self._confirm(lane, a, b, accepted_all[start], out):
                     lost_any = True  # a false lock: acquisition resumes after the rejected detection
                     continue
-                arrivals = np.where(accepted, win[sl] + res.eps_ref[sl], np.nan).tolist()
-                used = lane.tracker.run(arrivals)
+                used = lane.tracker.run(arrivals_all[start:first])
                 self.stats["occasions"] += used
-                self.stats["detections"] += int(np.count_nonzero(accepted[:used]))
+                detected = sum(accepted_all[start : start + used])
+                self.stats["detections"] += detected
                 if used < n or not lane.tracker.locked:
-                    w_lost = int(win[sl][used - 1])
+                    w_lost = int(win[start + used - 1])
                     self.stats["losses"] += 1
                     self._emit(SyncEvent("lost", self._time_of(w_lost), a, b, w_lost - self._buf_start))
                     lane.acq_pos = w_lost + self.half
                     lost_any = True
-                if np.any(accepted[:used]):
-                    lane.cfo_hz = float(res.cfo[sl][0])
-                rows = np.flatnonzero(accepted[:used]) + sl.start
-                self._measurements_rows(a, self.subbands[b], win, rows, res, out)
+                if detected:
+                    lane.cfo_hz = float(res.cfo[start])
+                emit[start : start + used] = accepted_rows[start : start + used]
+            self._measurements_rows(ant, sbi, win, np.flatnonzero(emit), res, out)
             if not lost_any and not capped:
                 return out
         return out
@@ -568,7 +574,8 @@ class SrsReceiver:
             lane.pending_event = SyncEvent("acquired", self._time_of(window), a, sb.index, window - self._buf_start,
                                            metric=metric_, snr_db=float(res.snr_db[r]), cfo_hz=lane.cfo_hz)  # fmt: skip
             pending: list[Measurement] = []
-            self._measurements_rows(a, sb, np.array([window]), np.array([0]), res, pending, row_offset=r)
+            self._measurements_rows(ant[i : i + 1], sbi[i : i + 1], windows[i : i + 1], np.zeros(1, dtype=np.int64),
+                                    res.take([r]), pending)  # fmt: skip
             lane.pending = [(window, m) for m in pending]
         return again_search
 
@@ -659,25 +666,24 @@ class SrsReceiver:
                       gamma=gamma, eps=eps)  # fmt: skip
 
     def _measurements_rows(
-        self, a: int, sb: Subband, win: np.ndarray, rows: np.ndarray, res: _Batch, out: list, row_offset: int = 0
+        self, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray, rows: np.ndarray, res: _Batch, out: list
     ) -> None:
-        """Append a Measurement per identified UE for each accepted row of one lane."""
+        """Append a Measurement per identified UE for each of the batch's ``rows`` (accepted occasions): ``ant``,
+        ``sbi`` and ``win`` give antenna, subband and window start of every row of ``res``."""
         if rows.size == 0:
             return
-        r = rows + row_offset
-        rel = win[rows] - self._buf_start
+        best = res.best[rows]
+        rr, ss = np.nonzero(best >= 0)  # per row, the UEs in the order of their shifts
+        if rr.size == 0:
+            return
+        rk, jk = rows[rr], best[rr, ss]
+        sbk = sbi[rk]
+        rel = win[rk] - self._buf_start
         times = self._buf_time + rel / self.sample_rate
-        b = sb.index
-        for s_ in range(len(sb.shifts)):
-            j = res.best[r, s_]
-            ok = j >= 0
-            if not ok.any():
-                continue
-            rk, jk = r[ok], j[ok]
-            ue_id, eta = sb.ue_ids[s_], sb.shifts[s_]
-            out.extend([_measurement(t, i, a, b, ue_id, eta, g, e, q) for t, i, g, e, q in zip(
-                times[ok].tolist(), rel[ok].tolist(), res.gamma[rk, jk].tolist(), res.eps[rk, jk].tolist(),
-                res.snr_db[rk].tolist())])  # fmt: skip
+        out.extend([_measurement(t, i, a, b, u, e, g, ep, q) for t, i, a, b, u, e, g, ep, q in zip(
+            times.tolist(), rel.tolist(), ant[rk].tolist(), sbk.tolist(), self._ue_table[sbk, ss].tolist(),
+            self._eta_table[sbk, ss].tolist(), res.gamma[rk, jk].tolist(), res.eps[rk, jk].tolist(),
+            res.snr_db[rk].tolist())])  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
