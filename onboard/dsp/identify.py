@@ -101,7 +101,7 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     log_m = np.log(m_sc)
     res = c.copy()
     energy = np.einsum("ij,ij->i", c, np.conj(c)).real
-    r = np.arange(b)[:, None]
+    row_start = (np.arange(b) * n_fft)[:, None]
     around = np.array([-1, 0, 1])
     scale = _ATOM_GRID / n_fft
     spec = scipy.fft.fft(res, n=n_fft, axis=1)
@@ -112,7 +112,7 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     for i in range(1, max_components + 1):
         mag = np.abs(spec)
         k = np.argmax(mag, axis=1)
-        left, centre, right = mag[r, (k[:, None] + around) % n_fft].T
+        left, centre, right = mag.ravel()[row_start + (k[:, None] + around) % n_fft].T
         denom = left - 2 * centre + right
         shift = np.divide(0.5 * (left - right), denom, out=np.zeros(b), where=denom < 0)  # parabola, |shift| <= 1/2
         g = ((k + shift) * scale + 0.5).astype(np.int64) & mask
@@ -157,7 +157,8 @@ def assign_shifts(freq: np.ndarray, shifts: np.ndarray, n_cs_max: int, big_l: in
     d = (d + 0.5) % 1.0 - 0.5
     dist = np.where(np.isnan(d), np.inf, np.abs(d))
     slot = np.argmin(dist, axis=2)
-    chosen = np.take_along_axis(d, slot[:, :, None], axis=2)[:, :, 0]
+    b, i, u = d.shape
+    chosen = d.reshape(b * i, u)[np.arange(b * i), slot.ravel()].reshape(b, i)
     absent = np.isnan(freq)
     slot = np.where(absent, -1, slot)
     return slot, -big_l * chosen

@@ -157,11 +157,12 @@ class _Ext:
         out = np.empty((len(first), width), dtype=complex)
         offs = np.arange(width)
         p = first - self.start
-        for a in np.unique(ant).tolist():
+        for a in range(len(self.bufs)):
             rows = np.flatnonzero(ant == a)
+            if rows.size == 0:
+                continue
             pa = p[rows]
-            inside = pa >= self.h
-            if np.all(inside):
+            if pa.min() >= self.h:
                 out[rows] = self.bufs[a][(pa - self.h)[:, None] + offs]
                 continue
             for r, q in zip(rows.tolist(), pa.tolist()):  # windows reaching into the history: few
