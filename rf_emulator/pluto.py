@@ -177,7 +177,12 @@ class AnalogLowpass:
 
     def __call__(self, f_hz: np.ndarray) -> np.ndarray:
         z, p, k = scipy.signal.butter(self.order, 2 * np.pi * self.corner_hz, analog=True, output="zpk")
-        _, h = scipy.signal.freqs_zpk(z, p, k, worN=2 * np.pi * np.asarray(f_hz, float))
+        s = 2j * np.pi * np.asarray(f_hz, float)
+        h = np.full(s.shape, complex(k))
+        for zero in z:  # H(s) = k Π(s − z) / Π(s − p), evaluated as products (a Butterworth has no zeros)
+            h *= s - zero
+        for pole in p:
+            h /= s - pole
         return h
 
 

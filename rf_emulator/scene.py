@@ -862,9 +862,12 @@ class RfScene:
         if key not in cache:
             if len(cache) >= 2:
                 cache.pop(next(iter(cache)))
-            m = len(self._pool)
+            m = _NOISE_POOL  # filtered cyclically over the pool proper; its tail continues it cyclically
             resp = rx_filter(np.fft.fftfreq(m, 1 / fs)).astype(np.complex64)
-            cache[key] = scipy.fft.ifft(scipy.fft.fft(self._pool) * resp).astype(np.complex64)
+            y = np.empty_like(self._pool)
+            y[:m] = scipy.fft.ifft(scipy.fft.fft(self._pool[:m]) * resp)
+            y[m:] = y[: len(y) - m]
+            cache[key] = y
         return cache[key]
 
     def _write_noise(self, y, fs, rx_filter=None):
