@@ -552,6 +552,16 @@ class RfScene:
             x = (arrival - t0) * fs
             n_k = np.floor(x).astype(np.int64)
             frac = x - n_k
+            # only slots that reach into the returned samples [0, n) (the margins are never returned)
+            reach = ((n_k + int(math.ceil(t_slot * fs)) + 1 > 0) & (n_k < n)).any(axis=0)
+            if not reach.all():
+                keep = np.flatnonzero(reach)
+                sl = slice(int(keep[0]), int(keep[-1]) + 1) if len(keep) else slice(0, 0)
+                ks, occ, length, g, tau_c = ks[sl], occ[:, sl], length[:, sl], g[:, sl], tau_c[:, sl]
+                n_k, frac = n_k[:, sl], frac[:, sl]
+                s_n = len(ks)
+                if s_n == 0:
+                    continue
             excess = length / ch.C - tau_c[:, :, None, None]  # (U, S, 2, P)
             mid = excess[:, s_n // 2]  # (U, 2, P)
             # carrier phase of each path (its motion is the Doppler), with the excess-delay change across the
