@@ -231,8 +231,10 @@ class SrsReceiver:
     """
 
     YOUNG_TRACK = 32
-    """Occasions after acquisition during which a track is updated every YOUNG_BATCH occasions (drift learning)."""
-    YOUNG_BATCH = 4
+    """Occasions after acquisition during which a track has not learnt its drift yet: of the occasions predicted
+    and processed together, only those are kept whose window is within YOUNG_TOLERANCE samples of the one the
+    filter, updated occasion by occasion, would have chosen; the rest is examined again from the corrected track."""
+    YOUNG_TOLERANCE = 1
     ACQ_CHUNK_SLOTS = 16
     """Most slots of samples filtered and searched at a time during acquisition: a search starts with one SRS
     period (at least a slot; where the first occasion of a capture lies) and doubles the chunk while it finds
@@ -420,20 +422,21 @@ class SrsReceiver:
                         continue
                     w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
                     w = w[w - self._cp_half + 2 * self.half <= ext_end]
-                    most = self.MAX_BATCH if tr.occasions >= self.YOUNG_TRACK else self.YOUNG_BATCH
-                    most = 1 if lane.tentative else most
+                    # extrapolate a track only so far before correcting it; a tentative one waits for its
+                    # confirmation; a young one (no drift learnt yet) keeps only the occasions whose extrapolated
+                    # window is the one its filter, updated occasion by occasion, would have chosen
+                    most = 1 if lane.tentative else self.MAX_BATCH
                     if w.size > most:
-                        # extrapolate the track only so far before correcting it (a young one has not learnt
-                        # the drift yet; a tentative one waits for its confirmation)
                         w, capped = w[:most], True
                     if w.size:
-                        lanes.append((a, sb.index, w.size))
+                        young = not lane.tentative and tr.occasions < self.YOUNG_TRACK
+                        lanes.append((a, sb.index, w.size, young))
                         wins.append(w)
             if not wins:
                 return out
             win = np.concatenate(wins)
-            ant = np.concatenate([np.full(n, a, dtype=np.int64) for a, _, n in lanes])
-            sbi = np.concatenate([np.full(n, b, dtype=np.int64) for _, b, n in lanes])
+            ant = np.concatenate([np.full(n, a, dtype=np.int64) for a, _, n, _ in lanes])
+            sbi = np.concatenate([np.full(n, b, dtype=np.int64) for _, b, n, _ in lanes])
             res = self._process_windows(ext, ext_start, ant, sbi, win)
             accepted_rows = res.count > 0
             accepted_all = accepted_rows.tolist()
@@ -441,17 +444,20 @@ class SrsReceiver:
             emit = np.zeros(len(win), dtype=bool)  # rows whose measurements are released
             lost_any = False
             first = 0
-            for a, b, n in lanes:
+            for a, b, n, young in lanes:
                 lane = self._lanes[a][b]
                 start, first = first, first + n
                 if lane.tentative and not self._confirm(lane, a, b, accepted_all[start], out):
                     lost_any = True  # a false lock: acquisition resumes after the rejected detection
                     continue
-                used = lane.tracker.run(arrivals_all[start:first])
+                windows = win[start:first].tolist() if young else None
+                used = lane.tracker.run(arrivals_all[start:first], windows, self.YOUNG_TOLERANCE)
+                if used < n and lane.tracker.locked:
+                    capped = True  # a young track's window moved: the rest is examined again from there
                 self.stats["occasions"] += used
                 detected = sum(accepted_all[start : start + used])
                 self.stats["detections"] += detected
-                if used < n or not lane.tracker.locked:
+                if not lane.tracker.locked:
                     w_lost = int(win[start + used - 1])
                     self.stats["losses"] += 1
                     self._emit(SyncEvent("lost", self._time_of(w_lost), a, b, w_lost - self._buf_start))

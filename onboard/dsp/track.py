@@ -85,16 +85,23 @@ class Tracker:
         self.position += self.period + self.rate
         return True
 
-    def run(self, arrivals: list[float]) -> int:
+    def run(self, arrivals: list[float], windows: list[int] | None = None, tolerance: int = 0) -> int:
         """Close consecutive occasions at once: ``arrivals[i]`` is the measured reference arrival of the i-th, or
         NaN when nothing was accepted. Returns how many were consumed: all of them, or up to and including the
-        one at which the track was lost (then ``locked`` is False)."""
+        one at which the track was lost (then ``locked`` is False).
+
+        With ``windows`` (the window each arrival was measured in, extrapolated ahead), consumption also stops
+        before the first occasion whose window is more than ``tolerance`` samples from the one the track, updated
+        occasion by occasion, predicts (:meth:`window`): that occasion has to be measured again where the track
+        now expects it."""
         if not self.locked:
             raise RuntimeError("Tracker.run on a track that is not locked")
         pos, rate, misses = self.position, self.rate, self.misses
         beta, beta_rate, period, max_misses = self.beta, self.beta_rate, self.period, self.max_misses
         used = 0
-        for arrival in arrivals:
+        for i, arrival in enumerate(arrivals):
+            if windows is not None and abs(round(pos) - windows[i]) > tolerance:
+                break
             used += 1
             if arrival != arrival:  # NaN: missed occasion
                 misses += 1

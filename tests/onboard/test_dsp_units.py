@@ -157,6 +157,31 @@ def test_tracker_loses_after_misses_and_batch_equals_steps():
     assert d.run([float("nan")] * 5) == 2 and not d.locked
 
 
+def test_tracker_run_stops_where_the_extrapolated_window_leaves_the_track():
+    """Occasions measured in windows extrapolated ahead are consumed only while each window stays within the
+    tolerance of the one the track, corrected occasion by occasion, predicts."""
+    drift = 0.4
+    arrivals = [1000.0 + q * (100 + drift) for q in range(1, 30)]
+    for tolerance in (0, 1):
+        tr = Tracker(period=100.0, beta=0.5, beta_rate=0.0)
+        tr.start(1000.0)
+        windows = [tr.predicted(k) for k in range(len(arrivals))]  # no drift known: they fall behind
+        used = tr.run(arrivals, windows, tolerance)
+        assert 1 <= used < len(arrivals) and tr.locked
+        # the first occasion left out is the first whose window is off the corrected track
+        assert abs(tr.window() - windows[used]) > tolerance
+        ref = Tracker(period=100.0, beta=0.5, beta_rate=0.0)
+        ref.start(1000.0)
+        for q in range(used):
+            assert abs(ref.window() - windows[q]) <= tolerance
+            ref.update(arrivals[q])
+        assert ref.position == pytest.approx(tr.position)
+    tr = Tracker(period=100.0)
+    tr.start(1000.0)
+    steady = [1000.0 + 100 * q for q in range(1, 30)]
+    assert tr.run(steady, [tr.predicted(k) for k in range(29)]) == 29  # no drift: all consumed
+
+
 def test_tracker_validation():
     with pytest.raises(ValueError, match="β"):
         Tracker(period=10.0, beta=1.5)
