@@ -21,6 +21,7 @@ payloads in both logs, in-process or subprocess. ``--clock realtime`` paces the 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -527,6 +528,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--speedup", type=float, default=1.0, help="real-time clock: sim seconds per wall second")
     parser.add_argument("--onboard", choices=("inprocess", "subprocess"), default="inprocess")
+    parser.add_argument("--autopilot", choices=scenario_mod.AUTOPILOTS, default=None,
+                        help="override the scenario's [uav] autopilot (ardupilot: docs/ardupilot.md)")
+    parser.add_argument("--arducopter", default=None,
+                        help="arducopter binary (default: [uav] arducopter, else $ARDUCOPTER)")
     parser.add_argument("--no-iq", action="store_true", help="do not log I/Q buffers in flight.mcap")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
@@ -537,6 +542,10 @@ def main(argv: list[str]) -> int:
         sc = scenario_mod.load(args.scenario)
         if args.seed is not None:
             sc = sc.with_seed(args.seed)
+        if args.autopilot or args.arducopter:
+            uav = dataclasses.replace(sc.uav, autopilot=args.autopilot or sc.uav.autopilot,
+                                      arducopter=args.arducopter or sc.uav.arducopter)
+            sc = dataclasses.replace(sc, uav=uav)
     except ScenarioError as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2

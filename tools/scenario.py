@@ -176,12 +176,22 @@ class Battery:
     charge: float = 1.0
 
 
+AUTOPILOTS = ("builtin", "ardupilot")
+
+
 @dataclass(frozen=True)
 class Uav:
-    """UAV home (ENU m about the origin; ``up`` is ground height there, the UAV starts there facing north)."""
+    """UAV home (ENU m about the origin; ``up`` is ground height there, the UAV starts there facing north).
+
+    ``autopilot`` is ``"builtin"`` (sitl's ArduCopter-compatible autopilot, no binary needed) or ``"ardupilot"``
+    (a real arducopter through the SIM_JSON bridge, docs/ardupilot.md); ``arducopter`` is that binary's path
+    (None: the ``ARDUCOPTER`` environment variable).
+    """
 
     home: tuple[float, float, float]
     battery: Battery
+    autopilot: str = "builtin"
+    arducopter: str | None = None
 
 
 @dataclass(frozen=True)
@@ -624,7 +634,10 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
                       b.number("charge", 1.0, lo=0.0, hi=1.0))
     b.finish()
     home = t.vector("home", (2, 3), (0.0, 0.0, 0.0))
-    uav = Uav(home=home if len(home) == 3 else (*home, 0.0), battery=battery)
+    autopilot = t.string("autopilot", "builtin", choices=AUTOPILOTS)
+    arducopter = t.string("arducopter", None)
+    uav = Uav(home=home if len(home) == 3 else (*home, 0.0), battery=battery, autopilot=autopilot,
+              arducopter=arducopter)
     t.finish()
 
     t = top.table("radio")

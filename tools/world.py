@@ -499,15 +499,26 @@ def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
 
 def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int | None = 0,
                   on_mavlink: Callable[[float, str, bytes], None] | None = None):
-    """The ``sitl.vehicle.SitlVehicle`` of a scenario: home, wind, battery; MAVLink TCP on 127.0.0.1."""
+    """The vehicle of a scenario: home, wind, battery; MAVLink TCP on 127.0.0.1.
+
+    ``[uav] autopilot = "builtin"`` gives ``sitl.vehicle.SitlVehicle``; ``"ardupilot"`` a real arducopter flying
+    the same JSBSim F450 through the SIM_JSON bridge (``sitl.ardupilot.vehicle.ArduPilotVehicle``, same interface),
+    with the binary from ``[uav] arducopter`` or the ``ARDUCOPTER`` environment variable.
+    """
     from sitl.flight_model import BatteryConfig, Wind
-    from sitl.vehicle import SitlVehicle
 
     vn, ve = wind_ned(scenario)
     w = scenario.wind
     wind = Wind(north_mps=vn, east_mps=ve, turbulence=w.turbulence, turbulence_wind_20ft_mps=w.speed_ms)
     b = scenario.uav.battery
     battery = BatteryConfig(cells=b.cells, capacity_mah=b.capacity_mah, initial_remaining=b.charge)
+    if scenario.uav.autopilot == "ardupilot":
+        from sitl.ardupilot.vehicle import ArduPilotVehicle
+
+        return ArduPilotVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery,
+                                binary=scenario.uav.arducopter, on_mavlink=on_mavlink)
+    from sitl.vehicle import SitlVehicle
+
     return SitlVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery, tcp_port=tcp_port,
                        bind="127.0.0.1", on_mavlink=on_mavlink)
 

@@ -7,6 +7,7 @@ import json
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tools import scenario as sc
@@ -116,6 +117,7 @@ def test_minimal_defaults_and_frozen(tmp_path):
          "must be ≥ 0"),
         (("los", "[mission]", '[environment]\nlos = "geometry"\n[mission]'), "environment.los",
          "must be one of"),
+        (("autopilot", "[mission]", '[uav]\nautopilot = "px4"\n[mission]'), "uav.autopilot", "must be one of"),
         (("path order", "position = [-3.0, 4.0]", "path = [[5.0, 0, 0, 1], [2.0, 1, 1, 1]]"), "ue[1].path",
          "times must increase"),
     ],
@@ -130,6 +132,22 @@ def test_errors_name_file_key_reason(tmp_path, edit, key, reason):
     assert exc.value.key == key
     assert reason in exc.value.reason
     assert str(p) in str(exc.value) and key in str(exc.value)
+
+
+def test_autopilot_switch_picks_the_vehicle(tmp_path, monkeypatch):
+    from sitl.ardupilot.launcher import ArduCopterNotFound
+    from tools import world
+
+    assert sc.load(write(tmp_path, "mini", MINIMAL)).uav.autopilot == "builtin"
+    text = MINIMAL.replace("[mission]", '[uav]\nautopilot = "ardupilot"\narducopter = "no/such/arducopter"\n[mission]')
+    s = sc.load(write(tmp_path, "ap", text))
+    assert (s.uav.autopilot, s.uav.arducopter) == ("ardupilot", "no/such/arducopter")
+    monkeypatch.delenv("ARDUCOPTER", raising=False)
+    with pytest.raises(ArduCopterNotFound, match="does not exist"):
+        world.build_vehicle(s, np.random.default_rng(0))
+    s = dataclasses.replace(s, uav=dataclasses.replace(s.uav, arducopter=None))
+    with pytest.raises(ArduCopterNotFound, match="ARDUCOPTER"):
+        world.build_vehicle(s, np.random.default_rng(0))
 
 
 def test_bad_toml_and_missing_file(tmp_path):
