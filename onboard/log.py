@@ -40,7 +40,10 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["IQ_ENCODING", "IQ_TOPIC", "FlightLog", "IqRecord", "decode_iq", "encode_iq", "iter_iq", "iter_topic"]
+__all__ = [
+    "IQ_ENCODING", "IQ_TOPIC", "FlightLog", "IqRecord",
+    "decode_iq", "encode_iq", "iter_iq", "iter_records", "iter_topic",
+]
 
 IQ_TOPIC = "/sdr/iq"
 IQ_ENCODING = "lawnhil.iq.v1"
@@ -197,7 +200,7 @@ def decode_iq(data: bytes) -> tuple[dict, list[np.ndarray]]:
     return header, [(raw[c, :, 0] + 1j * raw[c, :, 1]).astype(np.complex64) for c in range(nc)]
 
 
-def _records(path) -> Iterator[tuple[Channel, Message]]:
+def iter_records(path) -> Iterator[tuple[Channel, Message]]:
     """Messages of an MCAP file in file order, tolerating a file cut short (stops at the last whole record)."""
     channels: dict[int, Channel] = {}
     with open(path, "rb") as f:
@@ -230,7 +233,7 @@ def _records(path) -> Iterator[tuple[Channel, Message]]:
 
 def iter_topic(path: str | Path, topic: str) -> Iterator[tuple[int, Any]]:
     """(log_time ns, value) for each message of ``topic``: JSON topics parsed, ``/sdr/iq`` as :class:`IqRecord`."""
-    for ch, msg in _records(path):
+    for ch, msg in iter_records(path):
         if ch.topic != topic:
             continue
         if ch.message_encoding == IQ_ENCODING:
@@ -251,7 +254,7 @@ def iter_iq(path: str | Path) -> Iterator[IqRecord]:
 def topics(path: str | Path) -> dict[str, int]:
     """Message count per topic (a quick look at a file, complete or cut short)."""
     out: dict[str, int] = {}
-    for ch, _ in _records(path):
+    for ch, _ in iter_records(path):
         out[ch.topic] = out.get(ch.topic, 0) + 1
     return out
 

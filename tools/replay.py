@@ -94,37 +94,13 @@ class _NoLink:
 
 def _file_order(path: Path):
     """(topic, encoding, log_time, data) of every message in file order; tolerant of a file cut short."""
-    import struct
+    from onboard.log import iter_records
 
-    from mcap.exceptions import InvalidMagic, McapError
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
-    channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
-        it = StreamReader(f, skip_magic=False).records
-        first = True
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                return
-            except InvalidMagic as exc:
-                if first:
-                    raise ReplayError(f"{path}: not an MCAP file ({exc})") from None
-                return
-            except (McapError, EOFError, struct.error, ValueError, OSError):
-                return
-            except Exception as exc:  # zstd on a half-written chunk
-                if type(exc).__module__.startswith("zstandard"):
-                    return
-                raise
-            first = False
-            if isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Message) and rec.channel_id in channels:
-                ch = channels[rec.channel_id]
-                yield ch.topic, ch.message_encoding, rec.log_time, rec.data
+    try:
+        for ch, rec in iter_records(path):
+            yield ch.topic, ch.message_encoding, rec.log_time, rec.data
+    except ValueError as exc:  # not an MCAP file at all
+        raise ReplayError(str(exc)) from None
 
 
 def _mission(path: Path, mission_path: Path | None):

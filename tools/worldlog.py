@@ -36,6 +36,8 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from onboard.log import SCHEMAS as FLIGHT_SCHEMAS
+
 _TIME = {
     "type": "object",
     "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
@@ -47,33 +49,7 @@ _COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"
 _PRIM_SIZE = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR}}
 
 SCHEMAS: dict[str, dict] = {
-    "foxglove.LocationFix": {
-        "title": "foxglove.LocationFix",
-        "description": "A navigation satellite fix for any Global Navigation Satellite System",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "latitude": {"type": "number"},
-            "longitude": {"type": "number"},
-            "altitude": {"type": "number"},
-            "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
-            "position_covariance_type": {"type": "integer", "enum": [0, 1, 2, 3]},
-        },
-    },
-    "foxglove.Log": {
-        "title": "foxglove.Log",
-        "description": "A log message",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5]},
-            "message": {"type": "string"},
-            "name": {"type": "string"},
-            "file": {"type": "string"},
-            "line": {"type": "integer", "minimum": 0},
-        },
-    },
+    **{name: FLIGHT_SCHEMAS[name] for name in ("foxglove.LocationFix", "foxglove.Log")},
     "foxglove.SceneUpdate": {
         "title": "foxglove.SceneUpdate",
         "description": "An update to the entities displayed in a 3D scene",
