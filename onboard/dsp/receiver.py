@@ -591,24 +591,53 @@ class SrsReceiver:
         """Identify acquisition windows (one row per lane) without a prior offset. ∠P gives the offset only modulo
         fs/L (60 kHz at 3.84 MS/s); the whole multiples (a crystal tens of ppm off at 2.4 GHz) are found by trying
         the neighbouring ones and keeping the one whose de-spread channel has the strongest component (3 dB
-        better than the best so far). All rows and hypotheses are processed in two batches."""
+        better than the best so far). The offset without prior comes from P alone; then all rows and hypotheses
+        are identified in one batch."""
         n = len(win)
         rows = np.arange(n)
-        res = self._process_windows(ext, ext_start, ant, sbi, win, prior=np.zeros(n), group=rows)
+        zero = np.zeros(n)
+        _, p, _ = self._band_windows(ext.gather(ant, win - self._cp_half, 2 * self.half), sbi, zero, rows)
+        base = zero + self._residual(p, rows, n)  # the offset found with no prior
         span = self.sample_rate / self.half
-        ks = (-1, 1, -2, 2)
-        trial = self._process_windows(
+        ks = (0, -1, 1, -2, 2)  # hypothesis 0 first: the window as found, without prior
+        res = self._process_windows(
             ext, ext_start, np.tile(ant, len(ks)), np.tile(sbi, len(ks)), np.tile(win, len(ks)),
-            prior=np.concatenate([res.cfo + k * span for k in ks]), group=np.arange(n * len(ks)),
+            prior=np.concatenate([zero] + [base + k * span for k in ks[1:]]), group=np.arange(n * len(ks)),
         )  # fmt: skip
         choice = rows.copy()
-        best_gamma = np.where(res.count > 0, res.gamma[:, 0], -np.inf)
-        for j in range(len(ks)):  # in this order, as one lane at a time would try them
+        best_gamma = np.where(res.count[:n] > 0, res.gamma[:n, 0], -np.inf)
+        for j in range(1, len(ks)):  # in this order, as one lane at a time would try them
             t = j * n + rows
-            better = (trial.count[t] > 0) & (trial.gamma[t, 0] > best_gamma + 3.0)
-            choice = np.where(better, n + t, choice)
-            best_gamma = np.where(better, trial.gamma[t, 0], best_gamma)
-        return _Batch.concat([res, trial]).take(choice)
+            better = (res.count[t] > 0) & (res.gamma[t, 0] > best_gamma + 3.0)
+            choice = np.where(better, t, choice)
+            best_gamma = np.where(better, res.gamma[t, 0], best_gamma)
+        return res.take(choice)
+
+    def _band_windows(self, seg: np.ndarray, sbi: np.ndarray, prior: np.ndarray, lane_key: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """The (B, 2L) CP-centred windows ``seg`` (overwritten) with each group's ``prior`` offset removed and
+        channelised to their subband, and their P and R."""
+        big_l = self.half
+        # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
+        n = np.arange(2 * big_l)
+        seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
+        # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
+        # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
+        spec = scipy.fft.fft(seg, axis=1)
+        spec *= self._band_mask[sbi]
+        seg = scipy.fft.ifft(spec, axis=1)
+        # P (with the comb's half-symbol sign: −1 for odd k0) and R over the two halves
+        p = np.einsum("ij,ij->i", seg[:, :big_l], seg[:, big_l:].conj()) * self._half_sign[sbi]
+        flat = seg.view(float)
+        r = 0.5 * np.einsum("ij,ij->i", flat, flat)
+        return seg, p, r
+
+    def _residual(self, p: np.ndarray, lane_key: np.ndarray, n_lanes: int) -> np.ndarray:
+        """Residual offset (Hz) per group: the phase of its summed P over the batch."""
+        total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
+            lane_key, weights=p.imag, minlength=n_lanes
+        )
+        return np.where(total != 0, cfo_from_p(total, self.half, self.sample_rate), 0.0)
 
     def _process_windows(
         self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
@@ -632,23 +661,9 @@ class SrsReceiver:
             lane_key, n_lanes = group, len(prior)
             lane_sb = np.zeros(n_lanes, dtype=np.int64)
             lane_sb[group] = sbi
-        # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
+        seg, p, r = self._band_windows(seg, sbi, prior, lane_key)
+        residual = self._residual(p, lane_key, n_lanes)
         n = np.arange(2 * big_l)
-        seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
-        # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
-        # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
-        spec = scipy.fft.fft(seg, axis=1)
-        spec *= self._band_mask[sbi]
-        seg = scipy.fft.ifft(spec, axis=1)
-        # P (with the comb's half-symbol sign: −1 for odd k0) and R over the two halves
-        p = np.einsum("ij,ij->i", seg[:, :big_l], seg[:, big_l:].conj()) * self._half_sign[sbi]
-        flat = seg.view(float)
-        r = 0.5 * np.einsum("ij,ij->i", flat, flat)
-        # residual offset per lane: the phase of its summed P over the batch
-        total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
-            lane_key, weights=p.imag, minlength=n_lanes
-        )
-        residual = np.where(total != 0, cfo_from_p(total, big_l, self.sample_rate), 0.0)
         derot = self._mix[lane_sb] * np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
         cfo = (prior + residual)[lane_key]
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
