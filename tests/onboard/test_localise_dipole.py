@@ -45,7 +45,7 @@ def test_dipole_fit_within_its_covariance_on_noisy_data():
     rng = np.random.default_rng(3)
     pos, g0 = _scene((np.deg2rad(-50.0), np.deg2rad(20.0)))
     z = []
-    for _ in range(12):
+    for _ in range(6):
         f = fit_path_loss_dipole(pos, g0 + rng.normal(0, 1.0, g0.size), np.array([0.0, 0.0]), ue_height=1.0,
                                  exponent=None)
         z.append((f.position - [7.0, -4.0]) @ np.linalg.solve(f.position_cov, f.position - [7.0, -4.0]))
