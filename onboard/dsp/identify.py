@@ -118,8 +118,9 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
         g = ((k + shift) * scale + 0.5).astype(np.int64) & mask
         atoms = table[g]
         a_hat = np.einsum("ij,ij->i", res, atoms.conj()) * (1.0 / m_sc)
-        res -= a_hat[:, None] * atoms
-        spec -= a_hat[:, None] * table_spec[g]
+        if i < max_components:  # the residual and its spectrum feed the next component only
+            res -= a_hat[:, None] * atoms
+            spec -= a_hat[:, None] * table_spec[g]
         energy = energy - m_sc * np.abs(a_hat) ** 2
         energies[:, i] = energy
         grid[:, i - 1] = g

@@ -285,6 +285,7 @@ class SrsReceiver:
         self._beta, self._beta_rate, self._max_misses = beta, beta_rate, max_misses
         Tracker(period=1.0, beta=beta, beta_rate=beta_rate, max_misses=max_misses)  # validate the gains now
         self._shift_table = np.full((len(self.subbands), u_max), np.nan)
+        self._slots = np.arange(u_max)
         self._ue_table = np.full((len(self.subbands), u_max), None, dtype=object)  # UE id of (subband, slot)
         self._eta_table = np.zeros((len(self.subbands), u_max), dtype=np.int64)
         for sb in self.subbands:
@@ -648,7 +649,6 @@ class SrsReceiver:
 
         By default a group is a lane, with the lane's running estimate as ``prior``; acquisition passes one group
         per row (``group``: the group of each row, 0 … G−1) and ``prior`` (G,) its own hypotheses in Hz."""
-        n_rows = len(win)
         big_l, h = self.half, self._cp_half
         seg = ext.gather(ant, win - h, 2 * big_l)
         m_sc = self.subbands[0].m_sc
@@ -676,14 +676,10 @@ class SrsReceiver:
         slot, eps = assign_shifts(comp.freq, self._shift_table[sbi], self.subbands[0].n_cs_max, big_l)
         with np.errstate(divide="ignore"):
             gamma = 20 * np.log10(np.abs(comp.amp))
-        u_max = self._shift_table.shape[1]
-        best = np.full((n_rows, u_max), -1, dtype=np.int64)
-        strength = np.abs(comp.amp)
-        rows = np.arange(n_rows)
-        for s_ in range(u_max):  # the strongest component of each UE (paper §IV-D)
-            score = np.where(slot == s_, strength, -1.0)
-            j = np.argmax(score, axis=1)
-            best[:, s_] = np.where(score[rows, j] >= 0, j, -1)
+        # the strongest component of each UE (paper §IV-D): score (B, I, U) of component i for UE slot u
+        score = np.where(slot[:, :, None] == self._slots, np.abs(comp.amp)[:, :, None], -1.0)
+        j = np.argmax(score, axis=1)
+        best = np.where(np.max(score, axis=1) >= 0, j, -1)
         return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
                       gamma=gamma, eps=eps)  # fmt: skip
 
