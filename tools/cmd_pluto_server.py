@@ -45,8 +45,7 @@ def build_device(scenario, realtime: bool = False):
     rngs = world.streams(scenario)
     scene = world.build_rf_scene(scenario, rngs["scene"])
     east, north, up = scenario.uav.home
-    pose = UavPose(position_enu=np.array([east, north, up + HOVER_HEIGHT_M]),
-                   yaw=float(np.deg2rad(scenario.uav.heading_deg)))
+    pose = UavPose(position_enu=np.array([east, north, up + HOVER_HEIGHT_M]), yaw=0.0)  # the UAV starts facing north
     timeline = StandaloneTimeline(0.0 if realtime else scenario.radio.capture_interval_s, pose=pose)
     return world.build_pluto(scenario, scene, timeline, rngs["pluto"])
 
