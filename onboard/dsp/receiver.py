@@ -135,6 +135,7 @@ class _Ext:
         self.hist, self.bufs, self.start = history, buffers, start
         self.h = len(history[0])
         self.end = start + self.h + len(buffers[0])
+        self._views: dict[tuple[int, int], np.ndarray] = {}
 
     def tail(self, a: int, first: int) -> np.ndarray:
         """Contiguous samples of antenna ``a`` from absolute index ``first`` to the end."""
@@ -155,15 +156,17 @@ class _Ext:
     def gather(self, ant: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
         """(B, width) windows: row r holds antenna ant[r] from absolute index first[r]."""
         out = np.empty((len(first), width), dtype=complex)
-        offs = np.arange(width)
         p = first - self.start
         for a in range(len(self.bufs)):
             rows = np.flatnonzero(ant == a)
             if rows.size == 0:
                 continue
             pa = p[rows]
-            if pa.min() >= self.h:
-                out[rows] = self.bufs[a][(pa - self.h)[:, None] + offs]
+            if pa.min() >= self.h:  # rows of a sliding-window view: whole rows copied, no (B, width) index
+                key = (a, width)
+                if key not in self._views:
+                    self._views[key] = np.lib.stride_tricks.sliding_window_view(self.bufs[a], width)
+                out[rows] = self._views[key][pa - self.h]
                 continue
             for r, q in zip(rows.tolist(), pa.tolist()):  # windows reaching into the history: few
                 if q >= self.h:
