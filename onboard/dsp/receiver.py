@@ -701,10 +701,9 @@ class SrsReceiver:
         sbk = sbi[rk]
         rel = win[rk] - self._buf_start
         times = self._buf_time + rel / self.sample_rate
-        out.extend([_measurement(t, i, a, b, u, e, g, ep, q) for t, i, a, b, u, e, g, ep, q in zip(
-            times.tolist(), rel.tolist(), ant[rk].tolist(), sbk.tolist(), self._ue_table[sbk, ss].tolist(),
-            self._eta_table[sbk, ss].tolist(), res.gamma[rk, jk].tolist(), res.eps[rk, jk].tolist(),
-            res.snr_db[rk].tolist())])  # fmt: skip
+        out.extend(map(_measurement, times.tolist(), rel.tolist(), ant[rk].tolist(), sbk.tolist(),
+                       self._ue_table[sbk, ss].tolist(), self._eta_table[sbk, ss].tolist(), res.gamma[rk, jk].tolist(),
+                       res.eps[rk, jk].tolist(), res.snr_db[rk].tolist()))  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
