@@ -23,7 +23,8 @@ Paper §III-C, eq. (Rx_signal): y_ℓ(t) = Σ_u Σ_p a_{p,u,ℓ} z_u(t − τ_{p
   symbol's end.
 
 Large-scale quantities (path loss, LOS state, shadowing) are evaluated along the capture every
-``LARGE_SCALE_STEP_S`` (50 ms; at least at its two ends) at the UAV's centre; the geometry of every path (lengths,
+``LARGE_SCALE_STEP_S`` (50 ms; at least at its two ends) at the UAV's centre (the shadowing field at the UE's
+position instead with ``Environment.shadowing_anchor="ue"``, TR 38.901 §7.6.3.1); the geometry of every path (lengths,
 antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms), interpolated to each slot's middle;
 small-scale quantities per slot per antenna. Arithmetic: geometry in float64, per-slot phasors and the signal in
 complex64 (phases reduced modulo 2π in float64 first).
@@ -48,12 +49,13 @@ from .antenna import UavAntennas, dipole_field
 from .pose import UavPose, body_to_enu
 from .ue import Interferer, Ue
 
-__all__ = ["Environment", "RfScene", "UavPose", "body_to_enu"]
+__all__ = ["SHADOWING_ANCHORS", "Environment", "RfScene", "UavPose", "body_to_enu"]
 
 _NOISE_POOL = 1 << 20
 _NOISE_BLOCK = 1 << 14
 _CHUNK_SLOTS = 100
 LARGE_SCALE_STEP_S = 0.05  # path loss, LOS state and shadowing are evaluated along a capture at this spacing
+SHADOWING_ANCHORS = ("uav", "ue")  # Environment.shadowing_anchor: where the shadow-fading field is evaluated
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,12 @@ class Environment:
     shadowing, multipath : switch shadow fading / the scattered paths off (the direct path stays).
     delay_spread_s : scattered-path delay spread; None: the Table 7.5-6 median for the model and state.
     k_factor_db : Rician K under LOS; None: drawn per UE from Table 7.5-6.
+    shadowing_anchor : where the spatially consistent shadow-fading field is evaluated. "uav" (default): at the
+        UAV's horizontal position, so a UE's shadowing changes as the UAV moves (decorrelating over the UT-side
+        distance of Table 7.5-6, e.g. 37 m in RMa LOS). "ue": at the UE's horizontal position, as TR 38.901
+        §7.6.3.1 defines spatial consistency: the field is correlated over the UT's positions, and here the UAV
+        stands on the BS side of the formulas (h_BS = UAV altitude), so the link's shadowing is a constant for a
+        static UE and varies only as a UE moves. The LOS-state field (§7.6.3.3) stays at the UAV in both.
     """
 
     model: str = "UMa"
@@ -77,12 +85,16 @@ class Environment:
     multipath: bool = True
     delay_spread_s: float | None = None
     k_factor_db: float | None = None
+    shadowing_anchor: str = "uav"
 
     def __post_init__(self):
         if self.model not in ch.MODELS:
             raise ValueError(f"Environment.model {self.model!r} not one of {ch.MODELS}")
         if self.los not in ("auto", "los", "nlos"):
             raise ValueError(f"Environment.los {self.los!r} not auto, los or nlos")
+        if self.shadowing_anchor not in SHADOWING_ANCHORS:
+            raise ValueError(f"Environment.shadowing_anchor {self.shadowing_anchor!r} not one of {SHADOWING_ANCHORS}"
+                             " (TR 38.901 §7.6.3.1: the field over the UT's positions is 'ue')")  # fmt: skip
         if self.delay_spread_s is not None and not 0 < self.delay_spread_s < 5e-6:
             raise ValueError(f"Environment.delay_spread_s {self.delay_spread_s} outside (0, 5 µs)")
         object.__setattr__(self, "buildings", tuple(self.buildings))
@@ -323,7 +335,12 @@ class RfScene:
         k, phi, scale = self._field_stack(group)
         need_fields = env.shadowing or (env.los == "auto" and not env.buildings)
         if need_fields:  # every UE's three fields (SF LOS, SF NLOS, LOS state) in one evaluation
-            f = scale * np.cos(np.einsum("md,ufnd->ufmn", uav_pos[:, :2], k) + phi[:, :, None, :]).sum(axis=-1)
+            if env.shadowing_anchor == "uav":
+                f = scale * np.cos(np.einsum("md,ufnd->ufmn", uav_pos[:, :2], k) + phi[:, :, None, :]).sum(axis=-1)
+            else:  # SF fields at each UE's position (§7.6.3.1), the LOS-state field at the UAV's
+                f_sf = np.cos(np.einsum("umd,ufnd->ufmn", ue_pos[..., :2], k[:, :2]) + phi[:, :2, None, :])
+                f_los = np.cos(np.einsum("md,und->umn", uav_pos[:, :2], k[:, 2]) + phi[:, 2, None, :])
+                f = scale * np.concatenate([f_sf, f_los[:, None]], axis=1).sum(axis=-1)
         if env.los == "los":
             los = np.ones(d2.shape, bool)
         elif env.los == "nlos":

@@ -30,6 +30,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "helifly_6ue"
 
 LOS_MODES = ("auto", "los", "nlos")
+SHADOWING_ANCHORS = ("uav", "ue")  # rf_emulator.scene.SHADOWING_ANCHORS
 MODELS = ("RMa", "UMa", "UMi")
 PLACEMENTS = ("outdoor", "car")
 TURBULENCE = ("none", "light", "moderate", "severe")
@@ -148,6 +149,8 @@ class Environment:
 
     ``los``: "auto" takes LOS from the geometry when there are obstacles and from the 38.901 LOS probability
     otherwise; "los"/"nlos" force it. ``delay_spread_s`` None means the model's median (38.901 Table 7.5-6).
+    ``shadowing_anchor``: "uav" evaluates the shadowing field at the UAV's position, "ue" at the UE's (38.901
+    §7.6.3.1; a per-link constant for a static UE); see rf_emulator.scene.Environment.
     """
 
     model: str
@@ -156,6 +159,7 @@ class Environment:
     shadowing: bool
     k_factor_db: float | None
     obstacles: tuple[Obstacle, ...]
+    shadowing_anchor: str = "uav"
 
 
 @dataclass(frozen=True)
@@ -762,7 +766,8 @@ def _environment(t: _Table) -> Environment:
         k = t._check_number("k_factor_db", k, -20.0, 40.0, False, "")
     env = Environment(model=t.string("model", "RMa", choices=MODELS), los=t.string("los", "auto", choices=LOS_MODES),
                       delay_spread_s=ds, shadowing=t.boolean("shadowing", True), k_factor_db=k,
-                      obstacles=tuple(obstacles))
+                      obstacles=tuple(obstacles),
+                      shadowing_anchor=t.string("shadowing_anchor", "uav", choices=SHADOWING_ANCHORS))
     t.finish()
     return env
 

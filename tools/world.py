@@ -489,7 +489,8 @@ def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
     env = scenario.environment
     environment = Environment(model=env.model, los=env.los, shadowing=env.shadowing,
                               delay_spread_s=env.delay_spread_s, k_factor_db=env.k_factor_db,
-                              buildings=tuple(Building(o.polygon, o.height_m) for o in env.obstacles))
+                              buildings=tuple(Building(o.polygon, o.height_m) for o in env.obstacles),
+                              shadowing_anchor=env.shadowing_anchor)
     interferers = [Interferer(position_enu=np.array(i.position), offset_hz=i.offset_hz, power_dbm=i.power_dbm,
                               depth=i.depth, coherence_s=i.coherence_s) for i in scenario.interferers]
     return RfScene(ues, np.array(scenario.gnb.position), environment, carrier_hz=scenario.gnb.carrier_hz,

@@ -161,3 +161,52 @@ def test_scene_takes_los_from_buildings_and_adds_car_loss():
     assert behind[2]["o2i_db"] > 0 and behind[0]["o2i_db"] == 0  # the UE in the car
     assert behind[2]["mean_rx_power_dbm"] == pytest.approx(
         behind[0]["mean_rx_power_dbm"] - behind[2]["o2i_db"] + behind[0]["shadowing_db"] - behind[2]["shadowing_db"])
+
+
+def _anchor_scene(anchor, ue_xy, seed, waypoints=None):
+    """UMa forced LOS (σ_SF = 4 dB at every distance): shadowing_db is σ times the field value."""
+    ues = [Ue(i, SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1), drift_ppm=0.0, antenna=Dipole(isotropic=True),
+              **({"waypoints": waypoints} if waypoints is not None else {"position_enu": [x, y, 1.5]}))
+           for i, (x, y) in enumerate(ue_xy)]  # fmt: skip
+    kw = {} if anchor is None else {"shadowing_anchor": anchor}
+    env = Environment(model="UMa", los="los", shadowing=True, multipath=False, **kw)
+    return RfScene(ues, [1000.0, 0, 25], env, carrier_hz=FC, rng=np.random.default_rng(seed),
+                   uav_antennas=UavAntennas.isotropic(), noise="off")  # fmt: skip
+
+
+def _sf(scene, t, uav_xy):
+    return np.array([[lk["shadowing_db"] for lk in scene.link_report(t, UavPose(position_enu=[x, y, 25.0]))
+                      if lk["antenna"] == 0] for x, y in uav_xy]).T  # (ue, UAV position)  # fmt: skip
+
+
+def test_shadowing_anchored_at_the_ue_is_a_per_link_constant_with_the_models_sigma():
+    """TR 38.901 §7.6.3.1: with shadowing_anchor="ue" the field is read at the UE, so a static UE keeps its
+    shadowing wherever the UAV flies; across UEs and seeds it still has σ_SF (Table 7.5-6: 4 dB UMa LOS)."""
+    sigma = ch.shadow_sigma_db("UMa", True)
+    g = np.random.default_rng(0)
+    uav_xy = g.uniform(-300, 300, (12, 2))
+    per_ue = []
+    for seed in (1, 2, 3):
+        ue_xy = g.uniform(-200, 200, (80, 2))
+        sf = _sf(_anchor_scene("ue", ue_xy, seed), 0.0, uav_xy)
+        assert np.ptp(sf, axis=1).max() < 1e-9  # the same at every UAV position
+        per_ue.append(sf[:, 0])
+        # the same field as the UAV-anchored one: a UE at x reads what the UAV-anchored field reads with the UAV at x
+        sf_uav = _sf(_anchor_scene("uav", ue_xy, seed), 0.0, ue_xy[:3])
+        assert np.diag(sf_uav[:3]) == pytest.approx(sf[:3, 0], abs=1e-9)
+    assert np.std(np.concatenate(per_ue)) == pytest.approx(sigma, rel=0.15)
+
+
+def test_shadowing_anchored_at_the_ue_varies_as_the_ue_moves_and_uav_anchor_is_the_default():
+    d_cor = ch.sf_decorrelation_m("UMa", True)
+    wp = np.array([[0.0, 0.0, 0.0, 1.5], [100.0, 20 * d_cor, 0.0, 1.5]])  # 20 d_cor in 100 s
+    ts = np.linspace(0, 100, 60)
+    moving = np.array([_sf(_anchor_scene("ue", [(0, 0)], 4, waypoints=wp), t, [(50.0, 50.0)])[0, 0] for t in ts])
+    assert np.std(moving) > 0.5 * ch.shadow_sigma_db("UMa", True)
+    # "uav" is the default and unchanged: the shadowing moves with the UAV
+    uav_xy = np.stack([np.linspace(0, 20 * d_cor, 40), np.full(40, 500.0)], axis=1)
+    default = _sf(_anchor_scene(None, [(0, 0), (10, 5)], 5), 0.0, uav_xy)
+    assert np.array_equal(default, _sf(_anchor_scene("uav", [(0, 0), (10, 5)], 5), 0.0, uav_xy))
+    assert np.std(default, axis=1).min() > 0.5 * ch.shadow_sigma_db("UMa", True)
+    with pytest.raises(ValueError, match="shadowing_anchor"):
+        Environment(shadowing_anchor="gnb")

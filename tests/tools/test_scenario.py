@@ -90,6 +90,7 @@ def test_rural_urban_match_section_va():
 def test_minimal_defaults_and_frozen(tmp_path):
     s = sc.load(write(tmp_path, "mini", MINIMAL))
     assert s.seed == 4 and s.radio.capture_interval_s == 1.0 and s.environment.model == "RMa"
+    assert s.environment.shadowing_anchor == "uav"
     assert s.ue("B").position == (-3.0, 4.0, 1.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.seed = 5  # type: ignore[misc]
@@ -118,6 +119,8 @@ def test_minimal_defaults_and_frozen(tmp_path):
         (("los", "[mission]", '[environment]\nlos = "geometry"\n[mission]'), "environment.los",
          "must be one of"),
         (("autopilot", "[mission]", '[uav]\nautopilot = "px4"\n[mission]'), "uav.autopilot", "must be one of"),
+        (("anchor", "[mission]", '[environment]\nshadowing_anchor = "gnb"\n[mission]'),
+         "environment.shadowing_anchor", "must be one of 'uav', 'ue'"),
         (("path order", "position = [-3.0, 4.0]", "path = [[5.0, 0, 0, 1], [2.0, 1, 1, 1]]"), "ue[1].path",
          "times must increase"),
     ],
