@@ -240,8 +240,8 @@ class SrsReceiver:
     YOUNG_TOLERANCE = 1
     ACQ_CHUNK_SLOTS = 16
     """Most slots of samples filtered and searched at a time during acquisition: a search starts with one SRS
-    period (at least a slot; where the first occasion of a capture lies) and doubles the chunk while it finds
-    nothing."""
+    period and one symbol (where the first complete occasion of a capture lies) and doubles the chunk while it
+    finds nothing."""
     MAX_BATCH = 40
     """Most occasions of one track predicted ahead and processed together before its filter is updated."""
 
@@ -510,7 +510,8 @@ class SrsReceiver:
         returns (window start, smoothed metric) or None (resume position kept for the next call)."""
         filt = self.filters[sb.index]
         most = self.ACQ_CHUNK_SLOTS * self.slot_samples
-        chunk = min(sb.periodicity, self.ACQ_CHUNK_SLOTS) * self.slot_samples
+        # one period and one symbol: a capture's first complete occasion, also when the capture began inside an SRS
+        chunk = min(sb.periodicity, self.ACQ_CHUNK_SLOTS) * self.slot_samples + self.fft_size + 2 * sb.cp
         while True:  # search chunk by chunk: the cost follows the samples up to the detection
             lo = max(lane.acq_pos - filt.delay, ext_start)  # raw sample feeding the first window position
             hi = min(ext.end, lo + chunk + filt.numtaps + 2 * self.half + 4 * sb.cp)
