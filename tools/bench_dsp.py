@@ -78,15 +78,17 @@ def _mission_captures(n_captures: int, seed: int = 2027) -> tuple[list, list[lis
     times, SNRs and phases, as captures 1 s apart are)."""
     cfgs = six_ue_configs()
     rng = np.random.default_rng(seed)
-    slots = MISSION_CAPTURE // 1920
+    slot = 1920
+    slots = MISSION_CAPTURE // slot + 2
     captures = []
     for _ in range(n_captures):
-        arrival = float(rng.uniform(0.0, 1920.0))  # the capture starts anywhere in the slot
+        arrival = float(rng.uniform(0.0, 40.0))  # the UEs' common offset from the gNB's slot grid
         ues = [SceneUe(ue_id, cfg, snr_db=float(rng.uniform(15.0, 35.0)), delay=arrival + float(rng.uniform(-2, 2)),
                        cfo_hz=float(rng.uniform(-300, 300))) for ue_id, cfg in cfgs]  # fmt: skip
         scene = build_scene(ues, slots, rng.spawn(1)[0], sample_rate=SAMPLE_RATE, n_rb_grid=N_RB_GRID,
                             rx_cfo_hz=5200.0, quantise=True)  # fmt: skip
-        captures.append([a for a in scene.samples])
+        first = slot + int(rng.integers(0, slot))  # the capture starts anywhere in a slot, SRS before and after
+        captures.append([a for a in scene.samples[:, first : first + MISSION_CAPTURE]])
     return cfgs, captures
 
 
