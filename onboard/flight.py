@@ -296,18 +296,19 @@ class Flight:
         if not ms:
             return
         times = np.array([capture + m.sample_index / fs for m in ms])
-        pos = self.vehicle.positions_at(times)
+        pos = self.vehicle.positions_at(times).tolist()  # plain floats: no numpy scalar per field below
         tagged, rows = [], []
-        for m, t, p in zip(ms, times, pos):
-            if np.isnan(p[0]):
+        for m, t, (e, n, u) in zip(ms, times.tolist(), pos):
+            if e != e:  # NaN: no vehicle position at t
                 self.n_untagged += 1
                 continue
             uid = str(m.ue_id)
-            tagged.append((uid, float(t), int(m.antenna), float(m.gamma_db), float(p[0]), float(p[1]), float(p[2])))
-            rows.append({"t": float(t), "sample_index": int(m.sample_index), "antenna": int(m.antenna),
-                         "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta), "gamma_db": float(m.gamma_db),
+            ant, gamma = int(m.antenna), float(m.gamma_db)
+            tagged.append((uid, t, ant, gamma, e, n, u))
+            rows.append({"t": t, "sample_index": int(m.sample_index), "antenna": ant,
+                         "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta), "gamma_db": gamma,
                          "epsilon": float(m.epsilon), "snr_db": float(m.snr_db),
-                         "east": float(p[0]), "north": float(p[1]), "up": float(p[2])})  # fmt: skip
+                         "east": e, "north": n, "up": u})  # fmt: skip
         self.n_measurements += len(tagged)
         if tagged:
             self.localiser.add(tagged)

@@ -304,19 +304,22 @@ def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> 
 def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tuple[float, float, float]]]]
                           ) -> dict[str, int]:
     """Misidentified measurements per UE id (see :data:`MISID_SNR_DB` and :data:`MISID_EXCESS_DB`)."""
-    import bisect
-
-    times = {(uid, ant): [x[0] for x in track] for uid, per_ant in links.items() for ant, track in per_ant.items()}
-
-    def truth(r):
-        key = (str(r.get("ue_id")), int(r.get("antenna", 0)))
-        track = links.get(key[0], {}).get(key[1])
+    # the link report of the last capture that started at or before each measurement: one searchsorted per
+    # (UE, antenna) track (as bisect_right - 1 per row, ~10x cheaper on a whole mission's measurements)
+    groups: dict[tuple[str, int], list[int]] = {}
+    for j, r in enumerate(rows):
+        groups.setdefault((str(r.get("ue_id")), int(r.get("antenna", 0))), []).append(j)
+    truths: list = [None] * len(rows)
+    for (uid, ant), js in groups.items():
+        track = links.get(uid, {}).get(ant)
         if not track:
-            return None
-        i = bisect.bisect_right(times[key], float(r["t"])) - 1
-        return track[i] if i >= 0 else None
-
-    pairs = [(r, truth(r)) for r in rows]
+            continue
+        idx = np.searchsorted(np.array([x[0] for x in track], float),
+                              np.array([float(rows[j]["t"]) for j in js], float), side="right") - 1
+        for j, i in zip(js, idx.tolist()):
+            if i >= 0:
+                truths[j] = track[i]
+    pairs = list(zip(rows, truths))
     audible = [float(r["gamma_db"]) - tr[2] for r, tr in pairs if tr is not None and tr[1] >= MISID_SNR_DB]
     offset = float(np.median(audible)) if audible else 0.0
     out: dict[str, int] = {}
