@@ -11,7 +11,11 @@ topic              encoding / schema      payload
 =================  =====================  ===================================================================
 ``/sdr/iq``        ``lawnhil.iq.v1``      uint32 LE header length, UTF-8 JSON header (capture_time, sample_rate,
                    (no schema)            rx_lo, rx_rf_bandwidth, gain_control_modes, hardware_gains,
-                                          n_channels, n_samples, seq), int16 interleaved I/Q, channel-major
+                                          n_channels, n_samples, seq[, packing]), int16 interleaved I/Q,
+                                          channel-major; with ``packing = "planar-zstd"`` (what FlightLog
+                                          writes) those int16 bytes split into a low-byte and a high-byte plane,
+                                          zstd level 1 (lossless; 3x cheaper than the chunk's level-3 zstd on
+                                          12-bit samples, as small); no ``packing``: the plain bytes
 ``/mavlink/in``    json ``lawnhil.Mavlink``  every MAVLink message as received (pymavlink ``to_dict()``)
 ``/mavlink/out``   json ``lawnhil.Mavlink``  every MAVLink message sent
 ``/uav/fix``       json ``foxglove.LocationFix``  the UAV (GLOBAL_POSITION_INT)
@@ -35,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zstandard
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
@@ -155,12 +160,19 @@ def stamp(t_s: float) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def encode_iq(buffers, header: dict) -> bytes:
+IQ_PACKINGS = (None, "planar-zstd")
+
+
+def encode_iq(buffers, header: dict, packing: str | None = None) -> bytes:
     """One ``lawnhil.iq.v1`` payload: header length (uint32 LE), JSON header, int16 I/Q interleaved per channel.
 
     ``buffers`` are complex arrays of 12-bit sample values (rx() output); they are rounded to int16. The header
-    gets ``n_channels`` and ``n_samples`` from the buffers.
+    gets ``n_channels`` and ``n_samples`` from the buffers. ``packing`` None: the int16 bytes as they are;
+    ``"planar-zstd"``: the same bytes as two planes (every low byte, then every high byte), zstd level 1 — the
+    header says so in ``packing``; :func:`decode_iq` reads both.
     """
+    if packing not in IQ_PACKINGS:
+        raise ValueError(f"encode_iq: packing must be one of {IQ_PACKINGS}, got {packing!r}")
     chans = [np.asarray(b) for b in buffers]
     n = len(chans[0]) if chans else 0
     iq = np.empty((len(chans), n, 2), dtype=np.int16)
@@ -171,8 +183,15 @@ def encode_iq(buffers, header: dict) -> bytes:
         iq[i, :, 1] = np.clip(np.rint(c.imag), -32768, 32767)
     h = dict(header)
     h["n_channels"], h["n_samples"] = len(chans), n
+    body = iq.astype("<i2", copy=False)
+    if packing is None:
+        h.pop("packing", None)
+        data = body.tobytes()
+    else:
+        h["packing"] = packing
+        data = zstandard.ZstdCompressor(level=1).compress(body.view(np.uint8).reshape(-1, 2).T.tobytes())
     hb = json.dumps(h, separators=(",", ":")).encode()
-    return struct.pack("<I", len(hb)) + hb + iq.astype("<i2").tobytes()
+    return struct.pack("<I", len(hb)) + hb + data
 
 
 @dataclass(frozen=True)
@@ -193,7 +212,19 @@ def decode_iq(data: bytes) -> tuple[dict, list[np.ndarray]]:
         raise ValueError(f"lawnhil.iq.v1 header length {hl} exceeds the payload ({len(data)} bytes)")
     header = json.loads(data[4 : 4 + hl].decode())
     nc, ns = int(header["n_channels"]), int(header["n_samples"])
-    raw = np.frombuffer(data, dtype="<i2", offset=4 + hl)
+    packing = header.get("packing")
+    if packing is None:
+        raw = np.frombuffer(data, dtype="<i2", offset=4 + hl)
+    elif packing == "planar-zstd":
+        try:
+            planes = zstandard.ZstdDecompressor().decompress(bytes(data[4 + hl :]), max_output_size=4 * nc * ns)
+        except zstandard.ZstdError as exc:
+            raise ValueError(f"lawnhil.iq.v1 planar-zstd payload does not decompress: {exc}") from exc
+        if len(planes) != 4 * nc * ns:
+            raise ValueError(f"lawnhil.iq.v1 payload has {len(planes) // 2} int16, header says {nc}×{ns}×2")
+        raw = np.frombuffer(planes, np.uint8).reshape(2, -1).T.copy().view("<i2").reshape(-1)
+    else:
+        raise ValueError(f"lawnhil.iq.v1 header packing {packing!r} unknown (known: {IQ_PACKINGS[1:]})")
     if raw.size != nc * ns * 2:
         raise ValueError(f"lawnhil.iq.v1 payload has {raw.size} int16, header says {nc}×{ns}×2")
     raw = raw.reshape(nc, ns, 2).astype(np.float32)
@@ -308,7 +339,7 @@ class FlightLog:
         self._w.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=seq)
 
     def iq(self, buffers, header: dict, t: float | None = None) -> None:
-        self.write(IQ_TOPIC, encode_iq(buffers, header), t)
+        self.write(IQ_TOPIC, encode_iq(buffers, header, packing="planar-zstd"), t)
 
     def log(self, message: str, level: str = "info", t: float | None = None, name: str = "onboard") -> None:
         tt = self.t if t is None else t

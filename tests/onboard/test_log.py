@@ -122,3 +122,22 @@ def test_killed_writer_leaves_a_readable_file(tmp_path):
     p2.write_bytes(data[: len(data) * 2 // 3])
     seqs2 = [m["seq"] for _, m in iter_topic(p2, "/estimates")]
     assert 0 < len(seqs2) < len(seqs) and seqs2 == list(range(len(seqs2)))
+
+
+def test_iq_planar_zstd_packing_round_trips_and_old_payloads_still_decode():
+    rng = np.random.default_rng(4)
+    b = _bufs(rng, 3000)
+    plain = encode_iq(b, {"seq": 1})
+    packed = encode_iq(b, {"seq": 1}, packing="planar-zstd")
+    h_plain, b_plain = decode_iq(plain)
+    h_packed, b_packed = decode_iq(packed)
+    assert "packing" not in h_plain and h_packed.pop("packing") == "planar-zstd" and h_packed == h_plain
+    assert all(np.array_equal(x, y) for x, y in zip(b, b_packed)) and all(
+        np.array_equal(x, y) for x, y in zip(b_plain, b_packed))
+    # small 12-bit samples: the high-byte plane compresses away
+    quiet = [(rng.integers(-60, 60, 3000) + 1j * rng.integers(-60, 60, 3000)).astype(np.complex64)] * 2
+    assert len(encode_iq(quiet, {}, packing="planar-zstd")) < 0.7 * len(encode_iq(quiet, {}))
+    with pytest.raises(ValueError, match="does not decompress"):
+        decode_iq(packed[:-20])
+    with pytest.raises(ValueError, match="packing"):
+        encode_iq(b, {}, packing="gzip")
