@@ -72,9 +72,16 @@ def _tops(ms: np.ndarray, m_th: float, delta: float) -> tuple[np.ndarray, np.nda
     if len(ms) < 3:
         return empty, empty, 0
     d = np.diff(ms)
+    resume = len(ms) - 2
+    if ms.max() < m_th:  # no peak can pass: only the resume position (searched from the end first)
+        tail = max(len(d) - 512, 0)
+        falls = np.flatnonzero(d[tail:] < -delta)
+        if falls.size or tail == 0:
+            last = tail + int(falls[-1]) if falls.size else -1
+            rises = np.flatnonzero(d[last + 1 :] > delta)
+            return empty, empty, last + 1 + int(rises[0]) if rises.size else resume
     state = np.where(d > delta, 1, np.where(d < -delta, -1, 0))
     steps = np.flatnonzero(state)
-    resume = len(ms) - 2
     if steps.size:
         sig = state[steps]
         falls = np.flatnonzero(sig == -1)
