@@ -129,13 +129,7 @@ class Vehicle:
         """Read everything that has arrived (never blocks). Returns the vehicle's messages in arrival order."""
         out = []
         self.n_received_turn = 0
-        for _ in range(max_messages):
-            try:
-                m = self.conn.recv_msg()
-            except (OSError, ConnectionError):
-                break
-            if m is None:
-                break
+        for m in self._incoming(max_messages):
             t = m.get_type()
             if t == "BAD_DATA":
                 continue
@@ -154,6 +148,45 @@ class Vehicle:
         self.n_received += len(out)
         self.n_received_turn = len(out)
         return out
+
+    def _incoming(self, max_messages: int):
+        """The messages that have arrived, in order (never blocks).
+
+        A TCP link (the harness's and the usual companion-computer link) is drained with few large reads and one
+        ``parse_buffer``, each message then given to pymavlink's ``post_message`` as ``recv_msg`` does: the same
+        messages and connection state as ``max_messages`` ``recv_msg`` calls, without their two socket reads and
+        byte-at-a-time framing per message. Other links (serial, UDP, logging connections) use ``recv_msg``.
+        """
+        conn = self.conn
+        if isinstance(conn, mavutil.mavtcp) and not conn.logfile and not conn.logfile_raw:
+            parts = []
+            while True:
+                try:
+                    data = conn.recv(1 << 16)
+                except (OSError, ConnectionError):
+                    break
+                if not data:
+                    break
+                if conn.first_byte:
+                    conn.auto_mavlink_version(data)
+                parts.append(data)
+            if parts:
+                try:
+                    msgs = conn.mav.parse_buffer(b"".join(parts)) or []
+                except Exception:  # noqa: BLE001 - as recv_msg: garbage ends this turn's reading, never the flight
+                    msgs = []
+                for m in msgs:
+                    conn.post_message(m)
+                    yield m
+            return
+        for _ in range(max_messages):
+            try:
+                m = conn.recv_msg()
+            except (OSError, ConnectionError):
+                return
+            if m is None:
+                return
+            yield m
 
     def handle(self, msg_type: str, m) -> None:
         """Update the state from one message (``m`` needs only the fields, e.g. a logged ``/mavlink/in`` dict as a
