@@ -661,10 +661,19 @@ class World:
                 p.robust_parsing = True
         to_vehicle = direction == "in"
         self.mavlink_counts[direction] = self.mavlink_counts.get(direction, 0) + 1
-        try:
-            msgs = self._parser[direction].parse_buffer(bytes(raw)) or []
-        except Exception:  # noqa: BLE001 - a garbled packet is logged raw, never fatal
-            msgs = []
+        msgs = None
+        n = len(raw)
+        if n >= 8 and (raw[0] == 0xFD and n == 12 + raw[1] + (13 if raw[2] & 1 else 0)
+                       or raw[0] == 0xFE and n == 8 + raw[1]):
+            try:  # exactly one frame (what the built-in endpoint reports): decoded without the byte framing
+                msgs = [self._parser[direction].decode(bytearray(raw))]
+            except Exception:  # noqa: BLE001 - bad CRC, unknown id: the framing parser below decides
+                msgs = None
+        if msgs is None:
+            try:
+                msgs = self._parser[direction].parse_buffer(bytes(raw)) or []
+            except Exception:  # noqa: BLE001 - a garbled packet is logged raw, never fatal
+                msgs = []
         if not msgs:
             self.log.mavlink(to_vehicle, t, "UNKNOWN", {}, raw)
             return
