@@ -14,8 +14,8 @@ topic              encoding / schema      payload
                                           n_channels, n_samples, seq[, packing]), int16 interleaved I/Q,
                                           channel-major; with ``packing = "planar-zstd"`` (what FlightLog
                                           writes) those int16 bytes split into a low-byte and a high-byte plane,
-                                          zstd level 1 (lossless; 3x cheaper than the chunk's level-3 zstd on
-                                          12-bit samples, as small); no ``packing``: the plain bytes
+                                          zstd level 1 (lossless; ~3x cheaper than the chunk's level-3 zstd on
+                                          12-bit samples, ~5 % larger); no ``packing``: the plain bytes
 ``/mavlink/in``    json ``lawnhil.Mavlink``  every MAVLink message as received (pymavlink ``to_dict()``)
 ``/mavlink/out``   json ``lawnhil.Mavlink``  every MAVLink message sent
 ``/uav/fix``       json ``foxglove.LocationFix``  the UAV (GLOBAL_POSITION_INT)
@@ -333,7 +333,7 @@ class FlightLog:
             return
         cid = self._channel(topic)
         ns = max(0, int(round((self.t if t is None else t) * 1e9)))
-        payload = data if isinstance(data, bytes | bytearray) else json.dumps(data, default=_json_default).encode()
+        payload = data if isinstance(data, bytes | bytearray) else _ENCODE(data).encode()
         seq = self._seq.get(topic, 0)
         self._seq[topic] = seq + 1
         self._w.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=seq)
@@ -390,3 +390,7 @@ def _json_default(o):
     if isinstance(o, bytes | bytearray):
         return list(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+# one encoder for every message (json.dumps with options builds a new JSONEncoder per call); same output
+_ENCODE = json.JSONEncoder(default=_json_default).encode

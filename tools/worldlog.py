@@ -201,10 +201,14 @@ def _default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+# one encoder for every message (json.dumps with options builds a new JSONEncoder per call); same output
+_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_default).encode
+
+
 def _dumps(data: Any) -> bytes:
     """Compact JSON; non-finite floats become null (JSON has no NaN), numpy values plain numbers."""
     try:
-        return json.dumps(data, separators=(",", ":"), allow_nan=False, default=_default).encode()
+        return _ENCODE(data).encode()
     except ValueError:  # a NaN or infinity somewhere: take the slow path that replaces them
         return json.dumps(_plain(data), separators=(",", ":"), allow_nan=False).encode()
 
