@@ -119,16 +119,28 @@ def stand_in(tmp_path) -> Path:
     return path
 
 
-def _report(url: str) -> dict:
+def _report(url: str, replies: int | None = None) -> dict:
+    """The stand-in's report; with ``replies``, asked again until it has read that many replies (it counts a
+    reply only after parsing it, a moment after the bridge has counted the step)."""
     host, port = url.removeprefix("tcp:").rsplit(":", 1)
     with socket.create_connection((host, int(port)), timeout=10) as s:
         s.settimeout(10)
-        data = b""
-        while not data.endswith(b"\n"):
-            chunk = s.recv(65536)
-            assert chunk, "relay closed the connection"
-            data += chunk
-    return json.loads(data)
+
+        def line() -> dict:
+            data = b""
+            while not data.endswith(b"\n"):
+                chunk = s.recv(65536)
+                assert chunk, "relay closed the connection"
+                data += chunk
+            return json.loads(data.splitlines()[-1])
+
+        info = line()
+        deadline = time.monotonic() + 5.0
+        while replies is not None and info["replies"] < replies and time.monotonic() < deadline:
+            time.sleep(0.01)
+            s.sendall(b"?")
+            info.update(line())
+    return info
 
 
 def _fly(stand_in: Path, tmp_path: Path, isolation: str, on_mavlink=None):
@@ -157,7 +169,7 @@ def test_arducopter_runs_in_a_loopback_only_namespace_in_lockstep(stand_in, tmp_
         time.sleep(0.3)
         assert sitl.bridge.stats.steps == steps  # lockstep: nothing moves until the harness serves again
 
-        info = _report(sitl.mavlink_url)
+        info = _report(sitl.mavlink_url, replies=steps)
         assert info["interfaces"] == ["lo"]  # arducopter sees nothing but loopback
         assert Path(info["cwd"]) == tmp_path / "scratch"
         assert (tmp_path / "scratch" / "eeprom.bin").exists()
@@ -199,7 +211,7 @@ def test_without_isolation_the_same_plumbing_works_and_says_so(stand_in, tmp_pat
     with sitl:
         assert sitl.isolation.startswith("none")
         sitl.advance_to(0.25)
-        info = _report(sitl.mavlink_url)
+        info = _report(sitl.mavlink_url, replies=300)
         assert info["replies"] == sitl.bridge.stats.steps == 300
         assert Path(info["cwd"]) == tmp_path / "scratch"
 
