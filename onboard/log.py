@@ -47,7 +47,7 @@ from mcap.writer import CompressionType, Writer
 
 __all__ = [
     "IQ_ENCODING", "IQ_TOPIC", "FlightLog", "IqRecord",
-    "decode_iq", "encode_iq", "iter_iq", "iter_records", "iter_topic",
+    "decode_iq", "encode_iq", "iter_iq", "iter_records", "iter_topic", "json_default",
 ]
 
 IQ_TOPIC = "/sdr/iq"
@@ -380,7 +380,8 @@ class FlightLog:
         self.close()
 
 
-def _json_default(o):
+def json_default(o):
+    """``json`` default= for numpy scalars and arrays and bytes (as lists)."""
     if isinstance(o, np.integer):
         return int(o)
     if isinstance(o, np.floating):
@@ -393,4 +394,4 @@ def _json_default(o):
 
 
 # one encoder for every message (json.dumps with options builds a new JSONEncoder per call); same output
-_ENCODE = json.JSONEncoder(default=_json_default).encode
+_ENCODE = json.JSONEncoder(default=json_default).encode

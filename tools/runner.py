@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from onboard.log import json_default
 from tools import scenario as scenario_mod
 from tools.scenario import Scenario, ScenarioError
 
@@ -434,19 +435,9 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
                         out_dir=out_dir, note=note)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default)
                                           + "\n")
     return RunResult(summary, out_dir, flight_result)
-
-
-def _json_default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
 
 
 def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) -> tuple[bool, str]:
