@@ -22,8 +22,9 @@ Paper §III-C, eq. (Rx_signal): y_ℓ(t) = Σ_u Σ_p a_{p,u,ℓ} z_u(t − τ_{p
   response is cut at ±f_s/2 in both) but without the few-sample ramps at the first CP samples and after the
   symbol's end.
 
-Large-scale quantities (path loss, LOS state, shadowing) are evaluated along the capture every
-``LARGE_SCALE_STEP_S`` (50 ms; at least at its two ends) at the UAV's centre (the shadowing field at the UE's
+Large-scale quantities (path loss, LOS state, shadowing) are evaluated on the global time grid
+k·``LARGE_SCALE_STEP_S`` (50 ms; each slot takes the point nearest its middle; a point is cached and reused by
+later captures while the UAV's position there agrees to 0.25 m) at the UAV's centre (the shadowing field at the UE's
 position instead with ``Environment.shadowing_anchor="ue"``, TR 38.901 §7.6.3.1); the geometry of every path (lengths,
 antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms), interpolated to each slot's middle;
 small-scale quantities per slot per antenna. Arithmetic: geometry in float64, per-slot phasors and the signal in
@@ -54,7 +55,8 @@ __all__ = ["SHADOWING_ANCHORS", "Environment", "RfScene", "UavPose", "body_to_en
 _NOISE_POOL = 1 << 20
 _NOISE_BLOCK = 1 << 14
 _CHUNK_SLOTS = 100
-LARGE_SCALE_STEP_S = 0.05  # path loss, LOS state and shadowing are evaluated along a capture at this spacing
+LARGE_SCALE_STEP_S = 0.05  # path loss, LOS state and shadowing: evaluated on the global grid k·LARGE_SCALE_STEP_S
+_LS_REUSE_M = 0.25  # a cached large-scale grid point is reused while the UAV's position there agrees to this
 SHADOWING_ANCHORS = ("uav", "ue")  # Environment.shadowing_anchor: where the shadow-fading field is evaluated
 
 
@@ -537,21 +539,20 @@ class RfScene:
             occ = (ks[None, :] - cst["srs_offset"]) % cst["srs_period"] == 0  # (U, S) §6.4.1.4.4
             if not (occ.any() or traffic.any()):
                 continue
-            # large scale and geometry on the pose grid
-            # large scale every LARGE_SCALE_STEP_S at most (it varies over metres, not millimetres)
-            n_ls = max(2, int(math.ceil((tp[-1] - tp[0]) / LARGE_SCALE_STEP_S)) + 1)
-            i_ls = np.unique(np.rint(np.linspace(0, last, n_ls)).astype(int))
-            ls = self._large_scale_all(group, tp[i_ls], pos[i_ls])
-            to_ls = np.minimum(np.searchsorted(i_ls, np.arange(len(tp)) - 0.5 * np.diff(i_ls).min()), len(i_ls) - 1)
-            los_g = ls["los"][:, to_ls]  # (U, m)
-            amp_g = (10 ** (-(ls["pathloss_db"] + ls["shadowing_db"] + ls["o2i_db"]) / 20))[:, to_ls]
+            # large scale on the global grid k·LARGE_SCALE_STEP_S (it varies over metres, not millimetres): each
+            # slot takes the grid point nearest its middle; grid points are cached across captures
+            t_k = ks * t_slot
+            k_slot = np.rint((t_k + 0.5 * t_slot) / LARGE_SCALE_STEP_S).astype(np.int64)
+            k_ls, to_ls = np.unique(k_slot, return_inverse=True)
+            los_ls, amp_ls = self._large_scale_grid(group, k_ls, tp, pos, vel, t0, t0 + n / fs)
+            los = los_ls[:, to_ls]  # (U, S)
+            amp_s = amp_ls[:, to_ls]
             ue_g = self._ue_positions(group, tp)
             length_g, g_g = self._paths_all(group, ue_g, ant_pos_g, ant_axes_g)
             tau_c_g = np.linalg.norm(pos[None] - ue_g, axis=-1) / ch.C  # (U, m)
             d_gnb_g = np.linalg.norm(self.gnb - ue_g, axis=-1)
             _, pw, ph0, _, _, _ = self._stack(group)
             # per slot (middle), interpolated between pose samples
-            t_k = ks * t_slot
             t_mid = t_k + 0.5 * t_slot
             uu = np.minimum(np.maximum((t_mid - tp[0]) / self.pose_step_s, 0.0), last - 1e-9)
             i0 = np.minimum(np.floor(uu).astype(int), last - 1)
@@ -559,9 +560,8 @@ class RfScene:
             near = np.where(uu - i0 < 0.5, i0, i0 + 1)
             length = length_g[:, i0] + (length_g[:, i0 + 1] - length_g[:, i0]) * w  # (U, S, 2, P)
             g = g_g[:, i0] + (g_g[:, i0 + 1] - g_g[:, i0]) * w
-            los = los_g[:, near]  # (U, S)
             power = np.where(los[..., None], pw[1][:, None, :], pw[0][:, None, :])  # (U, S, P)
-            g *= (amp_g[:, near][..., None] * np.sqrt(power))[:, :, None, :]
+            g *= (amp_s[..., None] * np.sqrt(power))[:, :, None, :]
             tau_c = tau_c_g[:, i0] + (tau_c_g[:, i0 + 1] - tau_c_g[:, i0]) * w[:, :, 0, 0]  # (U, S)
             # transmit-timing error from clock drift since the last TA update (Ue.timing_error_s, for all UEs)
             drift = -cst["drift"] * np.mod(t_k[None] - cst["ta_phase"], cst["ta_period"])
@@ -603,6 +603,31 @@ class RfScene:
             if cst["rows_traffic"]:
                 self._with_traffic(out, margin, cst["rows_traffic"], sts, ks, occ, h, n_k, bins,
                                    nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
+
+    def _large_scale_grid(self, group, k_ls, tp, pos, vel, t_lo, t_hi):
+        """LOS state and amplitude (U, K) at the global large-scale grid points k·LARGE_SCALE_STEP_S.
+
+        The UAV's position at a grid point comes from the capture's poses (linear between pose samples,
+        extrapolated with the velocity outside the capture). A grid point is evaluated once and reused by later
+        captures while the UAV's position there agrees to within ``_LS_REUSE_M`` (contiguous captures share it);
+        otherwise (another trajectory, a jump in time) it is evaluated anew."""
+        t_g = k_ls * LARGE_SCALE_STEP_S
+        tq = np.minimum(np.maximum(t_g, t_lo), t_hi)
+        j = np.clip(np.rint((tq - tp[0]) / self.pose_step_s).astype(np.int64), 0, len(tp) - 1)
+        p_g = np.stack([np.interp(tq, tp, pos[:, d]) for d in range(3)], axis=-1) + vel[j] * (t_g - tq)[:, None]
+        cache = self.__dict__.setdefault("_ls_grid", {}).setdefault(group, {})
+        hits = [cache.get(int(k)) for k in k_ls.tolist()]
+        ok = [h is not None and float(np.sum((h[0] - p) ** 2)) <= _LS_REUSE_M**2 for h, p in zip(hits, p_g)]
+        miss = [i for i, o in enumerate(ok) if not o]
+        if miss:
+            ls = self._large_scale_all(group, t_g[miss], p_g[miss])
+            amp = 10 ** (-(ls["pathloss_db"] + ls["shadowing_db"] + ls["o2i_db"]) / 20)
+            if len(cache) > 64:
+                cache.clear()
+            for c, i in enumerate(miss):
+                hits[i] = (p_g[i], ls["los"][:, c], amp[:, c])
+                cache[int(k_ls[i])] = hits[i]
+        return np.stack([h[1] for h in hits], axis=1), np.stack([h[2] for h in hits], axis=1)
 
     def _group_constants(self, group: tuple[int, ...], nfft: int, df: float, lo_hz: float, rx_filter) -> dict:
         """What a numerology group's synthesis needs that does not change between captures (cached)."""
