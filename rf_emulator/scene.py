@@ -103,12 +103,19 @@ class Environment:
 
 
 def _geometric(phase0: np.ndarray, step: np.ndarray, n: int, dtype=complex) -> np.ndarray:
-    """exp(j(phase0 + k·step)) for k = 0..n−1 along a new last axis, by repeated multiplication (two exps)."""
-    out = np.empty((n,) + phase0.shape, dtype)  # accumulated along the first axis: one vectorised pass per k
-    out[0] = np.exp(1j * phase0)
-    out[1:] = np.exp(1j * step)[None]
-    np.cumprod(out, axis=0, out=out)
-    return np.moveaxis(out, 0, -1)
+    """exp(j(phase0 + k·step)) for k = 0..n−1 along a new last axis, by repeated doubling (two exps and
+    ⌈log2 n⌉ products: terms k..2k−1 are terms 0..k−1 times exp(j·k·step))."""
+    out = np.empty(phase0.shape + (n,), dtype)
+    out[..., 0] = np.exp(1j * phase0)
+    r = np.exp(1j * step).astype(dtype)[..., None]
+    k = 1
+    while k < n:
+        m = min(k, n - k)
+        np.multiply(out[..., :m], r, out=out[..., k : k + m])
+        k += m
+        if k < n:
+            r = r * r
+    return out
 
 
 def _expj64(phase: np.ndarray) -> np.ndarray:
@@ -371,7 +378,11 @@ class RfScene:
         poses = [pose_fn(float(t)) for t in tq]
         vel = np.stack([p.velocity_enu for p in poses])
         pos = np.stack([p.position_enu for p in poses]) + vel * (tp - tq)[:, None]
-        rot = np.stack([p.rotation for p in poses])
+        rc = self.__dict__.setdefault("_rot_cache", {})
+        if len(rc) > 256:
+            rc.clear()
+        rot = np.stack([rc.get((p.roll, p.pitch, p.yaw)) if (p.roll, p.pitch, p.yaw) in rc else
+                        rc.setdefault((p.roll, p.pitch, p.yaw), p.rotation) for p in poses])  # fmt: skip
         return tp, pos, vel, rot
 
     def _antenna_world(self, pos, rot):
