@@ -762,8 +762,8 @@ class RfScene:
         and CFO ramp added where they land (evenly spaced runs through one strided view)."""
         y = rx[None] * h[ru, :, rs, :].transpose(1, 0, 2)  # (2, R, n_b)
         r_n = len(ru)
-        cut = np.flatnonzero(np.diff(ru)) + 1
-        runs = list(zip(np.r_[0, cut].tolist(), np.r_[cut, r_n].tolist()))  # each UE's rows
+        cut = (np.flatnonzero(np.diff(ru)) + 1).tolist()
+        runs = list(zip([0] + cut, cut + [r_n]))  # each UE's rows
         spec = np.zeros((2, r_n, nfft), np.complex64)
         for q0, q1 in runs:  # a UE's band is contiguous on the FFT grid but for one wrap through bin 0
             b = bins[ru[q0]]
