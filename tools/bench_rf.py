@@ -21,7 +21,10 @@ Figures (stream seconds per wall second; > 1 is faster than real time):
 ``cpu_*``
     the same from process CPU time (less sensitive to other load on the machine).
 
-The machine is shared with other jobs: expect ±30 % between runs.
+The benchmark runs with the BLAS and OpenMP thread pools limited to one thread (threadpoolctl), so that it
+measures one core: with the default pools OpenBLAS's idle threads spin, and the one-second figure spent about
+twice its wall time in CPU time without running faster. The machine is shared with other jobs: expect ±30 %
+between runs.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from onboard.nr import SrsConfig
 from rf_emulator.pluto import StandaloneTimeline, VirtualPluto
@@ -67,7 +71,12 @@ def _time(fn, n_calls: int) -> tuple[float, float]:
 
 
 def run(quick: bool = False) -> dict:
-    """Run the benchmark; returns the figures described in the module docstring."""
+    """Run the benchmark (on one thread); returns the figures described in the module docstring."""
+    with threadpool_limits(limits=1):
+        return _run(quick)
+
+
+def _run(quick: bool) -> dict:
     stream_s = 0.5 if quick else 3.0
     n_calls = max(1, int(round(stream_s * FS / BUFFER)))
     streamed = n_calls * BUFFER / FS
