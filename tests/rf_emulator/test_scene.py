@@ -210,3 +210,42 @@ def test_traffic_fills_the_other_symbols_and_interferers_show_at_their_offset():
     f = np.fft.fftshift(np.fft.fftfreq(len(z), 1 / FS))
     assert abs(f[np.argmax(spec)] - 200e3) < 2e3
     assert np.sum(spec[np.abs(f - 200e3) < 5e3]) / np.sum(spec) > 0.95
+
+
+def _field_scene():
+    rng = np.random.default_rng(11)
+    ues = [Ue.random(f"u{i}", SrsConfig(c_srs=1, b_srs=1, n_rrc=i % 2, k_tc_bar=i % 2, n_cs=3 * (i // 2)),
+                     [rng.uniform(-60, 60), rng.uniform(-40, 40), 1.5], rng) for i in range(4)]  # fmt: skip
+    env = Environment(model="UMa", multipath=True, shadowing=True)
+    return RfScene(ues, [500.0, 200.0, 25.0], env, carrier_hz=FC, rng=np.random.default_rng(5), noise="off")
+
+
+def _flying(t):
+    return UavPose(position_enu=[-50.0 + 5.0 * t, 0.0, 25.0], velocity_enu=[5.0, 0.0, 0.0], yaw=np.pi / 2)
+
+
+@pytest.mark.parametrize("t0", [0.0, 0.043])
+def test_two_contiguous_captures_equal_one_of_twice_the_length(t0):
+    """Large scale on the global grid k·LARGE_SCALE_STEP_S: cutting the stream into captures changes only the
+    pose sampling of the small-scale geometry (it was ~2 % when large scale was taken at each capture's ends)."""
+    n = 38400
+    whole = _field_scene().synthesise(t0, 2 * n, FS, int(FC), _flying)
+    s = _field_scene()
+    parts = np.concatenate([s.synthesise(t0, n, FS, int(FC), _flying),
+                            s.synthesise(t0 + n / FS, n, FS, int(FC), _flying)], axis=1)  # fmt: skip
+    assert np.linalg.norm(parts - whole) / np.linalg.norm(whole) < 1e-3
+
+
+def test_cached_large_scale_is_not_reused_for_another_trajectory():
+    """A scene that captured [t, t + 10 ms) on one trajectory gives, for the same interval on another, the bytes
+    of a fresh scene on that other trajectory (the cached grid points are re-evaluated, not reused)."""
+    n = 38400
+
+    def elsewhere(t):
+        return UavPose(position_enu=[30.0, 25.0 + 5.0 * t, 40.0], velocity_enu=[0.0, 5.0, 0.0])
+
+    s = _field_scene()
+    first = s.synthesise(0.1, n, FS, int(FC), _flying)
+    again = s.synthesise(0.1, n, FS, int(FC), elsewhere)
+    fresh = _field_scene().synthesise(0.1, n, FS, int(FC), elsewhere)
+    assert again.tobytes() == fresh.tobytes() and again.tobytes() != first.tobytes()
