@@ -513,13 +513,15 @@ class RfScene:
             if length.shape[-1] > 1:
                 arr = arr_s  # (U, m, 2, P, 3)
                 f_rs, pol_rs = dipole_field(ant_axes[None, :, :, None, :], arr)
-                e1 = np.stack([arr[..., 1], -arr[..., 0], np.zeros(arr.shape[:-1])], axis=-1)  # arr × up
-                e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
-                e2 = np.stack([arr[..., 1] * e1[..., 2] - arr[..., 2] * e1[..., 1],
-                               arr[..., 2] * e1[..., 0] - arr[..., 0] * e1[..., 2],
-                               arr[..., 0] * e1[..., 1] - arr[..., 1] * e1[..., 0]], axis=-1)  # fmt: skip
-                c, s = np.cos(pol)[:, None, None, :, None], np.sin(pol)[:, None, None, :, None]
-                fac = f_rs * np.sum((c * e1 + s * e2) * pol_rs, axis=-1)  # (U, m, 2, P)
+                # e1 = arr × up / |·| = (a_y, −a_x, 0)/h, e2 = arr × e1 = (a_z a_x, a_z a_y, −h²)/h (h = |a_xy|);
+                # the scatterer's polarisation c·e1 + s·e2 projected on the receive polarisation, in components
+                a_x, a_y, a_z = arr[..., 0], arr[..., 1], arr[..., 2]
+                p_x, p_y, p_z = pol_rs[..., 0], pol_rs[..., 1], pol_rs[..., 2]
+                h2 = a_x * a_x + a_y * a_y
+                inv_h = 1.0 / np.maximum(np.sqrt(h2), 1e-9)
+                c, s = np.cos(pol)[:, None, None, :], np.sin(pol)[:, None, None, :]
+                proj = c * (a_y * p_x - a_x * p_y) + s * (a_z * (a_x * p_x + a_y * p_y) - h2 * p_z)
+                fac = f_rs * proj * inv_h  # (U, m, 2, P)
                 g[..., 1:] *= np.where(iso_a[:, None], 1.0, fac)
         return length, g
 
