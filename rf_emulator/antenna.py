@@ -47,11 +47,11 @@ def dipole_field(axis: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, 
     axis : (…, 3) or (3,) unit axis; directions : (…, 3) unit vectors from the antenna toward the far point.
     """
     axis = np.asarray(axis, float)
-    cos_t = np.minimum(np.maximum(np.sum(directions * axis, axis=-1), -1.0), 1.0)
+    cos_t = np.minimum(np.maximum(np.einsum("...i,...i->...", directions, axis), -1.0), 1.0)
     sin_t = np.sqrt(np.maximum(1 - cos_t**2, 1e-12))
     f = np.sqrt(DIPOLE_PEAK_GAIN) * np.cos(0.5 * np.pi * cos_t) / sin_t
     trans = axis - cos_t[..., None] * directions  # axis component transverse to the direction
-    trans = trans / np.maximum(np.linalg.norm(trans, axis=-1, keepdims=True), 1e-12)
+    trans = trans / np.maximum(np.sqrt(np.einsum("...i,...i->...", trans, trans)), 1e-12)[..., None]
     return f, trans
 
 

@@ -118,6 +118,11 @@ def _geometric(phase0: np.ndarray, step: np.ndarray, n: int, dtype=complex) -> n
     return out
 
 
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis (length 3), without np.linalg.norm's overhead."""
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
+
+
 def _expj64(phase: np.ndarray) -> np.ndarray:
     """exp(j·phase) as complex64: the phase reduced modulo 2π in float64 first, then cos/sin in float32
     (error ~1e-6 rad; the carrier phases here are thousands of radians)."""
@@ -481,7 +486,7 @@ class RfScene:
         ue_pos (U, m, 3); ant_pos, ant_axes (m, 2, 3)."""
         s_pos, _, _, pol, axes, iso = self._stack(group)
         dv = ant_pos[None] - ue_pos[:, :, None, :]  # (U, m, 2, 3)
-        l_dir = np.linalg.norm(dv, axis=-1)
+        l_dir = _norm3(dv)
         u_dep = dv / l_dir[..., None]
         static = all(self._states[i].ue.waypoints is None for i in group)
         hop_cache = self.__dict__.setdefault("_first_hop", {})
@@ -496,7 +501,7 @@ class RfScene:
                 l_us, f_ts = l_us[:, :1], f_ts[:, :1]
                 hop_cache[group] = (l_us, f_ts)
         sv = s_pos[:, None, None, :, :] - ant_pos[None, :, :, None, :]  # (U, m, 2, P, 3)
-        l_sa = np.linalg.norm(sv, axis=-1)
+        l_sa = _norm3(sv)
         arr_s = sv / np.maximum(l_sa[..., None], 1e-9)
         length = np.concatenate([l_dir[..., None], l_us[:, :, None, :] + l_sa], axis=-1)
         g = np.ones(length.shape)
@@ -562,8 +567,8 @@ class RfScene:
             amp_s = amp_ls[:, to_ls]
             ue_g = self._ue_positions(group, tp)
             length_g, g_g = self._paths_all(group, ue_g, ant_pos_g, ant_axes_g)
-            tau_c_g = np.linalg.norm(pos[None] - ue_g, axis=-1) / ch.C  # (U, m)
-            d_gnb_g = np.linalg.norm(self.gnb - ue_g, axis=-1)
+            tau_c_g = _norm3(pos[None] - ue_g) / ch.C  # (U, m)
+            d_gnb_g = _norm3(self.gnb - ue_g)
             _, pw, ph0, _, _, _ = self._stack(group)
             # per slot (middle), interpolated between pose samples
             t_mid = t_k + 0.5 * t_slot
