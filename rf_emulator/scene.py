@@ -843,13 +843,12 @@ class RfScene:
         ph = np.exp(2j * np.pi * d_off[ru, None] * (t0 + n_k[ru] / fs)) * scale[ru, None]  # (U', S)
         hh = (h[ru] * ph[:, None, :, None].astype(np.complex64)).transpose(1, 0, 2, 3)[:, :, :, None, :]
         for r in range(len(ru)):  # the band as (at most two, around bin 0) slices of the FFT grid
-            prod = x[None, r] * hh[:, r]  # (2, S, 14, n_b)
-            b = bins[ru[r]]
+            b = bins[ru[r]]  # content × channel (2, S, 14, n_b) written straight into the FFT grid
             w = np.flatnonzero(np.diff(b) < 0)
             k = int(w[0]) + 1 if len(w) else len(b)
-            spec[:, r, :, :, b[0] : b[0] + k] = prod[..., :k]
+            np.multiply(x[None, r, ..., :k], hh[:, r, ..., :k], out=spec[:, r, :, :, b[0] : b[0] + k])
             if k < len(b):
-                spec[:, r, :, :, b[k] : b[k] + len(b) - k] = prod[..., k:]
+                np.multiply(x[None, r, ..., k:], hh[:, r, ..., k:], out=spec[:, r, :, :, b[k] : b[k] + len(b) - k])
         td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True).reshape(2, len(ru), s_n, SYMBOLS_PER_SLOT * nfft)
         maps = [self._slot_map(nfft, spf, k % spf, tab) for k in ks.tolist()]
         lens = np.array([len(m) for m in maps])
