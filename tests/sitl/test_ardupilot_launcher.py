@@ -27,9 +27,10 @@ from sitl.ardupilot.launcher import (
     ArduCopterOptions,
     ArduPilotSitl,
     find_arducopter,
+    free_instance,
 )
 from sitl.ardupilot.netns import netns_available
-from sitl.json_bridge import FlightModelPhysics, json_port, mavlink_tcp_port
+from sitl.json_bridge import FlightModelPhysics, mavlink_tcp_port
 
 HOME = (52.2297, 21.0122, 110.0, 90.0)
 
@@ -82,22 +83,12 @@ while True:
 '''
 
 
-def _port_free(port: int, kind: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def _free_instance() -> int:
-    for instance in range(31, 50):
-        base = mavlink_tcp_port(instance)
-        if all(_port_free(base + k, socket.SOCK_STREAM) for k in (0, 2, 3)) and _port_free(
-                json_port(instance), socket.SOCK_DGRAM):
-            return instance
-    pytest.skip("no free arducopter instance ports in 31..49")
+    """A free instance well above the ones a developer's own arducopter would take."""
+    try:
+        return free_instance(first=31)
+    except OSError as exc:
+        pytest.skip(str(exc))
 
 
 def _outer_address() -> str | None:
