@@ -632,6 +632,13 @@ class VirtualPluto:
             g = self.model.agc_target_dbfs + self.model.full_scale_dbm - (10 * np.log10(mean_w + 1e-30) + 30)
         return float(min(max(round(g), g0), g1))
 
+    def _quant_buffer(self, shape: tuple[int, ...]) -> np.ndarray:
+        """complex64 work buffer of the quantiser, kept across captures of the same shape."""
+        buf = getattr(self, "_qbuf", None)
+        if buf is None or buf.shape != shape:
+            buf = self._qbuf = np.empty(shape, np.complex64)
+        return buf
+
     def capture(self) -> tuple[np.ndarray, float]:
         """One buffer of raw samples: int16 array (len(enabled), n, 2) of I/Q values −2048…2047, and t_start_s."""
         if self._buffer is None:
@@ -657,35 +664,42 @@ class VirtualPluto:
             raise RuntimeError(f"scene.synthesise returned shape {x.shape}, expected (2, {n + lead})")
         n_fft = scipy.fft.next_fast_len(n + lead + 32)  # zero-padded: the filter's tail falls in the padding
         h = None if in_scene else self._lowpass(n_fft, fs)
-        out = np.empty((len(chans), n, 2), dtype=np.int16)
-        for i, ch in enumerate(chans):
-            y = x[ch]
-            if h is not None:
-                y = scipy.fft.ifft(scipy.fft.fft(y, n_fft) * h)[: n + lead]
-            y = np.ascontiguousarray(y[lead:], dtype=np.complex64)
-            mean_w = float(np.vdot(y, y).real) / n
+        rows = list(chans)
+        if h is not None:
+            y = scipy.fft.ifft(scipy.fft.fft(x[rows], n_fft, axis=-1) * h, axis=-1)[:, lead : n + lead]
+            y = y.astype(np.complex64)
+        elif rows == [0, 1]:
+            y = x
+        else:
+            y = x[rows]
+        scale = np.empty(len(rows), np.float32)
+        for i, ch in enumerate(rows):
+            yc = y[i]
+            mean_w = float(np.vdot(yc, yc).real) / n
             self.last_input_power_dbm[ch] = 10 * np.log10(mean_w + 1e-30) + 30
             if self._mode[ch] != "manual":
-                self._agc_gain[ch] = self._agc_gain_for(ch, y, mean_w)
-            gain_db = self._rx_gain(ch)
+                self._agc_gain[ch] = self._agc_gain_for(ch, yc, mean_w)
             # amplitude 2048 ↔ CW power of (full_scale_dbm − gain) dBm
-            scale = np.float32(FULL_SCALE / np.sqrt(10 ** ((self.model.full_scale_dbm - gain_db - 30) / 10)))
-            z = y * scale
-            z += np.complex64(self._dc[ch])
-            zf = z.view(np.float32).reshape(n, 2)  # I, Q
-            np.rint(zf, out=zf)
-            np.clip(zf, -FULL_SCALE, FULL_SCALE - 1, out=zf)
-            out[i] = zf
+            scale[i] = FULL_SCALE / np.sqrt(10 ** ((self.model.full_scale_dbm - self._rx_gain(ch) - 30) / 10))
+        # every enabled channel at once: gain and DC offset on the complex samples, then the 12-bit clip and the
+        # rounding on their float32 (I, Q) view
+        dc = np.array([self._dc[ch] for ch in rows], np.complex64)[:, None]
+        zc = self._quant_buffer((len(rows), n))
+        np.multiply(y, scale[:, None], out=zc)
+        zc += dc
+        zf = zc.view(np.float32).reshape(len(rows), n, 2)
+        np.clip(zf, -FULL_SCALE, FULL_SCALE - 1, out=zf)  # integer bounds: clipping before rounding is the same
+        np.rint(zf, out=zf)
+        out = zf.astype(np.int16)
         return out, t0
 
     def rx(self):
         """Receive one buffer per enabled channel: complex arrays of 12-bit sample values (list, or one array)."""
         raw, _ = self.capture()
-        data = []
-        for i in range(raw.shape[0]):  # complex128 like pyadi-iio, filled in one cast from the int16 I/Q pairs
-            c = np.empty(raw.shape[1], np.complex128)
-            c.view(np.float64).reshape(-1, 2)[...] = raw[i]
-            data.append(c)
+        # complex128 like pyadi-iio, filled in one cast from the int16 I/Q pairs of every channel
+        c = np.empty(raw.shape[:2], np.complex128)
+        c.view(np.float64).reshape(raw.shape)[...] = raw
+        data = list(c)
         return data[0] if len(data) == 1 else data
 
     def __repr__(self) -> str:

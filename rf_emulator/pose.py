@@ -7,6 +7,7 @@ pitch nose up, roll right wing down — so the body axes are x forward, y right,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,11 +52,11 @@ class UavPose:
     yaw: float = 0.0
 
     def __post_init__(self):
-        pos = np.asarray(self.position_enu, dtype=float).reshape(-1)
-        vel = np.asarray(self.velocity_enu, dtype=float).reshape(-1)
+        pos = np.array(self.position_enu, dtype=float).reshape(-1)  # a copy: the pose owns its vectors
+        vel = np.array(self.velocity_enu, dtype=float).reshape(-1)
         if pos.shape != (3,) or vel.shape != (3,):
             raise ValueError(f"UavPose: position_enu and velocity_enu need 3 elements, got {pos.shape}, {vel.shape}")
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        if not all(map(math.isfinite, pos.tolist() + vel.tolist())):  # (six floats: cheaper than np.isfinite)
             raise ValueError("UavPose: position_enu and velocity_enu must be finite")
         object.__setattr__(self, "position_enu", pos)
         object.__setattr__(self, "velocity_enu", vel)
