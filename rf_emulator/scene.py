@@ -39,14 +39,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-from numpy.lib.stride_tricks import as_strided
 from scipy.special import ndtr
 
 from onboard.nr import N_SC_RB, SYMBOLS_PER_SLOT, slot_duration, slots_per_frame, subcarrier_spacing, symbol_layout
 from onboard.nr.srs import DEFAULT_N_RB_GRID
 
+from . import _kernels as _k
 from . import channel as ch
-from .antenna import UavAntennas, dipole_field
+from .antenna import UavAntennas
 from .pose import UavPose, body_to_enu
 from .ue import Interferer, Ue
 
@@ -102,35 +102,9 @@ class Environment:
         object.__setattr__(self, "buildings", tuple(self.buildings))
 
 
-def _geometric(phase0: np.ndarray, step: np.ndarray, n: int, dtype=complex) -> np.ndarray:
-    """exp(j(phase0 + k·step)) for k = 0..n−1 along a new last axis, by repeated doubling (two exps and
-    ⌈log2 n⌉ products: terms k..2k−1 are terms 0..k−1 times exp(j·k·step))."""
-    out = np.empty(phase0.shape + (n,), dtype)
-    out[..., 0] = np.exp(1j * phase0)
-    r = np.exp(1j * step).astype(dtype)[..., None]
-    k = 1
-    while k < n:
-        m = min(k, n - k)
-        np.multiply(out[..., :m], r, out=out[..., k : k + m])
-        k += m
-        if k < n:
-            r = r * r
-    return out
-
-
 def _norm3(v: np.ndarray) -> np.ndarray:
     """Euclidean norm over the last axis (length 3), without np.linalg.norm's overhead."""
     return np.sqrt(np.einsum("...i,...i->...", v, v))
-
-
-def _expj64(phase: np.ndarray) -> np.ndarray:
-    """exp(j·phase) as complex64: the phase reduced modulo 2π in float64 first, then cos/sin in float32
-    (error ~1e-6 rad; the carrier phases here are thousands of radians)."""
-    p = np.remainder(phase, 2 * np.pi).astype(np.float32)
-    out = np.empty(phase.shape, np.complex64)
-    np.cos(p, out=out.real)
-    np.sin(p, out=out.imag)
-    return out
 
 
 def _lay_out_symbols(td: np.ndarray, cps, sig: np.ndarray) -> None:
@@ -483,51 +457,21 @@ class RfScene:
     def _paths_all(self, group, ue_pos, ant_pos, ant_axes):
         """Path lengths L and amplitude factors g (U, m, 2, 1 + P) of a UE group, without path powers.
 
-        ue_pos (U, m, 3); ant_pos, ant_axes (m, 2, 3)."""
+        ue_pos (U, m, 3); ant_pos, ant_axes (m, 2, 3). Per path: F_t·F_r·(p_t·p_r) of the two dipoles
+        (``antenna.dipole_field``; an isotropic end has factor 1), the scattered paths with the scatterer's
+        polarisation angle (single bounce, TR 38.901 §7.5 steps 5–6); compiled (``_kernels.paths``)."""
         s_pos, _, _, pol, axes, iso = self._stack(group)
-        dv = ant_pos[None] - ue_pos[:, :, None, :]  # (U, m, 2, 3)
-        l_dir = _norm3(dv)
-        u_dep = dv / l_dir[..., None]
-        static = all(self._states[i].ue.waypoints is None for i in group)
-        hop_cache = self.__dict__.setdefault("_first_hop", {})
-        if static and group in hop_cache:  # UE → scatterer legs do not move with the UAV
-            l_us, f_ts = hop_cache[group]
-        else:
-            sv_ue = s_pos[:, None, :, :] - ue_pos[:, :, None, :]  # (U, m, P, 3)
-            l_us = np.linalg.norm(sv_ue, axis=-1)
-            dep_s = sv_ue / np.maximum(l_us[..., None], 1e-9)
-            f_ts = np.where(iso[:, None, None], 1.0, dipole_field(axes[:, None, None, :], dep_s)[0])  # (U, m, P)
-            if static:
-                l_us, f_ts = l_us[:, :1], f_ts[:, :1]
-                hop_cache[group] = (l_us, f_ts)
-        sv = s_pos[:, None, None, :, :] - ant_pos[None, :, :, None, :]  # (U, m, 2, P, 3)
-        l_sa = _norm3(sv)
-        arr_s = sv / np.maximum(l_sa[..., None], 1e-9)
-        length = np.concatenate([l_dir[..., None], l_us[:, :, None, :] + l_sa], axis=-1)
-        g = np.ones(length.shape)
-        ax = axes[:, None, None, :]
-        f_t, pol_t = dipole_field(ax, u_dep)  # (U, m, 2), (U, m, 2, 3)
-        f_t = np.where(iso[:, None, None], 1.0, f_t)
-        g[..., 0] *= f_t
-        g[..., 1:] *= f_ts[:, :, None, :]
-        iso_a = np.array([dip.isotropic for dip in self.antennas.antennas])
-        if not iso_a.all():  # both UAV antennas in one evaluation (an isotropic one keeps factor 1)
-            f_r, pol_r = dipole_field(ant_axes[None], -u_dep)  # (U, m, 2), (U, m, 2, 3)
-            match = np.where(iso[:, None, None], 1.0, np.abs(np.sum(pol_r * pol_t, axis=-1)))
-            g[..., 0] *= np.where(iso_a, 1.0, f_r * match)
-            if length.shape[-1] > 1:
-                arr = arr_s  # (U, m, 2, P, 3)
-                f_rs, pol_rs = dipole_field(ant_axes[None, :, :, None, :], arr)
-                # e1 = arr × up / |·| = (a_y, −a_x, 0)/h, e2 = arr × e1 = (a_z a_x, a_z a_y, −h²)/h (h = |a_xy|);
-                # the scatterer's polarisation c·e1 + s·e2 projected on the receive polarisation, in components
-                a_x, a_y, a_z = arr[..., 0], arr[..., 1], arr[..., 2]
-                p_x, p_y, p_z = pol_rs[..., 0], pol_rs[..., 1], pol_rs[..., 2]
-                h2 = a_x * a_x + a_y * a_y
-                inv_h = 1.0 / np.maximum(np.sqrt(h2), 1e-9)
-                c, s = np.cos(pol)[:, None, None, :], np.sin(pol)[:, None, None, :]
-                proj = c * (a_y * p_x - a_x * p_y) + s * (a_z * (a_x * p_x + a_y * p_y) - h2 * p_z)
-                fac = f_rs * proj * inv_h  # (U, m, 2, P)
-                g[..., 1:] *= np.where(iso_a[:, None], 1.0, fac)
+        n_u, n_m = ue_pos.shape[0], ue_pos.shape[1]
+        length = np.empty((n_u, n_m, 2, 1 + s_pos.shape[1]))
+        g = np.empty_like(length)
+        iso_a = self.__dict__.get("_iso_a")
+        if iso_a is None:
+            iso_a = self._iso_a = np.array([dip.isotropic for dip in self.antennas.antennas])
+        cs = self.__dict__.setdefault("_pol_cs", {})
+        if group not in cs:
+            cs[group] = (np.cos(pol), np.sin(pol))
+        ant_pos, ant_axes = np.ascontiguousarray(ant_pos, float), np.ascontiguousarray(ant_axes, float)
+        _k.paths(np.ascontiguousarray(ue_pos, float), s_pos, *cs[group], axes, iso, ant_pos, ant_axes, iso_a, length, g)
         return length, g
 
     def _add_ues(self, out, margin, t0, n, fs, lo_hz, tp, pos, vel, rot, rx_filter=None):
@@ -560,9 +504,10 @@ class RfScene:
             # large scale on the global grid k·LARGE_SCALE_STEP_S (it varies over metres, not millimetres): each
             # slot takes the grid point nearest its middle; grid points are cached across captures
             t_k = ks * t_slot
-            k_slot = np.rint((t_k + 0.5 * t_slot) / LARGE_SCALE_STEP_S).astype(np.int64)
-            k_ls, to_ls = np.unique(k_slot, return_inverse=True)
-            los_ls, amp_ls = self._large_scale_grid(group, k_ls, tp, pos, vel, t0, t0 + n / fs)
+            k_slot = np.rint((t_k + 0.5 * t_slot) / LARGE_SCALE_STEP_S).astype(np.int64)  # non-decreasing,
+            k_lo = int(k_slot[0])  # in steps of at most one (a slot is shorter than the grid step)
+            to_ls = k_slot - k_lo
+            los_ls, amp_ls = self._large_scale_grid(group, k_lo, int(k_slot[-1]), tp, pos, vel, t0, t0 + n / fs)
             los = los_ls[:, to_ls]  # (U, S)
             amp_s = amp_ls[:, to_ls]
             ue_g = self._ue_positions(group, tp)
@@ -570,17 +515,16 @@ class RfScene:
             tau_c_g = _norm3(pos[None] - ue_g) / ch.C  # (U, m)
             d_gnb_g = _norm3(self.gnb - ue_g)
             _, pw, ph0, _, _, _ = self._stack(group)
+            sq_pw = self.__dict__.setdefault("_sqrt_pw", {}).get(group)
+            if sq_pw is None:
+                sq_pw = self._sqrt_pw[group] = np.sqrt(pw)
             # per slot (middle), interpolated between pose samples
             t_mid = t_k + 0.5 * t_slot
             uu = np.minimum(np.maximum((t_mid - tp[0]) / self.pose_step_s, 0.0), last - 1e-9)
-            i0 = np.minimum(np.floor(uu).astype(int), last - 1)
-            w = (uu - i0)[None, :, None, None]
-            near = np.where(uu - i0 < 0.5, i0, i0 + 1)
-            length = length_g[:, i0] + (length_g[:, i0 + 1] - length_g[:, i0]) * w  # (U, S, 2, P)
-            g = g_g[:, i0] + (g_g[:, i0 + 1] - g_g[:, i0]) * w
-            power = np.where(los[..., None], pw[1][:, None, :], pw[0][:, None, :])  # (U, S, P)
-            g *= (amp_s[..., None] * np.sqrt(power))[:, :, None, :]
-            tau_c = tau_c_g[:, i0] + (tau_c_g[:, i0 + 1] - tau_c_g[:, i0]) * w[:, :, 0, 0]  # (U, S)
+            i0 = np.minimum(np.floor(uu).astype(np.int64), last - 1)
+            w = uu - i0
+            near = np.where(w < 0.5, i0, i0 + 1)
+            tau_c = tau_c_g[:, i0] + (tau_c_g[:, i0 + 1] - tau_c_g[:, i0]) * w  # (U, S)
             # transmit-timing error from clock drift since the last TA update (Ue.timing_error_s, for all UEs)
             drift = -cst["drift"] * np.mod(t_k[None] - cst["ta_phase"], cst["ta_period"])
             arrival = t_k[None] - d_gnb_g[:, near] / ch.C + drift + tau_c  # slot start at the UAV centre
@@ -592,27 +536,27 @@ class RfScene:
             if not reach.all():
                 keep = np.flatnonzero(reach)
                 sl = slice(int(keep[0]), int(keep[-1]) + 1) if len(keep) else slice(0, 0)
-                ks, occ, length, g, tau_c = ks[sl], occ[:, sl], length[:, sl], g[:, sl], tau_c[:, sl]
-                n_k, frac = n_k[:, sl], frac[:, sl]
+                ks, occ, i0, w, tau_c = ks[sl], occ[:, sl], i0[sl], w[sl], tau_c[:, sl]
+                los, amp_s, n_k, frac = los[:, sl], amp_s[:, sl], n_k[:, sl], frac[:, sl]
                 s_n = len(ks)
                 if s_n == 0:
                     continue
-            excess = length / ch.C - tau_c[:, :, None, None]  # (U, S, 2, P)
-            mid = excess[:, s_n // 2]  # (U, 2, P)
-            # carrier phase of each path (its motion is the Doppler), with the excess-delay change across the
-            # capture folded in at the band centre
-            phase = ph0[:, None, None, :] - 2 * np.pi * f_u[:, None, None, None] * length / ch.C \
-                - 2 * np.pi * (excess - mid[:, None]) * cst["f_mean"]  # fmt: skip
-            a = _expj64(phase)  # complex64 from here on (the output is complex64 and 12-bit)
-            a *= g.astype(np.float32)
-            # e^{−j2πfδ} on the band's subcarriers (evenly spaced: a geometric sequence per path)
-            wm = _geometric(-2 * np.pi * mid * f_band[:, 0][:, None, None], -2 * np.pi * mid * df, n_b, np.complex64)
-            h = np.matmul(np.ascontiguousarray(a.transpose(0, 2, 1, 3)), wm)  # (U, 2, S, n_b)
-            h *= _geometric(-2 * np.pi * frac / fs * f_band[:, :1], -2 * np.pi * frac / fs * df, n_b,
-                            np.complex64)[:, None]  # fmt: skip
+            # per slot and path (compiled, _kernels.slot_channel): lengths and antenna factors interpolated to the
+            # slot's middle, amplitude √(P_path)·10^(−(PL + SF + O2I)/20), excess delay δ = L/c − τ_c; the carrier
+            # phase φ0 − 2π f_u L/c of each path (its motion is the Doppler) with the excess-delay change across the
+            # capture folded in at the band centre, −2π(δ − δ_mid)·f_mean; then e^{−j2πfδ_mid} on the band's
+            # subcarriers and e^{−j2πf·frac/fs} of the sub-sample arrival
+            n_p1 = length_g.shape[-1]
+            a = np.empty((len(group), 2, s_n, n_p1), np.complex64)
+            wm = np.empty((len(group), 2, n_p1, n_b), np.complex64)
+            ramp = np.empty((len(group), s_n, n_b), np.complex64)
+            _k.slot_channel(length_g, g_g, i0, w, np.ascontiguousarray(los), np.ascontiguousarray(amp_s, float), sq_pw,
+                            np.ascontiguousarray(tau_c), ph0, f_u, cst["f_mean_u"], s_n // 2, cst["f_band0"], df,
+                            frac / fs, a, wm, ramp)  # fmt: skip
+            h = np.matmul(a, wm)  # (U, 2, S, n_b): Σ_p a_p e^{−j2πf_kδ_p}
+            h *= ramp[:, None]
             if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
                 h *= cst["rx_response"]
-            h = h.astype(np.complex64, copy=False)
             scale = cst["scale"]
             tab = self._layout_table(nfft, mu)
             if cst["rows_srs"]:
@@ -622,29 +566,45 @@ class RfScene:
                 self._with_traffic(out, margin, cst["rows_traffic"], sts, ks, occ, h, n_k, bins,
                                    nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
 
-    def _large_scale_grid(self, group, k_ls, tp, pos, vel, t_lo, t_hi):
-        """LOS state and amplitude (U, K) at the global large-scale grid points k·LARGE_SCALE_STEP_S.
+    def _large_scale_grid(self, group, k_lo, k_hi, tp, pos, vel, t_lo, t_hi):
+        """LOS state and amplitude (U, K) at the global large-scale grid points k·LARGE_SCALE_STEP_S, k_lo ≤ k ≤ k_hi.
 
         The UAV's position at a grid point comes from the capture's poses (linear between pose samples,
         extrapolated with the velocity outside the capture). A grid point is evaluated once and reused by later
         captures while the UAV's position there agrees to within ``_LS_REUSE_M`` (contiguous captures share it);
-        otherwise (another trajectory, a jump in time) it is evaluated anew."""
-        t_g = k_ls * LARGE_SCALE_STEP_S
-        tq = np.minimum(np.maximum(t_g, t_lo), t_hi)
-        j = np.clip(np.rint((tq - tp[0]) / self.pose_step_s).astype(np.int64), 0, len(tp) - 1)
-        p_g = np.stack([np.interp(tq, tp, pos[:, d]) for d in range(3)], axis=-1) + vel[j] * (t_g - tq)[:, None]
+        otherwise (another trajectory, a jump in time) it is evaluated anew. (One or two points per capture: plain
+        Python floats, cheaper here than array calls.)"""
         cache = self.__dict__.setdefault("_ls_grid", {}).setdefault(group, {})
-        hits = [cache.get(int(k)) for k in k_ls.tolist()]
-        ok = [h is not None and float(np.sum((h[0] - p) ** 2)) <= _LS_REUSE_M**2 for h, p in zip(hits, p_g)]
-        miss = [i for i, o in enumerate(ok) if not o]
+        tp0, last = float(tp[0]), len(tp) - 1
+        pos_l, vel_l = pos.tolist(), vel.tolist()
+        hits, miss, p_miss = [], [], []
+        for k in range(k_lo, k_hi + 1):
+            t_g = k * LARGE_SCALE_STEP_S
+            tq = min(max(t_g, t_lo), t_hi)
+            x = (tq - tp0) / self.pose_step_s
+            i = min(max(int(math.floor(x)), 0), last - 1)
+            f = min(max(x - i, 0.0), 1.0)
+            j = min(max(round(x), 0), last)
+            dt = t_g - tq
+            p_g = [a + (b - a) * f + v * dt for a, b, v in zip(pos_l[i], pos_l[i + 1], vel_l[j])]
+            h = cache.get(k)
+            if h is None or sum((c - d) ** 2 for c, d in zip(h[0], p_g)) > _LS_REUSE_M**2:
+                miss.append(len(hits))
+                p_miss.append(p_g)
+                h = None
+            hits.append(h)
         if miss:
-            ls = self._large_scale_all(group, t_g[miss], p_g[miss])
+            t_m = np.array([(k_lo + i) * LARGE_SCALE_STEP_S for i in miss])
+            p_m = np.array(p_miss)
+            ls = self._large_scale_all(group, t_m, p_m)
             amp = 10 ** (-(ls["pathloss_db"] + ls["shadowing_db"] + ls["o2i_db"]) / 20)
             if len(cache) > 64:
                 cache.clear()
             for c, i in enumerate(miss):
-                hits[i] = (p_g[i], ls["los"][:, c], amp[:, c])
-                cache[int(k_ls[i])] = hits[i]
+                hits[i] = (p_miss[c], ls["los"][:, c], amp[:, c])
+                cache[k_lo + i] = hits[i]
+        if len(hits) == 1:
+            return hits[0][1][:, None], hits[0][2][:, None]
         return np.stack([h[1] for h in hits], axis=1), np.stack([h[2] for h in hits], axis=1)
 
     def _group_constants(self, group: tuple[int, ...], nfft: int, df: float, lo_hz: float, rx_filter) -> dict:
@@ -663,7 +623,8 @@ class RfScene:
         d_off = f_u - lo_hz  # CFO and LO offset at baseband
         hit = {
             "traffic": traffic, "n_b": n_b, "f_band": f_band, "bins": (band - sts[0].n_sc // 2) % nfft,
-            "f_mean": f_band.mean(axis=1)[:, None, None, None], "f_u": f_u, "d_off": d_off,
+            "f_mean_u": f_band.mean(axis=1), "f_band0": np.ascontiguousarray(f_band[:, 0]), "f_u": f_u,
+            "d_off": d_off,
             "srs_offset": np.array([st.cfg.offset for st in sts])[:, None],
             "srs_period": np.array([st.cfg.periodicity for st in sts])[:, None],
             "drift": np.array([st.ue.drift_ppm * 1e-6 for st in sts])[:, None],
@@ -765,60 +726,18 @@ class RfScene:
         return ru[order], rs[order], rsym[order], np.concatenate(rx)[order]
 
     def _srs_place(self, out, margin, ru, rs, rsym, rx, h, n_k, bins, ks, nfft, spf, tab, d_off, scale, t0, fs):
-        """The SRS rows (sorted by UE) through the channel, one IFFT batch, then per UE its symbols with their CP
-        and CFO ramp added where they land (evenly spaced runs through one strided view)."""
-        y = rx[None] * h[ru, :, rs, :].transpose(1, 0, 2)  # (2, R, n_b)
-        r_n = len(ru)
-        cut = (np.flatnonzero(np.diff(ru)) + 1).tolist()
-        runs = list(zip([0] + cut, cut + [r_n]))  # each UE's rows
-        spec = np.zeros((2, r_n, nfft), np.complex64)
-        for q0, q1 in runs:  # a UE's band is contiguous on the FFT grid but for one wrap through bin 0
-            b = bins[ru[q0]]
-            w = np.flatnonzero(np.diff(b) < 0)
-            k = int(w[0]) + 1 if len(w) else len(b)
-            spec[:, q0:q1, b[0] : b[0] + k] = y[:, q0:q1, :k]
-            if k < len(b):
-                spec[:, q0:q1, b[k] : b[k] + len(b) - k] = y[:, q0:q1, k:]
+        """The SRS rows (sorted by UE) through the channel onto the FFT grid, one IFFT batch, then each symbol with
+        its CP, power scale and CFO (phase at its first sample, ramp within it) added where it lands (compiled:
+        ``_kernels.srs_spectra``, ``_kernels.place_symbols``)."""
+        spec = np.zeros((2, len(ru), nfft), np.complex64)
+        _k.srs_spectra(rx, h, ru, rs, bins, spec)
         td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True)
         lay = self._layout_arrays(nfft, 0, spf, tab)
         sis = ks[rs] % spf
         starts, cps = lay[0][sis, rsym], lay[1][sis, rsym]
         p0 = n_k[ru, rs] + starts + margin
-        # power scale and the CFO phase at each symbol's first sample, per row
-        fac = np.exp(2j * np.pi * d_off[ru] * (t0 + (p0 - margin) / fs)) * scale[ru]
-        td *= fac.astype(np.complex64)[None, :, None]
-        ok = (p0 >= 0) & (p0 + cps + nfft <= out.shape[1])
         ramps = self._ramps(d_off, fs, nfft + int(cps.max()))  # per-UE CFO ramp over a symbol, complex64
-        ok_l, cps_l, p0_l, ru_l = ok.tolist(), cps.tolist(), p0.tolist(), ru.tolist()
-        n_out = out.shape[1]
-        for q0, q1 in runs:
-            u = ru_l[q0]
-            cp = cps_l[q0]
-            length = cp + nfft
-            sq = p0_l[q0:q1]
-            d = [b - a for a, b in zip(sq[:-1], sq[1:])]
-            if q1 - q0 > 1 and all(ok_l[q0:q1]) and all(c == cp for c in cps_l[q0:q1]) and min(d) >= length:
-                r_lo, r_hi = ramps[u, :cp], ramps[u, cp:length]
-                # runs of evenly spaced symbols (the spacing changes by a sample where drift or a TA update does)
-                brk = [0] + [i for i in range(1, len(d)) if d[i] != d[i - 1]] + [len(d)]
-                for r0, r1 in zip(brk[:-1], brk[1:]):
-                    r1 = r1 + 1 if r1 == len(d) else r1  # the last run takes the last symbol
-                    step, n_r = sq[r0 + 1] - sq[r0] if r1 - r0 > 1 else length, r1 - r0
-                    if sq[r0] + n_r * step <= n_out:
-                        view = out[:, sq[r0] : sq[r0] + n_r * step].reshape(2, n_r, step)[..., :length]
-                    else:
-                        view = as_strided(out[:, sq[r0] :], (2, n_r, length),
-                                          (out.strides[0], step * out.strides[1], out.strides[1]))  # fmt: skip
-                    body = td[:, q0 + r0 : q0 + r1]
-                    view[..., :cp] += body[..., nfft - cp :] * r_lo
-                    view[..., cp:] += body * r_hi
-            else:
-                for qq in range(q0, q1):
-                    if not ok_l[qq]:
-                        continue
-                    c = cps_l[qq]
-                    seg = np.concatenate([td[:, qq, nfft - c :], td[:, qq]], axis=-1) * ramps[u, : c + nfft]
-                    out[:, p0_l[qq] : p0_l[qq] + c + nfft] += seg
+        _k.place_symbols(td, ru, p0, cps, d_off, scale, float(t0), margin, float(fs), ramps, out)
 
     def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
         """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
