@@ -295,20 +295,8 @@ class Flight:
         self._log_sync_events(capture)
         if not ms:
             return
-        times = np.array([capture + m.sample_index / fs for m in ms])
-        pos = self.vehicle.positions_at(times).tolist()  # plain floats: no numpy scalar per field below
-        tagged, rows = [], []
-        for m, t, (e, n, u) in zip(ms, times.tolist(), pos):
-            if e != e:  # NaN: no vehicle position at t
-                self.n_untagged += 1
-                continue
-            uid = str(m.ue_id)
-            ant, gamma = int(m.antenna), float(m.gamma_db)
-            tagged.append((uid, t, ant, gamma, e, n, u))
-            rows.append({"t": t, "sample_index": int(m.sample_index), "antenna": ant,
-                         "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta), "gamma_db": gamma,
-                         "epsilon": float(m.epsilon), "snr_db": float(m.snr_db),
-                         "east": e, "north": n, "up": u})  # fmt: skip
+        tagged, rows, untagged = tag_measurements(ms, capture, fs, self.vehicle)
+        self.n_untagged += untagged
         self.n_measurements += len(tagged)
         if tagged:
             self.localiser.add(tagged)
@@ -403,6 +391,35 @@ class Flight:
             self.gcs.close()
         self.vehicle.close()
         return self.result
+
+
+def tag_measurements(ms, capture: float, fs: float, vehicle) -> tuple[list[tuple], list[dict], int]:
+    """Tag receiver measurements with the UAV's pose at their time (``capture + sample_index/fs``).
+
+    Returns the localiser's tuples (ue_id, t, antenna, γ dB, east, north, up, roll, pitch, yaw), the
+    ``/measurements`` rows (roll/pitch/yaw null when no ATTITUDE is known) and how many measurements had no
+    position (dropped). Shared by the flight and ``hil replay``.
+    """
+    if not ms:
+        return [], [], 0
+    times = np.array([capture + m.sample_index / fs for m in ms])
+    pos = vehicle.positions_at(times).tolist()  # plain floats: no numpy scalar per field below
+    att = vehicle.attitudes_at(times).tolist()
+    tagged, rows, untagged = [], [], 0
+    for m, t, (e, n, u), (ro, pi, ya) in zip(ms, times.tolist(), pos, att):
+        if e != e:  # NaN: no vehicle position at t
+            untagged += 1
+            continue
+        uid = str(m.ue_id)
+        ant, gamma = int(m.antenna), float(m.gamma_db)
+        tagged.append((uid, t, ant, gamma, e, n, u, ro, pi, ya))
+        known = ro == ro
+        rows.append({"t": t, "sample_index": int(m.sample_index), "antenna": ant,
+                     "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta), "gamma_db": gamma,
+                     "epsilon": float(m.epsilon), "snr_db": float(m.snr_db),
+                     "east": e, "north": n, "up": u, "roll": ro if known else None,
+                     "pitch": pi if known else None, "yaw": ya if known else None})  # fmt: skip
+    return tagged, rows, untagged
 
 
 def _mav_dict(m) -> dict:

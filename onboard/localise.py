@@ -35,12 +35,16 @@ __all__ = [
     "dipole_gain_db",
     "fit_path_loss",
     "fit_path_loss_dipole",
+    "fit_path_loss_polarimetric",
+    "bin_antenna_samples",
     "linear_gamma",
     "mean_shift_localise",
     "weighted_mean_shift",
 ]
 
 _LN10 = np.log(10.0)
+_NAN3 = (float("nan"),) * 3
+FIT_MODELS = ("log_distance", "dipole", "polarimetric")
 
 
 def linear_gamma(gamma_db, scale: str = "amplitude") -> np.ndarray:
@@ -371,6 +375,125 @@ def fit_path_loss_dipole(
                        (float(ax[0]), float(ax[1])))
 
 
+#: Floor of the direct path's antenna power gain in the polarimetric fit, relative to the 1.64² (4.3 dBi)
+#: dipole–dipole peak: ≈ −9.5 dB, the scattered power of a Rician K ≈ 7–9 dB LOS link (TR 38.901 Table 7.5-6,
+#: RMa/UMa LOS) that fills the patterns' nulls and the polarisation mismatch.
+POLARIMETRIC_FLOOR = 0.3
+
+
+def _axis_starts() -> list[tuple[float, float]]:
+    """UE axis (azimuth, elevation) starts of the polarimetric fit: 4 azimuths × elevations 10°, 50°, 85°."""
+    return [(az, el) for az in np.radians([0.0, 45.0, 90.0, 135.0]) for el in np.radians([10.0, 50.0, 85.0])]
+
+
+def fit_path_loss_polarimetric(
+    positions: np.ndarray,
+    attitudes: np.ndarray,
+    gamma_db: np.ndarray,
+    start: np.ndarray,
+    antennas=None,
+    ue_height: float = 0.0,
+    loss: str = "soft_l1",
+    f_scale_db: float = 3.0,
+    bounds_xy: tuple[tuple[float, float], tuple[float, float]] | None = None,
+    exponent_bounds: tuple[float, float] = (1.0, 6.0),
+    floor: float = POLARIMETRIC_FLOOR,
+    starts: list[tuple[float, float]] | None = None,
+    max_nfev: int = 60,
+) -> PathLossFit:
+    """The physics estimator (beyond the paper): the log-distance fit with both ends' antennas modelled.
+
+    γ_dB[r, ℓ] = P₀ − 10·n·log₁₀ d_{r,ℓ} + 10·log₁₀(|F_UE·F_ℓ·(p_UE·p_ℓ)|² + floor) for *each* UAV antenna ℓ
+    (not only the best one): the UE's half-wave dipole of unknown axis (§V-A: random orientation), the UAV's two
+    orthogonal leg dipoles (§III-A) turned by the attitude at each sample, and the polarisation match of the two
+    (:func:`onboard.antennas.link_gain_db`). The two antennas' ratio tells the UE's polarisation, which the
+    best-antenna picture of Algorithm 2 throws away; the pattern explains why a vertical handset is weakest
+    straight above it. Unknowns: east, north, P₀, n, axis azimuth and elevation. Started from ``start`` with
+    every axis of ``starts`` (default :func:`_axis_starts`); the lowest robust cost wins. Covariance as
+    :func:`fit_path_loss` (robust sandwich, σ̂ = 1.4826·MAD) over (east, north, P₀, n).
+
+    Parameters
+    ----------
+    positions : (R, 3) UAV (east, north, up) m; attitudes : (R, 3) roll, pitch, yaw rad (MAVLink ATTITUDE)
+    gamma_db : (R, 2) γ per antenna, dB (NaN where an antenna saw nothing)
+    antennas : onboard.antennas.LegAntennas (default: the sensing UAV's leg dipoles)
+    floor : see :data:`POLARIMETRIC_FLOOR`
+    """
+    from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
+
+    pos = np.asarray(positions, dtype=float)
+    att = np.asarray(attitudes, dtype=float)
+    g = np.asarray(gamma_db, dtype=float)
+    if g.ndim != 2 or g.shape[1] != 2 or pos.shape != (g.shape[0], 3) or att.shape != (g.shape[0], 3):
+        raise ValueError(f"positions/attitudes must be (R, 3) and gamma_db (R, 2), got {pos.shape}, {att.shape}, "
+                         f"{g.shape}")  # fmt: skip
+    ok = np.isfinite(g)
+    n = int(ok.sum())
+    if n < 8:
+        raise ValueError(f"the polarimetric fit has 6 unknowns and needs at least 8 samples, got {n}")
+    antennas = antennas if antennas is not None else LegAntennas()
+    ant_pos, ant_axes = antennas.world(pos, att)
+    if antennas.isotropic:
+        ant_axes = None
+    start = np.asarray(start, dtype=float)
+
+    def model(th):
+        ue = np.array([th[0], th[1], ue_height])
+        gain, d = link_gain_db(axis_from_angles(th[4], th[5]), ue, ant_pos, ant_axes, floor)
+        return (th[2] - 10.0 * th[3] * np.log10(np.maximum(d, 1e-3)) + gain)[ok]
+
+    lo = np.array([-np.inf, -np.inf, -np.inf, exponent_bounds[0], -4 * np.pi, -np.pi / 2])
+    hi = np.array([np.inf, np.inf, np.inf, exponent_bounds[1], 4 * np.pi, np.pi / 2])
+    if bounds_xy is not None:
+        (lo[0], hi[0]), (lo[1], hi[1]) = bounds_xy
+    gv = g[ok]
+    best = None
+    for az, el in starts if starts is not None else _axis_starts():
+        th0 = np.clip(np.array([start[0], start[1], 0.0, 2.0, az, el]), lo + 1e-6, hi - 1e-6)
+        th0[2] = float(np.median(gv - (model(th0) - th0[2])))
+        res = least_squares(lambda th: gv - model(th), th0, bounds=(lo, hi), loss=loss, f_scale=f_scale_db,
+                            x_scale=np.array([5.0, 5.0, 3.0, 0.3, 0.5, 0.5]), max_nfev=max_nfev)
+        if best is None or res.cost < best.cost:
+            best = res
+    th, r, J = best.x, best.fun, -best.jac
+    w = _irls_weights(r, loss, f_scale_db)
+    sigma = 1.4826 * float(np.median(np.abs(r)))
+    A = J.T @ (w[:, None] * J)
+    B = J.T @ ((w * w)[:, None] * J)
+    try:
+        Ai = np.linalg.inv(A)
+        full = sigma**2 * (Ai @ B @ Ai) * (n / max(n - 6, 1))
+    except np.linalg.LinAlgError:
+        full = np.full((6, 6), np.inf)
+    cov = full[:4, :4].copy()
+    if not np.all(np.isfinite(cov)):
+        cov = np.full((4, 4), np.inf)
+    az = float((th[4] + np.pi) % (2 * np.pi) - np.pi)
+    return PathLossFit(np.array([th[0], th[1]]), float(th[2]), float(th[3]), cov, sigma, n, bool(best.success),
+                       (az, float(th[5])))
+
+
+def bin_antenna_samples(t: np.ndarray, antenna: np.ndarray, gamma_db: np.ndarray, pos: np.ndarray,
+                        att: np.ndarray, bin_s: float):
+    """Per-antenna means over windows of ``bin_s`` s: (t (B,), γ (B, 2) dB with NaN where an antenna has no
+    sample, positions (B, 3), attitudes (B, 3); yaw averaged on the circle). ``bin_s`` = 0: one window per
+    distinct time (one SRS occasion)."""
+    t = np.asarray(t, float)
+    k = np.floor(t / bin_s).astype(np.int64) if bin_s > 0 else t
+    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
+    nb = cnt.size
+    m = lambda x: np.bincount(inv, weights=x, minlength=nb) / cnt  # noqa: E731
+    g = np.full((nb, 2), np.nan)
+    for a in (0, 1):
+        sel = antenna == a
+        c = np.bincount(inv[sel], minlength=nb)
+        s_ = np.bincount(inv[sel], weights=gamma_db[sel], minlength=nb)
+        g[:, a] = np.where(c > 0, s_ / np.maximum(c, 1), np.nan)
+    yaw = np.arctan2(m(np.sin(att[:, 2])), m(np.cos(att[:, 2])))
+    return (m(t), g, np.column_stack([m(pos[:, 0]), m(pos[:, 1]), m(pos[:, 2])]),
+            np.column_stack([m(att[:, 0]), m(att[:, 1]), yaw]))
+
+
 def bin_samples(t: np.ndarray, gamma_db: np.ndarray, pos: np.ndarray, bin_s: float):
     """Means of (t, γ dB, position) over windows of ``bin_s`` seconds (0: unchanged).
 
@@ -456,18 +579,31 @@ def _en(xy, ll):
 
 
 class _UeSamples:
-    """Best-antenna samples of one UE in growing arrays (amortised O(1) append, O(1) array views)."""
+    """Samples of one UE in growing arrays (amortised O(1) append, O(1) array views): the best-antenna sequence
+    of Algorithm 2 and, for the polarimetric fit, every antenna's measurement with the UAV's attitude."""
 
     def __init__(self):
         self.n = 0
         self.n_raw = 0
         self._a = np.empty((64, 6))  # t, gamma_db, antenna, east, north, up
+        self._r = np.empty((128, 9))  # t, antenna, gamma_db, east, north, up, roll, pitch, yaw
 
     def append(self, t, gamma_db, antenna, pos) -> None:
         if self.n == self._a.shape[0]:
             self._a = np.concatenate([self._a, np.empty_like(self._a)])
         self._a[self.n] = (t, gamma_db, antenna, pos[0], pos[1], pos[2])
         self.n += 1
+
+    def append_raw(self, rows: list[tuple]) -> None:
+        while self.n_raw + len(rows) > self._r.shape[0]:
+            self._r = np.concatenate([self._r, np.empty_like(self._r)])
+        self._r[self.n_raw : self.n_raw + len(rows)] = rows
+        self.n_raw += len(rows)
+
+    @property
+    def raw(self) -> np.ndarray:
+        """(N, 9) every antenna's measurement: t, antenna, γ dB, east, north, up, roll, pitch, yaw (NaN unknown)."""
+        return self._r[: self.n_raw]
 
     @property
     def t(self) -> np.ndarray:
@@ -493,17 +629,20 @@ class Localiser:
     ----------
     config : onboard.mission_config.MissionConfig
         Uses ``detection`` (γ_th, gamma_scale), ``localise`` and ``area`` (bounds of the fit, lat/lon).
-    fit_model : ``"log_distance"`` (:func:`fit_path_loss`, the default) or ``"dipole"``
-        (:func:`fit_path_loss_dipole`, free exponent); None reads ``config.localise.fit_model`` when the
-        configuration has that key.
+    fit_model : the physics estimator behind ``path_loss``: ``"log_distance"`` (:func:`fit_path_loss`),
+        ``"dipole"`` (:func:`fit_path_loss_dipole`, free exponent) or ``"polarimetric"``
+        (:func:`fit_path_loss_polarimetric`: both antennas, the attitude and ``config.antennas``); None reads
+        ``config.localise.fit_model``.
     """
 
     def __init__(self, config, fit_model: str | None = None):
         self.config = config
         fm = fit_model if fit_model is not None else getattr(config.localise, "fit_model", "log_distance")
-        if fm not in ("log_distance", "dipole"):
-            raise ValueError(f"localise.fit_model must be 'log_distance' or 'dipole', got {fm!r}")
+        if fm not in FIT_MODELS:
+            raise ValueError(f"localise.fit_model must be one of {FIT_MODELS}, got {fm!r}")
         self.fit_model = fm
+        self.antennas = getattr(config, "antennas", None)
+        self._pol_last: dict[str, tuple[int, PathLossFit]] = {}  # UE → (samples at the last multistart, fit)
         self.samples: dict[str, _UeSamples] = defaultdict(_UeSamples)
         self._cache: dict[str, tuple[int, UeEstimate, bool]] = {}
         a = config.area
@@ -513,7 +652,8 @@ class Localiser:
         self.bounds_xy = ((min(e) - mx, max(e) + mx), (min(n) - my, max(n) + my))
 
     def add(self, tagged: list[tuple]) -> int:
-        """Add one turn's measurements: tuples (ue_id, t_s, antenna, gamma_db, east, north, up).
+        """Add one turn's measurements: tuples (ue_id, t_s, antenna, gamma_db, east, north, up[, roll, pitch,
+        yaw]) — the attitude (rad) is used by the polarimetric fit; NaN or absent when unknown.
 
         Step 1–2 of Algorithm 2: the measurements of one UE whose times lie within
         ``localise.occasion_tolerance_s`` of each other belong to one SRS occasion r (one per antenna); the
@@ -527,7 +667,7 @@ class Localiser:
         for ue, ms in by_ue.items():
             ms.sort(key=lambda m: m[1])
             s = self.samples[ue]
-            s.n_raw += len(ms)
+            s.append_raw([(m[1], m[2], m[3], m[4], m[5], m[6], *(m[7:10] if len(m) >= 10 else _NAN3)) for m in ms])
             group = [ms[0]]
             for m in ms[1:] + [None]:
                 if m is not None and m[1] - group[0][1] <= tol:
@@ -547,15 +687,17 @@ class Localiser:
         s = self.samples.get(ue_id) or _UeSamples()
         return s.t, s.gamma_db, s.pos
 
-    def estimate(self, ue_id: str, t: float | None = None, fit: bool = True) -> UeEstimate:
+    def estimate(self, ue_id: str, t: float | None = None, fit: bool = True, final: bool = False) -> UeEstimate:
         """Both estimates of one UE from everything collected so far (cached until new samples arrive).
 
         ``fit=False`` runs only Algorithm 2 (cheap) and carries the last path-loss fit over unchanged.
+        ``final=True`` (the estimates reported at the end) makes the polarimetric fit search every start again
+        instead of refining its previous solution.
         """
         cfg = self.config
         n = self.n_measurements(ue_id)
         cached = self._cache.get(ue_id)
-        if cached is not None and cached[0] == n and (cached[2] or not fit):
+        if cached is not None and cached[0] == n and (cached[2] or not fit) and (cached[3] or not final):
             return cached[1]
         est = UeEstimate(ue_id, steer=cfg.localise.steer, n_measurements=n, t=t)
         if n >= cfg.localise.min_measurements:
@@ -574,27 +716,61 @@ class Localiser:
                 est.path_loss, est.path_loss_latlon, est.cov = old.path_loss, old.path_loss_latlon, old.cov
                 est.p0_db, est.exponent, est.sigma_db = old.p0_db, old.exponent, old.sigma_db
             elif fit and n >= max(8, lc.min_measurements):
-                tb, gb, pb = bin_samples(self.arrays(ue_id)[0], g, pos, lc.fit_bin_s)
-                dip = self.fit_model == "dipole"
-                fitter = partial(fit_path_loss_dipole, exponent=None) if dip else fit_path_loss
-                try:
-                    fit = fitter(
-                        pb, gb, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
-                    ) if len(gb) >= (7 if dip else 5) else None
-                except (ValueError, np.linalg.LinAlgError):
-                    fit = None
+                fit = None
+                if self.fit_model == "polarimetric":
+                    fit = self._polarimetric(ue_id, ms.position, final)
+                if fit is None:  # log-distance or dipole; also the polarimetric fit's fallback with no attitude
+                    tb, gb, pb = bin_samples(self.arrays(ue_id)[0], g, pos, lc.fit_bin_s)
+                    dip = self.fit_model == "dipole"
+                    fitter = partial(fit_path_loss_dipole, exponent=None) if dip else fit_path_loss
+                    try:
+                        fit = fitter(
+                            pb, gb, ms.position, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy
+                        ) if len(gb) >= (7 if dip else 5) else None
+                    except (ValueError, np.linalg.LinAlgError):
+                        fit = None
                 # a fit stopped by max_nfev is kept (its best point so far): it still carries a covariance
                 if fit is not None and np.all(np.isfinite(fit.position)) and np.all(np.isfinite(fit.position_cov)):
                     est.path_loss = (float(fit.position[0]), float(fit.position[1]))
                     est.path_loss_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.path_loss))
                     est.cov = fit.position_cov.tolist()
                     est.p0_db, est.exponent, est.sigma_db = fit.p0_db, fit.exponent, fit.sigma_db
-        self._cache[ue_id] = (n, est, fit)
+        self._cache[ue_id] = (n, est, fit, final)
         return est
 
-    def estimates(self, t: float | None = None) -> dict[str, UeEstimate]:
-        """Fresh estimates of every UE of the mission (recomputed where new samples arrived)."""
-        return {u.ue_id: self.estimate(u.ue_id, t) for u in self.config.ues}
+    def _polarimetric(self, ue_id: str, start_xy: np.ndarray, final: bool) -> PathLossFit | None:
+        """:func:`fit_path_loss_polarimetric` on the binned per-antenna samples with a known attitude.
+
+        Every start (:func:`_axis_starts`, from the mean-shift estimate) when there is no previous solution, when
+        the samples have grown by half since the last such search, or when ``final``; otherwise one start from the
+        previous solution (position and axis), which keeps the steering updates cheap. None when fewer than 8
+        samples have an attitude (logs without ATTITUDE): the caller falls back to the log-distance fit.
+        """
+        lc = self.config.localise
+        raw = self.samples[ue_id].raw
+        raw = raw[np.all(np.isfinite(raw[:, 6:9]), axis=1)]
+        if raw.shape[0] < 8:
+            return None
+        tb, gb, pb, ab = bin_antenna_samples(raw[:, 0], raw[:, 1].astype(int), raw[:, 2], raw[:, 3:6], raw[:, 6:9],
+                                             lc.fit_bin_s)  # fmt: skip
+        if int(np.isfinite(gb).sum()) < 8:
+            return None
+        last = self._pol_last.get(ue_id)
+        full = final or last is None or len(tb) >= 1.5 * last[0]
+        start = start_xy if full else last[1].position
+        starts = None if full else [last[1].ue_axis]
+        try:
+            fit = fit_path_loss_polarimetric(pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss,
+                                             lc.fit_f_scale_db, self.bounds_xy, starts=starts)  # fmt: skip
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        self._pol_last[ue_id] = (len(tb) if full else last[0], fit)
+        return fit
+
+    def estimates(self, t: float | None = None, final: bool = False) -> dict[str, UeEstimate]:
+        """Fresh estimates of every UE of the mission (recomputed where new samples arrived); ``final``: see
+        :meth:`estimate`."""
+        return {u.ue_id: self.estimate(u.ue_id, t, final=final) for u in self.config.ues}
 
     def latest(self) -> dict[str, UeEstimate]:
         """The estimates as last computed (no new computation; UEs never estimated appear not found)."""

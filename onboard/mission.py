@@ -309,7 +309,7 @@ class Mission:
         self._goto(*hexagon(self._hex_centre, r.radius_m, self._theta0, self._k), now)
 
     def _report(self, now):
-        self.estimates = self.loc.estimates(now)
+        self.estimates = self.loc.estimates(now, final=True)
         self.missing = [u for u, e in self.estimates.items() if not e.found]
         self.final = True
         if self.refining is not None:
@@ -333,7 +333,7 @@ class Mission:
     def _abort(self, now, why: str):
         self.reason = why
         self._event(f"mission aborted: {why}", "error")
-        self.estimates = self.loc.estimates(now)
+        self.estimates = self.loc.estimates(now, final=True)
         self.missing = [u for u, e in self.estimates.items() if not e.found]
         self.t_done = now
         self._go("ABORTED", now)

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import pymap3d
 
+from onboard.antennas import LegAntennas
+
 __all__ = [
     "AreaConfig",
     "DetectionConfig",
@@ -248,6 +250,7 @@ class LocaliseConfig:
     occasion_tolerance_s: float = 2.5e-4
     update_period_s: float = 20.0
     fit_bin_s: float = 0.25
+    fit_model: str = "log_distance"
 
 
 @dataclass(frozen=True)
@@ -290,6 +293,7 @@ class MissionConfig:
     safety: SafetyConfig = SafetyConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
     gcs: GcsConfig = GcsConfig()
+    antennas: LegAntennas = LegAntennas()
     name: str = "mission"
     source: str = "<mission>"
 
@@ -318,13 +322,14 @@ class MissionConfig:
         localise = _localise(top.table("localise"), area)
         safety = _safety(top.table("safety"))
         mavlink = _mavlink(top.table("mavlink"))
+        antennas = _antennas(top.table("antennas"))
         g = top.table("gcs")
         gcs = GcsConfig(period_s=g.number("period_s", 1.0, lo=0.0, lo_open=True))
         g.finish()
         top.finish()
         return cls(
             area=area, ues=ues, localise=localise, flight=flight, refine=refine, radio=radio, detection=detection,
-            safety=safety, mavlink=mavlink, gcs=gcs, name=name, source=source,
+            safety=safety, mavlink=mavlink, gcs=gcs, antennas=antennas, name=name, source=source,
         )  # fmt: skip
 
 
@@ -511,9 +516,32 @@ def _localise(t: _Table, area: AreaConfig) -> LocaliseConfig:
         occasion_tolerance_s=t.number("occasion_tolerance_s", 2.5e-4, lo=0.0),
         update_period_s=t.number("update_period_s", 20.0, lo=0.0, why=" (vehicle time between estimate updates)"),
         fit_bin_s=t.number("fit_bin_s", 0.25, lo=0.0, why=" (0 fits every occasion)"),
+        fit_model=t.string("fit_model", "log_distance", choices=("log_distance", "dipole", "polarimetric")),
     )
     t.finish()
     return c
+
+
+def _vectors(t: _Table, name: str, default, why: str) -> tuple:
+    v = t.raw(name, default)
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise t.error(name, f"expected two [x, y, z] arrays{why}, got {v!r}") from None
+    if a.shape != (2, 3) or not np.all(np.isfinite(a)):
+        raise t.error(name, f"expected two [x, y, z] arrays{why}, got {v!r}")
+    return tuple(map(tuple, a.tolist()))
+
+
+def _antennas(t: _Table) -> LegAntennas:
+    d = LegAntennas()
+    kind = t.string("kind", "dipole", choices=("dipole", "isotropic"))
+    pos = _vectors(t, "positions_body_m", d.positions_body_m, " (m, body frame: forward, right, down)")
+    axes = _vectors(t, "axes_body", d.axes_body, " (dipole axes, body frame)")
+    if any(math.hypot(*a) == 0 for a in axes):
+        raise t.error("axes_body", "a dipole axis must not be zero")
+    t.finish()
+    return LegAntennas(pos, axes, isotropic=kind == "isotropic")
 
 
 def _safety(t: _Table) -> SafetyConfig:

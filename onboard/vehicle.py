@@ -108,6 +108,9 @@ class Vehicle:
         self._hist_max = history
         self._hist = np.empty((2 * history, 7))  # rows (t, e, n, u, ve, vn, vu); live rows [_h0, _h1)
         self._h0 = self._h1 = 0
+        self._att = np.empty((2 * history, 4))  # rows (t, roll, pitch, unwrapped yaw); live rows [_a0, _a1)
+        self._a0 = self._a1 = 0
+        self.attitude: tuple[float, float, float] | None = None  # latest (roll, pitch, yaw) rad
         self.commands: dict[int, CommandState] = {}
         self._streams_requested_t: float | None = None
         self._streams_requests = 0
@@ -229,6 +232,8 @@ class Vehicle:
             self._h1 += 1
             self._h0 = max(self._h0, self._h1 - self._hist_max)
             self.last_position_t = ts
+        elif t == "ATTITUDE":
+            self._on_attitude(m.time_boot_ms / 1000.0, float(m.roll), float(m.pitch), float(m.yaw))
         elif t == "GPS_RAW_INT":
             self.fix_type, self.satellites = int(m.fix_type), int(m.satellites_visible)
         elif t == "SYS_STATUS":
@@ -248,6 +253,39 @@ class Vehicle:
             if c is not None and c.status in ("pending", "in_progress"):
                 c.result = int(m.result)
                 c.status = _RESULTS.get(c.result, f"result_{c.result}")
+
+    def _on_attitude(self, ts: float, roll: float, pitch: float, yaw: float) -> None:
+        self.attitude = (roll, pitch, yaw)
+        if self._a1 > self._a0:
+            last_t, last_yaw = self._att[self._a1 - 1, 0], self._att[self._a1 - 1, 3]
+            if ts <= last_t:
+                if ts >= last_t - 5.0:
+                    return
+                self._a0 = self._a1 = 0  # the autopilot rebooted: start a new history
+            else:  # unwrap: the interpolation must not sweep through ±π the long way
+                yaw = last_yaw + (yaw - last_yaw + np.pi) % (2 * np.pi) - np.pi
+        if self._a1 == self._att.shape[0]:
+            keep = self._att[self._a1 - self._hist_max : self._a1].copy()
+            self._att[: self._hist_max] = keep
+            self._a0, self._a1 = 0, self._hist_max
+        self._att[self._a1] = (ts, roll, pitch, yaw)
+        self._a1 += 1
+        self._a0 = max(self._a0, self._a1 - self._hist_max)
+
+    def attitudes_at(self, times: np.ndarray, max_gap_s: float = 0.6) -> np.ndarray:
+        """(N, 3) roll, pitch, yaw (rad, yaw wrapped to (−π, π]) at vehicle ``times``, interpolated in the ATTITUDE
+        history; held for up to ``max_gap_s`` beyond its ends; NaN rows where unknown."""
+        times = np.asarray(times, float)
+        out = np.full((times.size, 3), np.nan)
+        arr = self._att[self._a0 : self._a1]
+        if arr.shape[0] == 0 or times.size == 0:
+            return out
+        ts = arr[:, 0]
+        ok = (times >= ts[0] - max_gap_s) & (times <= ts[-1] + max_gap_s)
+        for k in range(3):
+            out[ok, k] = np.interp(times[ok], ts, arr[:, k + 1])
+        out[ok, 2] = (out[ok, 2] + np.pi) % (2 * np.pi) - np.pi
+        return out
 
     # ---------------------------------------------------------------------------------------------------------
     def position_at(self, t: float, max_extrapolation_s: float = 0.6) -> tuple[float, float, float] | None:
@@ -360,7 +398,8 @@ class Vehicle:
         pos_us = 1e6 / mc.position_rate_hz
         st_us = 1e6 / mc.status_rate_hz
         for msg_id, us in (
-            (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, pos_us), (mav.MAVLINK_MSG_ID_GPS_RAW_INT, st_us),
+            (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, pos_us), (mav.MAVLINK_MSG_ID_ATTITUDE, pos_us),
+            (mav.MAVLINK_MSG_ID_GPS_RAW_INT, st_us),
             (mav.MAVLINK_MSG_ID_SYS_STATUS, st_us), (mav.MAVLINK_MSG_ID_SYSTEM_TIME, st_us),
             (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, st_us), (mav.MAVLINK_MSG_ID_HOME_POSITION, 1e6),
         ):  # fmt: skip
@@ -373,6 +412,7 @@ class Vehicle:
         # REQUEST_DATA_STREAM (whole stream groups, more traffic) only if SET_MESSAGE_INTERVAL did not do it
         legacy = self._streams_requests >= 1
         for stream, rate in ((mav.MAV_DATA_STREAM_POSITION, mc.position_rate_hz),
+                             (mav.MAV_DATA_STREAM_EXTRA1, mc.position_rate_hz),
                              (mav.MAV_DATA_STREAM_EXTENDED_STATUS, mc.status_rate_hz)) if legacy else ():  # fmt: skip
             self._send(
                 mav.MAVLink_request_data_stream_message(

@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
-
 
 class ReplayError(ValueError):
     """The log cannot be replayed (not an MCAP flight log, no mission, no I/Q)."""
@@ -185,6 +183,7 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
            stop_at_first: bool = False) -> ReplayReport:
     """Replay a flight.mcap (see the module docstring) and return what matched and what did not."""
     from onboard.dsp.receiver import SrsReceiver, UeSrs
+    from onboard.flight import tag_measurements
     from onboard.localise import Localiser
     from onboard.log import decode_iq
     from onboard.mission import COLLECT_PHASES
@@ -236,21 +235,7 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
             report.processed += 1
             order.append((report.buffers - 1, capture))
             ms = receiver.process(bufs, capture)
-            rows, tagged = [], []
-            if ms:
-                times = np.array([capture + m.sample_index / fs for m in ms])
-                pos = vehicle.positions_at(times)
-                for m, t, p in zip(ms, times, pos):
-                    if np.isnan(p[0]):
-                        continue
-                    uid = str(m.ue_id)
-                    tagged.append((uid, float(t), int(m.antenna), float(m.gamma_db), float(p[0]), float(p[1]),
-                                   float(p[2])))
-                    rows.append({"t": float(t), "sample_index": int(m.sample_index), "antenna": int(m.antenna),
-                                 "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta),
-                                 "gamma_db": float(m.gamma_db), "epsilon": float(m.epsilon),
-                                 "snr_db": float(m.snr_db), "east": float(p[0]), "north": float(p[1]),
-                                 "up": float(p[2])})
+            tagged, rows, _ = tag_measurements(ms, capture, fs, vehicle)
             if tagged:
                 localiser.add(tagged)
             replayed_by_capture[capture] = rows
@@ -268,7 +253,7 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
     for c in stray:
         report.divergences.append(Divergence(f"capture at t = {c}", f"{len(recorded_by_capture[c])} measurements "
                                              "recorded for a buffer the replay did not process"))
-    report.estimates = {u: e.to_dict() for u, e in localiser.estimates(final_t).items()}
+    report.estimates = {u: e.to_dict() for u, e in localiser.estimates(final_t, final=True).items()}
     if report.recorded_estimates:
         report.divergences += compare_estimates(report.recorded_estimates, report.estimates, tol)
     return report
