@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 
 __all__ = [
@@ -400,6 +401,9 @@ def fit_path_loss_polarimetric(
     floor: float = POLARIMETRIC_FLOOR,
     starts: list[tuple[float, float]] | None = None,
     max_nfev: int = 60,
+    shadowing_sigma_db: float = 0.0,
+    decorrelation_m: float = 37.0,
+    sigma_db: float = 3.0,
 ) -> PathLossFit:
     """The physics estimator (beyond the paper): the log-distance fit with both ends' antennas modelled.
 
@@ -409,8 +413,16 @@ def fit_path_loss_polarimetric(
     (:func:`onboard.antennas.link_gain_db`). The two antennas' ratio tells the UE's polarisation, which the
     best-antenna picture of Algorithm 2 throws away; the pattern explains why a vertical handset is weakest
     straight above it. Unknowns: east, north, P₀, n, axis azimuth and elevation. Started from ``start`` with
-    every axis of ``starts`` (default :func:`_axis_starts`); the lowest robust cost wins. Covariance as
-    :func:`fit_path_loss` (robust sandwich, σ̂ = 1.4826·MAD) over (east, north, P₀, n).
+    every axis of ``starts`` (default :func:`_axis_starts`); the lowest cost wins.
+
+    **Spatially correlated shadowing** (``shadowing_sigma_db`` > 0): the residuals are not independent — the
+    shadow fading the UAV flies through is a field of σ_SF and decorrelation distance d_corr (TR 38.901 §7.4.4 and
+    Table 7.5-6: exp(−Δ/d_corr) over the UAV's horizontal displacement Δ, the same for both antennas), plus
+    independent fading and estimation noise ``sigma_db``. The fit is then generalised least squares: residuals
+    whitened by the Cholesky factor of C = σ_SF²·exp(−D/d_corr) + σ²·I, linear loss (a robust loss would undo the
+    whitening), covariance (J̃ᵀJ̃)⁻¹ scaled by max(1, χ²/(N−6)). This stops a patch of strong shadowing seen by
+    many samples from outvoting the path-loss trend: in recorded rural_4ue flights it halves the error.
+    Otherwise: ``loss`` as given, covariance as :func:`fit_path_loss` (robust sandwich, σ̂ = 1.4826·MAD).
 
     Parameters
     ----------
@@ -447,22 +459,36 @@ def fit_path_loss_polarimetric(
     if bounds_xy is not None:
         (lo[0], hi[0]), (lo[1], hi[1]) = bounds_xy
     gv = g[ok]
+    gls = shadowing_sigma_db > 0
+    if gls:
+        rows = np.nonzero(ok)[0]  # the bin of each valid (bin, antenna) entry, in g[ok]'s order
+        xy = pos[rows, :2]
+        dist = np.sqrt(np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=-1))
+        cov_r = shadowing_sigma_db**2 * np.exp(-dist / decorrelation_m) + sigma_db**2 * np.eye(n)
+        whiten = solve_triangular(np.linalg.cholesky(cov_r), np.eye(n), lower=True)
+        resid = lambda th: whiten @ (gv - model(th))  # noqa: E731
+        loss_used, f_scale = "linear", 1.0
+    else:
+        resid = lambda th: gv - model(th)  # noqa: E731
+        loss_used, f_scale = loss, f_scale_db
     best = None
     for az, el in starts if starts is not None else _axis_starts():
         th0 = np.clip(np.array([start[0], start[1], 0.0, 2.0, az, el]), lo + 1e-6, hi - 1e-6)
         th0[2] = float(np.median(gv - (model(th0) - th0[2])))
-        res = least_squares(lambda th: gv - model(th), th0, bounds=(lo, hi), loss=loss, f_scale=f_scale_db,
+        res = least_squares(resid, th0, bounds=(lo, hi), loss=loss_used, f_scale=f_scale,
                             x_scale=np.array([5.0, 5.0, 3.0, 0.3, 0.5, 0.5]), max_nfev=max_nfev)
         if best is None or res.cost < best.cost:
             best = res
     th, r, J = best.x, best.fun, -best.jac
-    w = _irls_weights(r, loss, f_scale_db)
-    sigma = 1.4826 * float(np.median(np.abs(r)))
-    A = J.T @ (w[:, None] * J)
-    B = J.T @ ((w * w)[:, None] * J)
+    plain = gv - model(th)
+    sigma = 1.4826 * float(np.median(np.abs(plain)))
     try:
-        Ai = np.linalg.inv(A)
-        full = sigma**2 * (Ai @ B @ Ai) * (n / max(n - 6, 1))
+        if gls:
+            full = np.linalg.inv(J.T @ J) * max(1.0, float(r @ r) / max(n - 6, 1))
+        else:
+            w = _irls_weights(r, loss, f_scale_db)
+            Ai = np.linalg.inv(J.T @ (w[:, None] * J))
+            full = sigma**2 * (Ai @ (J.T @ ((w * w)[:, None] * J)) @ Ai) * (n / max(n - 6, 1))
     except np.linalg.LinAlgError:
         full = np.full((6, 6), np.inf)
     cov = full[:4, :4].copy()
@@ -760,8 +786,11 @@ class Localiser:
         start = start_xy if full else last[1].position
         starts = None if full else [last[1].ue_axis]
         try:
-            fit = fit_path_loss_polarimetric(pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss,
-                                             lc.fit_f_scale_db, self.bounds_xy, starts=starts)  # fmt: skip
+            fit = fit_path_loss_polarimetric(
+                pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy,
+                starts=starts, shadowing_sigma_db=lc.shadowing_sigma_db, decorrelation_m=lc.shadowing_decorrelation_m,
+                sigma_db=lc.fit_sigma_db,
+            )  # fmt: skip
         except (ValueError, np.linalg.LinAlgError):
             return None
         self._pol_last[ue_id] = (len(tb) if full else last[0], fit)

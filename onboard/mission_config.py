@@ -251,6 +251,9 @@ class LocaliseConfig:
     update_period_s: float = 20.0
     fit_bin_s: float = 0.25
     fit_model: str = "log_distance"
+    shadowing_sigma_db: float = 4.0
+    shadowing_decorrelation_m: float = 37.0
+    fit_sigma_db: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -517,6 +520,11 @@ def _localise(t: _Table, area: AreaConfig) -> LocaliseConfig:
         update_period_s=t.number("update_period_s", 20.0, lo=0.0, why=" (vehicle time between estimate updates)"),
         fit_bin_s=t.number("fit_bin_s", 0.25, lo=0.0, why=" (0 fits every occasion)"),
         fit_model=t.string("fit_model", "log_distance", choices=("log_distance", "dipole", "polarimetric")),
+        shadowing_sigma_db=t.number("shadowing_sigma_db", 4.0, lo=0.0, hi=20.0,
+                                    why=" (σ_SF of the polarimetric fit's correlated residual; 0: independent)"),
+        shadowing_decorrelation_m=t.number("shadowing_decorrelation_m", 37.0, lo=0.0, lo_open=True, hi=1000.0),
+        fit_sigma_db=t.number("fit_sigma_db", 3.0, lo=0.0, lo_open=True, hi=30.0,
+                              why=" (independent residual of the polarimetric fit)"),
     )
     t.finish()
     return c

@@ -138,3 +138,24 @@ def test_vehicle_attitude_history_interpolates_yaw_the_short_way():
     assert abs(abs(a[0, 2]) - np.pi) < 0.01  # halfway between 3.0 and −3.0 is ±π, not 0
     assert a[1, 2] == pytest.approx(-2.95, abs=1e-9) and a[0, 0] == pytest.approx(0.1)
     assert np.all(np.isnan(a[2:]))  # beyond the history by more than the gap
+
+
+def test_gls_under_correlated_shadowing_beats_independent_residuals():
+    """A 38.901-like shadowing field (σ 4 dB, exp(−Δ/37 m) over the UAV's path) on top of the polarimetric
+    link: whitening by its covariance (GLS) must give a smaller mean error than treating residuals as independent."""
+    axis = axis_from_angles(0.7, 0.9)
+    pos, att, g0 = _flight(axis)
+    d = np.sqrt(np.sum((pos[:, None, :2] - pos[None, :, :2]) ** 2, axis=-1))
+    chol = np.linalg.cholesky(16.0 * np.exp(-d / 37.0) + 1e-9 * np.eye(len(pos)))
+    rng = np.random.default_rng(5)
+    e_gls, e_ind = [], []
+    for _ in range(6):
+        sf = chol @ rng.standard_normal(len(pos))
+        g = g0 + sf[:, None] + rng.normal(0, 1.0, g0.shape)
+        start = UE[:2] + rng.normal(0, 5.0, 2)
+        kw = dict(ue_height=1.0, starts=[(0.0, 0.5), (1.5, 1.0)], max_nfev=40)
+        gls = fit_path_loss_polarimetric(pos, att, g, start, shadowing_sigma_db=4.0, sigma_db=1.0, **kw)
+        ind = fit_path_loss_polarimetric(pos, att, g, start, loss="linear", **kw)
+        e_gls.append(np.hypot(*(gls.position - UE[:2])))
+        e_ind.append(np.hypot(*(ind.position - UE[:2])))
+    assert np.mean(e_gls) < 0.8 * np.mean(e_ind)
