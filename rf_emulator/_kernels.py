@@ -109,8 +109,9 @@ def slot_channel(length_g, g_g, i0, w, los, amp, sqrt_pw, tau_c, ph0, f_u, f_mea
     tau_c (U, S) LOS state, large-scale amplitude and the delay to the UAV centre; sqrt_pw (2, U, P1) path
     amplitudes √P [NLOS, LOS]; ph0 (U, P1) path phases; f_u, f_mean, f0 (U,) carrier, band centre and first
     subcarrier (Hz, baseband); s_mid the reference slot of the excess delays; df subcarrier spacing; frac_s (U, S)
-    sub-sample arrival (s). Writes a_out (U, 2, S, P1) = g·amp·√P·e^{jφ} (complex64), wm (U, 2, P1, n_b) =
-    e^{−j2πf·δ_mid} on the band, ramp (U, S, n_b) = e^{−j2πf·frac}.
+    sub-sample arrival (s). Writes a_out (U, 2, S, P1) = g·amp·√P·e^{jφ} (complex64; φ reduced to [0, 2π) in
+    float64, its cos/sin in float32), wm (U, 2, P1, n_b) = e^{−j2πf·δ_mid} on the band, ramp (U, S, n_b) =
+    e^{−j2πf·frac}.
     """
     n_u, n_p1 = length_g.shape[0], length_g.shape[3]
     n_s = i0.shape[0]
@@ -118,6 +119,8 @@ def slot_channel(length_g, g_g, i0, w, los, amp, sqrt_pw, tau_c, ph0, f_u, f_mea
     inv_c = 1.0 / _C
     inv_2pi = 1.0 / _TWO_PI
     mid = np.empty(n_p1)
+    n_z = max(n_p1, n_s)
+    zr, zi, rr, ri = np.empty(n_z), np.empty(n_z), np.empty(n_z), np.empty(n_z)
     for u in range(n_u):
         k_l = _TWO_PI * f_u[u]  # carrier phase per second of path delay
         k_m = _TWO_PI * f_mean[u]
@@ -138,24 +141,30 @@ def slot_channel(length_g, g_g, i0, w, los, amp, sqrt_pw, tau_c, ph0, f_u, f_mea
                     gv = g_g[u, j, a, p] + (g_g[u, j + 1, a, p] - g_g[u, j, a, p]) * ws
                     g32 = np.float32(gv * (au * sqrt_pw[st, u, p]))
                     phase = ph0[u, p] - k_l * lc - k_m * ((lc - tc) - mid[p])
-                    ph32 = np.float32(phase - _TWO_PI * math.floor(phase * inv_2pi))  # cos/sin in float32
+                    ph32 = np.float32(phase - _TWO_PI * math.floor(phase * inv_2pi))
                     a_out[u, a, s, p] = complex(g32 * math.cos(ph32), g32 * math.sin(ph32))
-            for p in range(n_p1):  # e^{−j2π f_k δ_mid}, f_k = f0 + k·df
+            for p in range(n_p1):  # e^{−j2π f_k δ_mid}, f_k = f0 + k·df: all paths' recurrences side by side
                 x0 = -_TWO_PI * mid[p] * f0[u]
                 x1 = -_TWO_PI * mid[p] * df
-                z = complex(math.cos(x0), math.sin(x0))
-                r = complex(math.cos(x1), math.sin(x1))
-                for k in range(n_b):
-                    wm[u, a, p, k] = z
-                    z = z * r
+                zr[p], zi[p] = math.cos(x0), math.sin(x0)
+                rr[p], ri[p] = math.cos(x1), math.sin(x1)
+            for k in range(n_b):
+                for p in range(n_p1):
+                    wm[u, a, p, k] = complex(zr[p], zi[p])
+                    t = zr[p] * rr[p] - zi[p] * ri[p]
+                    zi[p] = zr[p] * ri[p] + zi[p] * rr[p]
+                    zr[p] = t
         for s in range(n_s):
             x0 = -_TWO_PI * frac_s[u, s] * f0[u]
             x1 = -_TWO_PI * frac_s[u, s] * df
-            z = complex(math.cos(x0), math.sin(x0))
-            r = complex(math.cos(x1), math.sin(x1))
-            for k in range(n_b):
-                ramp[u, s, k] = z
-                z = z * r
+            zr[s], zi[s] = math.cos(x0), math.sin(x0)
+            rr[s], ri[s] = math.cos(x1), math.sin(x1)
+        for k in range(n_b):
+            for s in range(n_s):
+                ramp[u, s, k] = complex(zr[s], zi[s])
+                t = zr[s] * rr[s] - zi[s] * ri[s]
+                zi[s] = zr[s] * ri[s] + zi[s] * rr[s]
+                zr[s] = t
 
 
 @njit(cache=True)
@@ -174,10 +183,15 @@ def srs_spectra(rx, h, ru, rs, bins, spec):
 def place_symbols(td, ru, p0, cps, d_off, scale, t0, margin, fs, ramps, out):
     """Add each SRS row's IFFT output td (2, R, nfft) to out (2, N) at p0[r] with its cyclic prefix cps[r]: the
     power scale and the CFO phase at the symbol's first sample (2π·d_off·(t0 + (p0 − margin)/fs)), then the CFO
-    ramp within the symbol (``ramps`` (U, ≥ cp + nfft), complex64). Rows that do not fit in ``out`` are skipped."""
+    ramp within the symbol (``ramps`` (U, ≥ cp + nfft), complex64). Rows that do not fit in ``out`` are skipped.
+    (Complex64 arithmetic written out on the float32 views: the compiler vectorises it better.)"""
     n_r, nfft = td.shape[1], td.shape[2]
     n_out = out.shape[1]
-    rf = np.empty(ramps.shape[1], np.complex64)
+    fr = np.empty(ramps.shape[1], np.float32)
+    fi = np.empty(ramps.shape[1], np.float32)
+    of = out.view(np.float32)  # (2, 2N): I, Q interleaved
+    tf = td.view(np.float32)
+    rf = ramps.view(np.float32)
     for r in range(n_r):
         cp = cps[r]
         start = p0[r]
@@ -186,12 +200,43 @@ def place_symbols(td, ru, p0, cps, d_off, scale, t0, margin, fs, ramps, out):
         u = ru[r]
         ph = _TWO_PI * d_off[u] * (t0 + (start - margin) / fs)
         f32 = np.complex64(complex(math.cos(ph), math.sin(ph)) * scale[u])
-        for j in range(cp + nfft):
-            rf[j] = f32 * ramps[u, j]
+        ar, ai = f32.real, f32.imag
+        for j in range(cp + nfft):  # the row's factor times the ramp, shared by both antennas
+            br, bi = rf[u, 2 * j], rf[u, 2 * j + 1]
+            fr[j] = ar * br - ai * bi
+            fi[j] = ar * bi + ai * br
         for a in range(2):
-            o = out[a, start : start + cp + nfft]
-            x = td[a, r]
+            o = of[a, 2 * start : 2 * (start + cp + nfft)]
+            x = tf[a, r]
             for j in range(cp):  # the cyclic prefix: the symbol's last cp samples
-                o[j] += x[nfft - cp + j] * rf[j]
+                q = nfft - cp + j
+                xr, xi = x[2 * q], x[2 * q + 1]
+                o[2 * j] += xr * fr[j] - xi * fi[j]
+                o[2 * j + 1] += xr * fi[j] + xi * fr[j]
             for j in range(nfft):
-                o[cp + j] += x[j] * rf[cp + j]
+                xr, xi = x[2 * j], x[2 * j + 1]
+                m = cp + j
+                o[2 * m] += xr * fr[m] - xi * fi[m]
+                o[2 * m + 1] += xr * fi[m] + xi * fr[m]
+
+
+@njit(cache=True)
+def quantise(xf, s, d_re, d_im, lo, hi, raw, cplx):
+    """The AD9361 model's ADC for one channel in one pass (``VirtualPluto.capture``): xf (2n,) the float32 I, Q
+    pairs of the channel's complex64 samples, times s plus the DC offset (float32 operations, as the NumPy path
+    did), clipped to lo…hi, rounded half to even; written as int16 pairs into raw (2n,) and, when cplx has 2n
+    elements, as float64 pairs (the complex128 view) into cplx. (Contiguous 1-D float views: the compiler
+    vectorises this loop; over complex elements it does not.)"""
+    n = xf.shape[0] // 2
+    if cplx.shape[0] == xf.shape[0]:
+        for i in range(n):
+            a = np.rint(min(max(xf[2 * i] * s + d_re, lo), hi))
+            b = np.rint(min(max(xf[2 * i + 1] * s + d_im, lo), hi))
+            raw[2 * i] = np.int16(a)
+            raw[2 * i + 1] = np.int16(b)
+            cplx[2 * i] = a
+            cplx[2 * i + 1] = b
+    else:
+        for i in range(n):
+            raw[2 * i] = np.int16(np.rint(min(max(xf[2 * i] * s + d_re, lo), hi)))
+            raw[2 * i + 1] = np.int16(np.rint(min(max(xf[2 * i + 1] * s + d_im, lo), hi)))

@@ -71,6 +71,7 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
+from . import _kernels as _k
 from .pose import UavPose
 
 FULL_SCALE = 2048  # 12-bit ADC: values −2048…2047
@@ -632,15 +633,8 @@ class VirtualPluto:
             g = self.model.agc_target_dbfs + self.model.full_scale_dbm - (10 * np.log10(mean_w + 1e-30) + 30)
         return float(min(max(round(g), g0), g1))
 
-    def _quant_buffer(self, shape: tuple[int, ...]) -> np.ndarray:
-        """complex64 work buffer of the quantiser, kept across captures of the same shape."""
-        buf = getattr(self, "_qbuf", None)
-        if buf is None or buf.shape != shape:
-            buf = self._qbuf = np.empty(shape, np.complex64)
-        return buf
-
-    def capture(self) -> tuple[np.ndarray, float]:
-        """One buffer of raw samples: int16 array (len(enabled), n, 2) of I/Q values −2048…2047, and t_start_s."""
+    def _capture(self, with_complex: bool) -> tuple[np.ndarray, float, np.ndarray]:
+        """capture(), and when ``with_complex`` the same values as complex128 (C, n) for rx()."""
         if self._buffer is None:
             self._buffer = self._create_buffer()
         n, chans = self._buffer
@@ -669,9 +663,9 @@ class VirtualPluto:
             y = scipy.fft.ifft(scipy.fft.fft(x[rows], n_fft, axis=-1) * h, axis=-1)[:, lead : n + lead]
             y = y.astype(np.complex64)
         elif rows == [0, 1]:
-            y = x
+            y = np.asarray(x, np.complex64)
         else:
-            y = x[rows]
+            y = np.asarray(x[rows], np.complex64)
         scale = np.empty(len(rows), np.float32)
         for i, ch in enumerate(rows):
             yc = y[i]
@@ -681,24 +675,24 @@ class VirtualPluto:
                 self._agc_gain[ch] = self._agc_gain_for(ch, yc, mean_w)
             # amplitude 2048 ↔ CW power of (full_scale_dbm − gain) dBm
             scale[i] = FULL_SCALE / np.sqrt(10 ** ((self.model.full_scale_dbm - self._rx_gain(ch) - 30) / 10))
-        # every enabled channel at once: gain and DC offset on the complex samples, then the 12-bit clip and the
-        # rounding on their float32 (I, Q) view
-        dc = np.array([self._dc[ch] for ch in rows], np.complex64)[:, None]
-        zc = self._quant_buffer((len(rows), n))
-        np.multiply(y, scale[:, None], out=zc)
-        zc += dc
-        zf = zc.view(np.float32).reshape(len(rows), n, 2)
-        np.clip(zf, -FULL_SCALE, FULL_SCALE - 1, out=zf)  # integer bounds: clipping before rounding is the same
-        np.rint(zf, out=zf)
-        out = zf.astype(np.int16)
-        return out, t0
+        # per channel (compiled, one pass): gain and DC offset in float32, 12-bit clip, rounding
+        out = np.empty((len(rows), n, 2), np.int16)
+        cplx = np.empty((len(rows), n if with_complex else 0), np.complex128)
+        lo, hi = np.float32(-FULL_SCALE), np.float32(FULL_SCALE - 1)
+        for i, ch in enumerate(rows):
+            dc = np.complex64(self._dc[ch])
+            _k.quantise(y[i].view(np.float32), scale[i], dc.real, dc.imag, lo, hi, out[i].reshape(-1),
+                        cplx[i].view(np.float64))  # fmt: skip
+        return out, t0, cplx
+
+    def capture(self) -> tuple[np.ndarray, float]:
+        """One buffer of raw samples: int16 array (len(enabled), n, 2) of I/Q values −2048…2047, and t_start_s."""
+        raw, t0, _ = self._capture(False)
+        return raw, t0
 
     def rx(self):
         """Receive one buffer per enabled channel: complex arrays of 12-bit sample values (list, or one array)."""
-        raw, _ = self.capture()
-        # complex128 like pyadi-iio, filled in one cast from the int16 I/Q pairs of every channel
-        c = np.empty(raw.shape[:2], np.complex128)
-        c.view(np.float64).reshape(raw.shape)[...] = raw
+        _, _, c = self._capture(True)  # complex128 like pyadi-iio, written with the int16 values in one pass
         data = list(c)
         return data[0] if len(data) == 1 else data
 

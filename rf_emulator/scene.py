@@ -554,7 +554,7 @@ class RfScene:
                             np.ascontiguousarray(tau_c), ph0, f_u, cst["f_mean_u"], s_n // 2, cst["f_band0"], df,
                             frac / fs, a, wm, ramp)  # fmt: skip
             h = np.matmul(a, wm)  # (U, 2, S, n_b): Σ_p a_p e^{−j2πf_kδ_p}
-            h *= ramp[:, None]
+            h *= ramp[:, None]  # the sub-sample arrival
             if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
                 h *= cst["rx_response"]
             scale = cst["scale"]
