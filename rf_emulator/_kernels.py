@@ -101,6 +101,39 @@ def paths(ue_pos, s_pos, cos_pol, sin_pol, ue_axes, ue_iso, ant_pos, ant_axes, a
 
 
 @njit(cache=True)
+def slot_timing(t_k, t_slot, tp0, step, last, tau_c_g, d_gnb_g, drift, ta_phase, ta_period, t0, fs, n, slot_len,
+                i0, w, tau_c, n_k, frac):  # fmt: skip
+    """Where each slot of each UE lands (``RfScene._add_ues``): the slot's middle between pose samples (i0, w (S,)),
+    the delay to the UAV centre there τ_c (U, S), and the arrival of the slot start at the UAV,
+    k·T_slot − d_gNB/c − drift·((k·T_slot − ta_phase) mod ta_period) + τ_c, as sample n_k and sub-sample frac (U, S)
+    of the capture starting at t0. tau_c_g, d_gnb_g (U, m) at the pose samples (d_gNB from the nearest one).
+    Returns the first and one past the last slot reaching into the capture's samples [0, n) for some UE (a slot
+    of slot_len samples starting at n_k)."""
+    n_u, n_s = tau_c_g.shape[0], t_k.shape[0]
+    s_lo, s_hi = n_s, 0
+    for s in range(n_s):
+        uu = min(max((t_k[s] + 0.5 * t_slot - tp0) / step, 0.0), last - 1e-9)
+        j = min(np.int64(math.floor(uu)), last - 1)
+        ws = uu - j
+        i0[s] = j
+        w[s] = ws
+        near = j if ws < 0.5 else j + 1
+        for u in range(n_u):
+            tc = tau_c_g[u, j] + (tau_c_g[u, j + 1] - tau_c_g[u, j]) * ws
+            tau_c[u, s] = tc
+            dr = -drift[u] * ((t_k[s] - ta_phase[u]) % ta_period[u])
+            arrival = t_k[s] - d_gnb_g[u, near] / _C + dr + tc
+            x = (arrival - t0) * fs
+            nk = np.int64(math.floor(x))
+            n_k[u, s] = nk
+            frac[u, s] = x - nk
+            if nk + slot_len + 1 > 0 and nk < n:
+                s_lo = min(s_lo, s)
+                s_hi = max(s_hi, s + 1)
+    return s_lo, s_hi
+
+
+@njit(cache=True)
 def slot_channel(length_g, g_g, i0, w, los, amp, sqrt_pw, tau_c, ph0, f_u, f_mean, s_mid, f0, df, frac_s, a_out, wm,
                  ramp):  # fmt: skip
     """Per-slot path phasors, the band's delay phasors and each slot's sub-sample ramp (``RfScene._add_ues``).

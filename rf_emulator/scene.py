@@ -518,29 +518,23 @@ class RfScene:
             sq_pw = self.__dict__.setdefault("_sqrt_pw", {}).get(group)
             if sq_pw is None:
                 sq_pw = self._sqrt_pw[group] = np.sqrt(pw)
-            # per slot (middle), interpolated between pose samples
-            t_mid = t_k + 0.5 * t_slot
-            uu = np.minimum(np.maximum((t_mid - tp[0]) / self.pose_step_s, 0.0), last - 1e-9)
-            i0 = np.minimum(np.floor(uu).astype(np.int64), last - 1)
-            w = uu - i0
-            near = np.where(w < 0.5, i0, i0 + 1)
-            tau_c = tau_c_g[:, i0] + (tau_c_g[:, i0 + 1] - tau_c_g[:, i0]) * w  # (U, S)
-            # transmit-timing error from clock drift since the last TA update (Ue.timing_error_s, for all UEs)
-            drift = -cst["drift"] * np.mod(t_k[None] - cst["ta_phase"], cst["ta_period"])
-            arrival = t_k[None] - d_gnb_g[:, near] / ch.C + drift + tau_c  # slot start at the UAV centre
-            x = (arrival - t0) * fs
-            n_k = np.floor(x).astype(np.int64)
-            frac = x - n_k
+            # per slot (middle), interpolated between pose samples; the transmit-timing error from clock drift
+            # since the last TA update (Ue.timing_error_s, for all UEs); compiled (_kernels.slot_timing)
+            n_u = len(group)
+            i0, w = np.empty(s_n, np.int64), np.empty(s_n)
+            tau_c, frac = np.empty((n_u, s_n)), np.empty((n_u, s_n))
+            n_k = np.empty((n_u, s_n), np.int64)
+            s_lo, s_hi = _k.slot_timing(t_k, t_slot, float(tp[0]), self.pose_step_s, last, tau_c_g, d_gnb_g,
+                                        cst["drift_u"], cst["ta_phase_u"], cst["ta_period_u"], float(t0), fs, n,
+                                        int(math.ceil(t_slot * fs)), i0, w, tau_c, n_k, frac)  # fmt: skip
             # only slots that reach into the returned samples [0, n) (the margins are never returned)
-            reach = ((n_k + int(math.ceil(t_slot * fs)) + 1 > 0) & (n_k < n)).any(axis=0)
-            if not reach.all():
-                keep = np.flatnonzero(reach)
-                sl = slice(int(keep[0]), int(keep[-1]) + 1) if len(keep) else slice(0, 0)
+            if s_lo > 0 or s_hi < s_n:
+                if s_hi <= s_lo:
+                    continue
+                sl = slice(s_lo, s_hi)
                 ks, occ, i0, w, tau_c = ks[sl], occ[:, sl], i0[sl], w[sl], tau_c[:, sl]
                 los, amp_s, n_k, frac = los[:, sl], amp_s[:, sl], n_k[:, sl], frac[:, sl]
                 s_n = len(ks)
-                if s_n == 0:
-                    continue
             # per slot and path (compiled, _kernels.slot_channel): lengths and antenna factors interpolated to the
             # slot's middle, amplitude √(P_path)·10^(−(PL + SF + O2I)/20), excess delay δ = L/c − τ_c; the carrier
             # phase φ0 − 2π f_u L/c of each path (its motion is the Doppler) with the excess-delay change across the
@@ -627,9 +621,9 @@ class RfScene:
             "d_off": d_off,
             "srs_offset": np.array([st.cfg.offset for st in sts])[:, None],
             "srs_period": np.array([st.cfg.periodicity for st in sts])[:, None],
-            "drift": np.array([st.ue.drift_ppm * 1e-6 for st in sts])[:, None],
-            "ta_phase": np.array([st.ue.ta_phase_s for st in sts], float)[:, None],
-            "ta_period": np.array([st.ue.ta_period_s for st in sts], float)[:, None],
+            "drift_u": np.array([st.ue.drift_ppm * 1e-6 for st in sts], float),
+            "ta_phase_u": np.array([st.ue.ta_phase_s for st in sts], float),
+            "ta_period_u": np.array([st.ue.ta_period_s for st in sts], float),
             "scale": np.array([self._tx_scale(st) for st in sts], np.float32) * np.float32(math.sqrt(nfft)),
             "rows_srs": [i for i in range(len(sts)) if not traffic[i]],
             "rows_traffic": [i for i in range(len(sts)) if traffic[i]],
