@@ -57,7 +57,8 @@ def paths(ue_pos, s_pos, cos_pol, sin_pol, ue_axes, ue_iso, ant_pos, ant_axes, a
         iso_u = ue_iso[u]
         for i in range(n_m):
             x0, x1, x2 = ue_pos[u, i, 0], ue_pos[u, i, 1], ue_pos[u, i, 2]
-            for p in range(n_p):  # UE → scatterer legs (shared by both antennas)
+            same = i > 0 and x0 == ue_pos[u, i - 1, 0] and x1 == ue_pos[u, i - 1, 1] and x2 == ue_pos[u, i - 1, 2]
+            for p in range(0 if same else n_p):  # UE → scatterer legs (both antennas; kept while the UE stays)
                 h0, h1, h2 = s_pos[u, p, 0] - x0, s_pos[u, p, 1] - x1, s_pos[u, p, 2] - x2
                 l_us[p] = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
                 if iso_u:

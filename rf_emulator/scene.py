@@ -29,6 +29,11 @@ position instead with ``Environment.shadowing_anchor="ue"``, TR 38.901 §7.6.3.1
 antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms), interpolated to each slot's middle;
 small-scale quantities per slot per antenna. Arithmetic: geometry in float64, per-slot phasors and the signal in
 complex64 (phases reduced modulo 2π in float64 first).
+
+Speed: the per-capture work on small arrays (path geometry, slot timing, per-slot path phasors, the SRS rows onto
+the FFT grid and the symbols into the buffer) runs in compiled loops (``_kernels``, numba), the band matmul and
+the IFFTs in BLAS/pocketfft: a 10 ms two-antenna capture of the 6-UE bench scene takes ~0.6 ms on one core
+(``hil bench rf``). UEs with traffic take the NumPy path of ``_with_traffic`` (whole slots).
 """
 
 from __future__ import annotations
