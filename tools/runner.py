@@ -256,6 +256,7 @@ def summarise(scenario: Scenario, result: dict, *,
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
         "mission_origin_enu": list(mission_origin),
+        "fit_model": cfg.localise.fit_model if cfg is not None else None,
         "all_identified": all(u["identified"] for u in ues_out),
         "n_found": sum(u["found"] for u in ues_out),
         "n_ues": len(ues_out),
@@ -265,6 +266,7 @@ def summarise(scenario: Scenario, result: dict, *,
                          for name in ("mean_shift", "path_loss")},
         "oracle_mean_error_m": (float(np.mean([u["oracle"]["error_m"] for u in ues_out if u["oracle"]]))
                                 if any(u["oracle"] for u in ues_out) else None),
+        "oracle_budget_m": _mean_budget([u["oracle"] for u in ues_out if u["oracle"]]),
         "buffers": result.get("buffers"),
         "buffers_lost": result.get("buffers_lost"),
         "measurements": result.get("measurements"),
@@ -275,31 +277,58 @@ def summarise(scenario: Scenario, result: dict, *,
     return summary
 
 
+def _mean_budget(oracles: list[dict]) -> dict | None:
+    """Mean of each error-budget entry of the UEs' oracles (m), or None when none has a budget."""
+    bs = [o["budget_m"] for o in oracles if o.get("budget_m")]
+    return {k: float(np.mean([b[k] for b in bs])) for k in bs[0]} if bs else None
+
+
 def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> dict | None:
-    """Mean-shift (Alg. 2) on the true best-antenna power along the flown captures (see :func:`summarise`)."""
+    """Mean-shift (Alg. 2) on the true link power along the flown captures (see :func:`summarise`), and its error
+    budget: the same on the mean path loss alone (what the flight pattern allows), and with the shadowing added
+    (antenna patterns, polarisation and fading are what the full oracle adds to that)."""
     from onboard.localise import mean_shift_localise
 
     tracks = links.get(ue_id) or {}
     if not tracks:
         return None
-    per_t: dict[float, float] = {}
+    per_t: dict[float, list[float]] = {}
     for track in tracks.values():
-        for t, _snr, rx in track:
-            per_t[t] = max(per_t.get(t, -math.inf), rx)
+        for row in track:
+            t, rx = row[0], row[2]
+            mean_rx, pl = (row[3], row[4]) if len(row) >= 5 else (math.nan, math.nan)
+            old = per_t.get(t)
+            if old is None:
+                per_t[t] = [rx, -pl, mean_rx]
+            else:
+                old[0] = max(old[0], rx)
     alt = cfg.flight.altitude_m
     pts, g = [], []
     for t, e, n, u in captures:
-        if t in per_t and math.isfinite(per_t[t]) and u - scenario.uav.home[2] >= 0.8 * alt:
+        if t in per_t and math.isfinite(per_t[t][0]) and u - scenario.uav.home[2] >= 0.8 * alt:
             pts.append((e, n))
             g.append(per_t[t])
     if len(g) < cfg.localise.min_measurements:
         return None
     lc = cfg.localise
-    # received power in dB is 20·log10 of an amplitude: the localiser's default "amplitude" scale
-    r = mean_shift_localise(np.asarray(g), np.asarray(pts), cfg.detection.gamma_th, (lc.h_x_m, lc.h_y_m),
-                            lc.tolerance_m, lc.max_iterations, cfg.detection.gamma_scale)
-    e, n = float(r.position[0]), float(r.position[1])
-    return {"east": e, "north": n, "error_m": float(math.hypot(e - true[0], n - true[1])), "n": len(g)}
+    garr, parr = np.asarray(g), np.asarray(pts)
+
+    def alg2(col):
+        # received power in dB is 20·log10 of an amplitude: the localiser's default "amplitude" scale
+        r = mean_shift_localise(garr[:, col], parr, cfg.detection.gamma_th, (lc.h_x_m, lc.h_y_m), lc.tolerance_m,
+                                lc.max_iterations, cfg.detection.gamma_scale)  # fmt: skip
+        return float(r.position[0]), float(r.position[1])
+
+    e, n = alg2(0)
+    out = {"east": e, "north": n, "error_m": float(math.hypot(e - true[0], n - true[1])), "n": len(g)}
+    if np.all(np.isfinite(garr[:, 1:])):
+        budget = {}
+        for key, col in (("path_loss_only", 1), ("with_shadowing", 2)):
+            be, bn = alg2(col)
+            budget[key] = float(math.hypot(be - true[0], bn - true[1]))
+        budget["with_antennas_and_fading"] = out["error_m"]
+        out["budget_m"] = budget
+    return out
 
 
 def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tuple[float, float, float]]]]
@@ -505,6 +534,11 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
         print(f"  mean error {name}: {parts or '-'}", file=out)
     if s.get("oracle_mean_error_m") is not None:
         print(f"  oracle (mean-shift on the true link power along the same flight): {s['oracle_mean_error_m']:.2f} m",
+              file=out)
+    if s.get("oracle_budget_m"):
+        b = s["oracle_budget_m"]
+        print(f"  oracle error budget: path loss only {b['path_loss_only']:.2f} m (the flight pattern), "
+              f"+ shadowing {b['with_shadowing']:.2f} m, + antennas and fading {b['with_antennas_and_fading']:.2f} m",
               file=out)
     rtf = s.get("realtime_factor")
     rtf_txt = f"{rtf:.1f}x real time" if rtf else ""

@@ -553,8 +553,9 @@ class World:
     scenario, streams, scene, vehicle, timeline, pluto, log (``tools.worldlog.WorldLog`` or None)
     mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``: the vehicle, or the :class:`MavlinkRelay` in
         front of it when the scenario has MAVLink outages)
-    link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) of every capture, from
-        the scene's link reports (for identification errors)
+    link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm, mean received power
+        dBm (P_tx − PL − SF − O2I), path loss dB) of every capture, from the scene's link reports (identification
+        errors, the oracle and its error budget)
     capture_positions : (capture start s, east, north, up) of the UAV's true position at every capture
     realtime : whether the clock is paced to the wall clock
     """
@@ -567,7 +568,7 @@ class World:
         self.realtime = realtime
         self.streams = streams(scenario)
         self.log = WorldLog(log_path) if log_path is not None else None
-        self.link_tracks: dict[str, dict[int, list[tuple[float, float, float]]]] = {u.id: {} for u in scenario.ues}
+        self.link_tracks: dict[str, dict[int, list[tuple[float, ...]]]] = {u.id: {} for u in scenario.ues}
         self.capture_positions: list[tuple[float, float, float, float]] = []
         self._static_geo: dict[str, tuple[float, float, float]] = {}
         self._user_on_capture = on_capture
@@ -630,7 +631,9 @@ class World:
         links = self.scene.link_report(t, pose)
         for lk in links:
             per_ant = self.link_tracks.setdefault(str(lk["ue_id"]), {})
-            per_ant.setdefault(int(lk["antenna"]), []).append((t, float(lk["snr_db"]), float(lk["rx_power_dbm"])))
+            per_ant.setdefault(int(lk["antenna"]), []).append(
+                (t, float(lk["snr_db"]), float(lk["rx_power_dbm"]), float(lk["mean_rx_power_dbm"]),
+                 float(lk["pathloss_db"])))
         p = pose.position_enu
         self.capture_positions.append((t, float(p[0]), float(p[1]), float(p[2])))
         if self.log is not None:

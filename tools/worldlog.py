@@ -402,14 +402,19 @@ def metadata(path: str | Path) -> dict[str, dict[str, str]]:
         return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
 
 
-def link_tracks(path: str | Path) -> dict[str, dict[int, list[tuple[float, float, float]]]]:
-    """Per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm) from the ``/links`` topic."""
-    out: dict[str, dict[int, list[tuple[float, float, float]]]] = {}
+def link_tracks(path: str | Path) -> dict[str, dict[int, list[tuple[float, ...]]]]:
+    """Per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm, mean received power dBm, path loss
+    dB) from the ``/links`` topic (``tools.world.World.link_tracks``); missing values are −inf (NaN for the path
+    loss)."""
+    out: dict[str, dict[int, list[tuple[float, ...]]]] = {}
+
+    def num(v, missing):
+        return missing if v is None else float(v)
+
     for _, _, m in iter_topic(path, "/links"):
         t = float(m["t"])
         for lk in m.get("links", []):
-            snr = lk.get("snr_db")
-            rx = lk.get("rx_power_dbm")
             out.setdefault(str(lk["ue_id"]), {}).setdefault(int(lk["antenna"]), []).append(
-                (t, -math.inf if snr is None else float(snr), -math.inf if rx is None else float(rx)))
+                (t, num(lk.get("snr_db"), -math.inf), num(lk.get("rx_power_dbm"), -math.inf),
+                 num(lk.get("mean_rx_power_dbm"), -math.inf), num(lk.get("pathloss_db"), math.nan)))
     return out

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from tools import report, runner, worldlog
@@ -43,6 +44,9 @@ def test_ci_smoke_flies_the_whole_mission(smoke):
     for u in s["ues"]:
         assert u["measurements"] > 100
         assert u["estimates"]["mean_shift"]["error_m"] <= CI_MAX_ERROR_M, u
+    b = s["oracle_budget_m"]
+    assert set(b) == {"path_loss_only", "with_shadowing", "with_antennas_and_fading"}
+    assert all(0.0 <= v < CI_MAX_ERROR_M for v in b.values()), b
     first = smoke["first"]
     on_disk = json.loads((first / "summary.json").read_text())
     assert runner.comparable(on_disk) == runner.comparable(json.loads(json.dumps(s)))
@@ -93,3 +97,33 @@ def test_cli_rejects_bad_scenarios(tmp_path, capsys):
     assert str(bad) in err and "radio.noise_figure_db" in err and "≤ 30" in err
     assert runner.main(["no_such_scenario"]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_oracle_error_budget_separates_flight_pattern_and_shadowing():
+    """The oracle's budget on a synthetic flight: a grid centred on the UE (the flight pattern costs nothing),
+    the mean path loss alone finds it; a shadowing ramp of 0.3 dB/m eastward drags Alg. 2 east by metres."""
+    from onboard.mission_config import MissionConfig
+
+    s = sc.load("rural_4ue")
+    cfg = MissionConfig.from_dict(s.mission_dict(), source="test")
+    ue = (5.0, -3.0, 1.5)
+    caps, track = [], []
+    t = 0.0
+    home_up = s.uav.home[2]
+    for x in range(-55, 56, 5):
+        for y in range(-43, 38, 5):
+            d = ((x - ue[0]) ** 2 + (y - ue[1]) ** 2 + (25.0 - ue[2]) ** 2) ** 0.5
+            pl = 20 * np.log10(d) + 40.0
+            sf = -0.3 * (x - ue[0])  # shadowing "gain" increasing east
+            caps.append((t, float(x), float(y), home_up + 25.0))
+            track.append((t, 30.0, -pl + sf + 0.5 * np.sin(7 * t), -pl + sf, pl))
+            t += 1.0
+    links = {"UE1": {0: track}}
+    o = runner._oracle(s, cfg, "UE1", links, caps, ue)
+    b = o["budget_m"]
+    assert b["path_loss_only"] < 1.0
+    assert b["with_shadowing"] > 5.0 and o["east"] < ue[0]  # pulled toward the low-loss (west) side
+    assert b["with_antennas_and_fading"] == o["error_m"]
+    assert runner._mean_budget([o, o]) == pytest.approx(b)
+    old = {"UE1": {0: [r[:3] for r in track]}}  # tracks of an older world log: no budget, the oracle stays
+    assert "budget_m" not in runner._oracle(s, cfg, "UE1", old, caps, ue)
