@@ -239,19 +239,18 @@ def place_symbols(td, ru, p0, cps, d_off, scale, t0, margin, fs, ramps, out):
             br, bi = rf[u, 2 * j], rf[u, 2 * j + 1]
             fr[j] = ar * br - ai * bi
             fi[j] = ar * bi + ai * br
-        for a in range(2):
-            o = of[a, 2 * start : 2 * (start + cp + nfft)]
-            x = tf[a, r]
-            for j in range(cp):  # the cyclic prefix: the symbol's last cp samples
-                q = nfft - cp + j
-                xr, xi = x[2 * q], x[2 * q + 1]
-                o[2 * j] += xr * fr[j] - xi * fi[j]
-                o[2 * j + 1] += xr * fi[j] + xi * fr[j]
-            for j in range(nfft):
-                xr, xi = x[2 * j], x[2 * j + 1]
-                m = cp + j
-                o[2 * m] += xr * fr[m] - xi * fi[m]
-                o[2 * m + 1] += xr * fi[m] + xi * fr[m]
+        o0 = of[0, 2 * start : 2 * (start + cp + nfft)]
+        o1 = of[1, 2 * start : 2 * (start + cp + nfft)]
+        x0, x1 = tf[0, r], tf[1, r]
+        for j in range(cp + nfft):  # both antennas in one pass; the first cp samples are the symbol's last ones
+            q = nfft - cp + j if j < cp else j - cp
+            a_r, a_i = fr[j], fi[j]
+            xr, xi = x0[2 * q], x0[2 * q + 1]
+            o0[2 * j] += xr * a_r - xi * a_i
+            o0[2 * j + 1] += xr * a_i + xi * a_r
+            xr, xi = x1[2 * q], x1[2 * q + 1]
+            o1[2 * j] += xr * a_r - xi * a_i
+            o1[2 * j + 1] += xr * a_i + xi * a_r
 
 
 @njit(cache=True)
