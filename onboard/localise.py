@@ -26,6 +26,7 @@ from functools import partial
 import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
+from threadpoolctl import threadpool_limits
 
 __all__ = [
     "Localiser",
@@ -419,10 +420,11 @@ def fit_path_loss_polarimetric(
     shadow fading the UAV flies through is a field of σ_SF and decorrelation distance d_corr (TR 38.901 §7.4.4 and
     Table 7.5-6: exp(−Δ/d_corr) over the UAV's horizontal displacement Δ, the same for both antennas), plus
     independent fading and estimation noise ``sigma_db``. The fit is then generalised least squares: residuals
-    whitened by the Cholesky factor of C = σ_SF²·exp(−D/d_corr) + σ²·I, linear loss (a robust loss would undo the
-    whitening), covariance (J̃ᵀJ̃)⁻¹ scaled by max(1, χ²/(N−6)). This stops a patch of strong shadowing seen by
-    many samples from outvoting the path-loss trend: in recorded rural_4ue flights it halves the error.
-    Otherwise: ``loss`` as given, covariance as :func:`fit_path_loss` (robust sandwich, σ̂ = 1.4826·MAD).
+    whitened by the Cholesky factor of C = σ_SF²·exp(−D/d_corr) + σ²·I (computed on the bins' antenna means,
+    the antennas' differences being free of the common shadowing: exact, at half the size), linear loss (a robust
+    loss would undo the whitening), covariance (J̃ᵀJ̃)⁻¹ scaled by max(1, χ²/(N−6)). This stops a patch of strong
+    shadowing seen by many samples from outvoting the path-loss trend: in recorded rural_4ue flights it halves the
+    error. Otherwise: ``loss`` as given, covariance as :func:`fit_path_loss` (robust sandwich, σ̂ = 1.4826·MAD).
 
     Parameters
     ----------
@@ -449,10 +451,13 @@ def fit_path_loss_polarimetric(
         ant_axes = None
     start = np.asarray(start, dtype=float)
 
-    def model(th):
+    def model_full(th):
         ue = np.array([th[0], th[1], ue_height])
         gain, d = link_gain_db(axis_from_angles(th[4], th[5]), ue, ant_pos, ant_axes, floor)
-        return (th[2] - 10.0 * th[3] * np.log10(np.maximum(d, 1e-3)) + gain)[ok]
+        return th[2] - 10.0 * th[3] * np.log10(np.maximum(d, 1e-3)) + gain  # (R, 2)
+
+    def model(th):
+        return model_full(th)[ok]
 
     lo = np.array([-np.inf, -np.inf, -np.inf, exponent_bounds[0], -4 * np.pi, -np.pi / 2])
     hi = np.array([np.inf, np.inf, np.inf, exponent_bounds[1], 4 * np.pi, np.pi / 2])
@@ -461,12 +466,24 @@ def fit_path_loss_polarimetric(
     gv = g[ok]
     gls = shadowing_sigma_db > 0
     if gls:
-        rows = np.nonzero(ok)[0]  # the bin of each valid (bin, antenna) entry, in g[ok]'s order
-        xy = pos[rows, :2]
+        # Exact GLS at half the size: the shadowing is common to a bin's two antennas, so per bin the mean of its
+        # residuals carries it (covariance C_SF + σ²/c_i, c_i antennas) and the half-difference does not (σ²,
+        # independent of the means): whiten the R bin means by an R×R Cholesky factor, scale the differences.
+        cnt = ok.sum(axis=1)
+        keep = cnt > 0
+        both = cnt == 2
+        xy = pos[keep, :2]
         dist = np.sqrt(np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=-1))
-        cov_r = shadowing_sigma_db**2 * np.exp(-dist / decorrelation_m) + sigma_db**2 * np.eye(n)
-        whiten = solve_triangular(np.linalg.cholesky(cov_r), np.eye(n), lower=True)
-        resid = lambda th: whiten @ (gv - model(th))  # noqa: E731
+        cov_m = shadowing_sigma_db**2 * np.exp(-dist / decorrelation_m) + np.diag(sigma_db**2 / cnt[keep])
+        whiten = solve_triangular(np.linalg.cholesky(cov_m), np.eye(int(keep.sum())), lower=True)
+        g0 = np.where(ok, g, 0.0)
+
+        def resid(th):
+            r = np.where(ok, g0 - model_full(th), 0.0)
+            mean = r.sum(axis=1)[keep] / cnt[keep]
+            half = (r[both, 0] - r[both, 1]) / (np.sqrt(2.0) * sigma_db)
+            return np.concatenate([whiten @ mean, half])
+
         loss_used, f_scale = "linear", 1.0
     else:
         resid = lambda th: gv - model(th)  # noqa: E731
@@ -767,10 +784,11 @@ class Localiser:
     def _polarimetric(self, ue_id: str, start_xy: np.ndarray, final: bool) -> PathLossFit | None:
         """:func:`fit_path_loss_polarimetric` on the binned per-antenna samples with a known attitude.
 
-        Every start (:func:`_axis_starts`, from the mean-shift estimate) when there is no previous solution, when
-        the samples have grown by half since the last such search, or when ``final``; otherwise one start from the
-        previous solution (position and axis), which keeps the steering updates cheap. None when fewer than 8
-        samples have an attitude (logs without ATTITUDE): the caller falls back to the log-distance fit.
+        Every start (:func:`_axis_starts`, from the mean-shift estimate) for the first and the final fit; four
+        (the previous axis and three others) whenever the samples have doubled since the last such search;
+        otherwise one start from the previous solution (position and axis), which keeps steering updates cheap.
+        None when fewer than 8 samples have an attitude (logs without ATTITUDE): the caller falls back to the
+        log-distance fit.
         """
         lc = self.config.localise
         raw = self.samples[ue_id].raw
@@ -782,17 +800,23 @@ class Localiser:
         if int(np.isfinite(gb).sum()) < 8:
             return None
         last = self._pol_last.get(ue_id)
-        full = final or last is None or len(tb) >= 1.5 * last[0]
-        start = start_xy if full else last[1].position
-        starts = None if full else [last[1].ue_axis]
+        grown = last is None or len(tb) >= 2 * last[0]
+        if final or last is None:
+            start, starts = start_xy, None  # every start of _axis_starts
+        elif grown:  # a wider search now and then, from the mean-shift estimate: the previous axis and three more
+            start, starts = start_xy, [last[1].ue_axis, *_axis_starts()[1::4]]
+        else:
+            start, starts = last[1].position, [last[1].ue_axis]
         try:
-            fit = fit_path_loss_polarimetric(
-                pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db, self.bounds_xy,
-                starts=starts, shadowing_sigma_db=lc.shadowing_sigma_db, decorrelation_m=lc.shadowing_decorrelation_m,
-                sigma_db=lc.fit_sigma_db,
-            )  # fmt: skip
+            with threadpool_limits(limits=1):  # small matrices: BLAS threads only contend with the receiver
+                fit = fit_path_loss_polarimetric(
+                    pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db,
+                    self.bounds_xy, starts=starts, shadowing_sigma_db=lc.shadowing_sigma_db,
+                    decorrelation_m=lc.shadowing_decorrelation_m, sigma_db=lc.fit_sigma_db,
+                )  # fmt: skip
         except (ValueError, np.linalg.LinAlgError):
             return None
+        full = final or grown
         self._pol_last[ue_id] = (len(tb) if full else last[0], fit)
         return fit
 
