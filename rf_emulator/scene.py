@@ -358,20 +358,25 @@ class RfScene:
         (the harness knows the past, not the future) and positions are extrapolated with the velocity outside."""
         m = max(2, int(math.ceil((t_end - t_start) / self.pose_step_s)) + 1)
         tp = t_start + np.arange(m) * self.pose_step_s
-        tq = np.minimum(np.maximum(tp, t_lo), t_hi)
-        poses = [pose_fn(float(t)) for t in tq]
-        vel = np.stack([p.velocity_enu for p in poses])
-        pos = np.stack([p.position_enu for p in poses]) + vel * (tp - tq)[:, None]
+        tq = [min(max(t, t_lo), t_hi) for t in tp.tolist()]
+        poses = [pose_fn(t) for t in tq]
+        vel = np.array([p.velocity_enu for p in poses])
+        pos = np.array([p.position_enu for p in poses]) + vel * (tp - np.array(tq))[:, None]
         rc = self.__dict__.setdefault("_rot_cache", {})
         if len(rc) > 256:
             rc.clear()
-        rot = np.stack([rc.get((p.roll, p.pitch, p.yaw)) if (p.roll, p.pitch, p.yaw) in rc else
-                        rc.setdefault((p.roll, p.pitch, p.yaw), p.rotation) for p in poses])  # fmt: skip
+        keys = [(p.roll, p.pitch, p.yaw) for p in poses]
+        for key, p in zip(keys, poses):
+            if key not in rc:
+                rc[key] = p.rotation
+        rot = np.array([rc[key] for key in keys])
         return tp, pos, vel, rot
 
     def _antenna_world(self, pos, rot):
+        axes = self.__dict__.get("_ant_axes_body")
+        if axes is None:
+            axes = self._ant_axes_body = np.stack([a.axis for a in self.antennas.antennas])
         ant_pos = pos[:, None, :] + np.einsum("nij,aj->nai", rot, self.antennas.positions_body)
-        axes = np.stack([a.axis for a in self.antennas.antennas])
         ant_axes = np.einsum("nij,aj->nai", rot, axes)
         return ant_pos, ant_axes
 
