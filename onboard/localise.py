@@ -451,10 +451,17 @@ def fit_path_loss_polarimetric(
         ant_axes = None
     start = np.asarray(start, dtype=float)
 
+    def geometry(th4):
+        """(K, 4) rows of (east, north, axis azimuth, elevation) → 10·log₁₀ d and the antenna gain, (K, R, 2) dB."""
+        th4 = np.atleast_2d(th4)
+        ue = np.stack([th4[:, 0], th4[:, 1], np.full(th4.shape[0], ue_height)], axis=-1)[:, None, None, :]
+        axis = axis_from_angles(th4[:, 2], th4[:, 3])[:, None, None, :]
+        gain, d = link_gain_db(axis, ue, ant_pos[None], None if ant_axes is None else ant_axes[None], floor)
+        return 10.0 * np.log10(np.maximum(d, 1e-3)), gain
+
     def model_full(th):
-        ue = np.array([th[0], th[1], ue_height])
-        gain, d = link_gain_db(axis_from_angles(th[4], th[5]), ue, ant_pos, ant_axes, floor)
-        return th[2] - 10.0 * th[3] * np.log10(np.maximum(d, 1e-3)) + gain  # (R, 2)
+        ld, gain = geometry(th[[0, 1, 4, 5]])
+        return th[2] - th[3] * ld[0] + gain[0]  # (R, 2)
 
     def model(th):
         return model_full(th)[ok]
@@ -476,24 +483,44 @@ def fit_path_loss_polarimetric(
         dist = np.sqrt(np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=-1))
         cov_m = shadowing_sigma_db**2 * np.exp(-dist / decorrelation_m) + np.diag(sigma_db**2 / cnt[keep])
         whiten = solve_triangular(np.linalg.cholesky(cov_m), np.eye(int(keep.sum())), lower=True)
-        g0 = np.where(ok, g, 0.0)
 
-        def resid(th):
-            r = np.where(ok, g0 - model_full(th), 0.0)
-            mean = r.sum(axis=1)[keep] / cnt[keep]
-            half = (r[both, 0] - r[both, 1]) / (np.sqrt(2.0) * sigma_db)
-            return np.concatenate([whiten @ mean, half])
+        def transform(x):  # (..., R, 2) per-entry values → (..., n) whitened
+            x = np.where(ok, x, 0.0)
+            mean = x.sum(axis=-1)[..., keep] / cnt[keep]
+            half = (x[..., both, 0] - x[..., both, 1]) / (np.sqrt(2.0) * sigma_db)
+            return np.concatenate([mean @ whiten.T, half], axis=-1)
 
         loss_used, f_scale = "linear", 1.0
     else:
-        resid = lambda th: gv - model(th)  # noqa: E731
+
+        def transform(x):
+            return x[..., ok]
+
         loss_used, f_scale = loss, f_scale_db
+    g0 = np.where(ok, g, 0.0)
+    steps = np.array([1e-4, 1e-4, 1e-5, 1e-5])  # m, m, rad, rad
+
+    def resid(th):
+        return transform(g0 - model_full(th))
+
+    def jac(th):
+        """Forward differences for the geometry (one batched evaluation of five points), exact for P₀ and n."""
+        base = th[[0, 1, 4, 5]]
+        ld, gain = geometry(np.vstack([base, base + np.diag(steps)]))
+        dm = np.empty((6,) + ld.shape[1:])
+        m = -th[3] * ld + gain
+        dm[[0, 1, 4, 5]] = (m[1:] - m[0]) / steps[:, None, None]
+        dm[2] = 1.0
+        dm[3] = -ld[0]
+        return -transform(dm).T  # (n, 6)
+
     best = None
     for az, el in starts if starts is not None else _axis_starts():
         th0 = np.clip(np.array([start[0], start[1], 0.0, 2.0, az, el]), lo + 1e-6, hi - 1e-6)
         th0[2] = float(np.median(gv - (model(th0) - th0[2])))
-        res = least_squares(resid, th0, bounds=(lo, hi), loss=loss_used, f_scale=f_scale,
-                            x_scale=np.array([5.0, 5.0, 3.0, 0.3, 0.5, 0.5]), max_nfev=max_nfev)
+        res = least_squares(resid, th0, jac=jac, bounds=(lo, hi), loss=loss_used, f_scale=f_scale,
+                            x_scale=np.array([5.0, 5.0, 3.0, 0.3, 0.5, 0.5]), max_nfev=max_nfev, ftol=1e-6,
+                            xtol=1e-6)  # fmt: skip
         if best is None or res.cost < best.cost:
             best = res
     th, r, J = best.x, best.fun, -best.jac
