@@ -214,11 +214,13 @@ def srs_spectra(rx, h, ru, rs, bins, spec):
 
 
 @njit(cache=True)
-def place_symbols(td, ru, p0, cps, d_off, scale, t0, margin, fs, ramps, out):
-    """Add each SRS row's IFFT output td (2, R, nfft) to out (2, N) at p0[r] with its cyclic prefix cps[r]: the
-    power scale and the CFO phase at the symbol's first sample (2π·d_off·(t0 + (p0 − margin)/fs)), then the CFO
-    ramp within the symbol (``ramps`` (U, ≥ cp + nfft), complex64). Rows that do not fit in ``out`` are skipped.
-    (Complex64 arithmetic written out on the float32 views: the compiler vectorises it better.)"""
+def place_symbols(td, ru, rs, rsym, ks, spf, lay_start, lay_cp, n_k, d_off, scale, t0, margin, fs, ramps, out):
+    """Add each SRS row's IFFT output td (2, R, nfft) to out (2, N) where it lands, with its cyclic prefix: row r is
+    symbol rsym[r] of slot ks[rs[r]] of UE ru[r], starting n_k[u, s] + lay_start[slot in frame, symbol] + margin
+    with lay_cp[…] CP samples (``onboard.nr.symbol_layout``); the power scale and the CFO phase at the symbol's
+    first sample (2π·d_off·(t0 + (p0 − margin)/fs)), then the CFO ramp within the symbol (``ramps``
+    (U, ≥ cp + nfft), complex64). Rows that do not fit in ``out`` are skipped. (Complex64 arithmetic written out
+    on the float32 views: the compiler vectorises it better.)"""
     n_r, nfft = td.shape[1], td.shape[2]
     n_out = out.shape[1]
     fr = np.empty(ramps.shape[1], np.float32)
@@ -227,11 +229,12 @@ def place_symbols(td, ru, p0, cps, d_off, scale, t0, margin, fs, ramps, out):
     tf = td.view(np.float32)
     rf = ramps.view(np.float32)
     for r in range(n_r):
-        cp = cps[r]
-        start = p0[r]
+        u, s = ru[r], rs[r]
+        sis = ks[s] % spf
+        cp = lay_cp[sis, rsym[r]]
+        start = n_k[u, s] + lay_start[sis, rsym[r]] + margin
         if start < 0 or start + cp + nfft > n_out:
             continue
-        u = ru[r]
         ph = _TWO_PI * d_off[u] * (t0 + (start - margin) / fs)
         f32 = np.complex64(complex(math.cos(ph), math.sin(ph)) * scale[u])
         ar, ai = f32.real, f32.imag

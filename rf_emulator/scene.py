@@ -678,7 +678,8 @@ class RfScene:
         key = (nfft, spf)
         cache = self.__dict__.setdefault("_layout_arr", {})
         if key not in cache:
-            cache[key] = (np.array([t[0] for t in tab]), np.array([t[1] for t in tab]))
+            cps = np.array([t[1] for t in tab])
+            cache[key] = (np.array([t[0] for t in tab]), cps, int(cps.max()))
         return cache[key]
 
     def _srs_contents(self, st: _UeState, k: int, nfft: int, spf: int, n_b: int):
@@ -737,11 +738,9 @@ class RfScene:
         _k.srs_spectra(rx, h, ru, rs, bins, spec)
         td = scipy.fft.ifft(spec, axis=-1, overwrite_x=True)
         lay = self._layout_arrays(nfft, 0, spf, tab)
-        sis = ks[rs] % spf
-        starts, cps = lay[0][sis, rsym], lay[1][sis, rsym]
-        p0 = n_k[ru, rs] + starts + margin
-        ramps = self._ramps(d_off, fs, nfft + int(cps.max()))  # per-UE CFO ramp over a symbol, complex64
-        _k.place_symbols(td, ru, p0, cps, d_off, scale, float(t0), margin, float(fs), ramps, out)
+        ramps = self._ramps(d_off, fs, nfft + lay[2])  # per-UE CFO ramp over the longest symbol, complex64
+        _k.place_symbols(td, ru, rs, rsym, ks, spf, lay[0], lay[1], np.ascontiguousarray(n_k), d_off, scale,
+                         float(t0), margin, float(fs), ramps, out)  # fmt: skip
 
     def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
         """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
