@@ -26,8 +26,8 @@ measures one core: with the default pools OpenBLAS's idle threads spin, and the 
 twice its wall time in CPU time without running faster. Each figure is timed after one warm-up call, so the
 compilation of the scene's numba kernels (``rf_emulator._kernels``: a few seconds on the first run of a fresh
 checkout, then loaded from numba's cache) is not in it. The machine is shared with other jobs: expect ±30 %
-between runs (December 2026, 2 shared cores: ``realtime_factor`` 11–16 and ``realtime_factor_traffic`` 2.8–4.8
-at load 1–4, against 5–7 and 2.4–3.2 before the kernels).
+between runs (December 2026, 2 shared cores at load 1–4: ``realtime_factor`` 10.7–16.3 and
+``realtime_factor_traffic`` 2.8–4.6, against 5.1–7.3 and 2.4–3.6 before the kernels).
 """
 
 from __future__ import annotations
