@@ -718,7 +718,8 @@ class Localiser:
         a = config.area
         e = [p[0] for p in a.polygon_enu]
         n = [p[1] for p in a.polygon_enu]
-        mx, my = max(a.width_m, 10.0), max(a.height_m, 10.0)
+        margin = getattr(config.localise, "fit_margin_m", None)
+        mx, my = (max(a.width_m, 10.0), max(a.height_m, 10.0)) if margin is None else (margin, margin)
         self.bounds_xy = ((min(e) - mx, max(e) + mx), (min(n) - my, max(n) + my))
 
     def add(self, tagged: list[tuple]) -> int:

@@ -125,6 +125,10 @@ def test_mission_keys_for_the_physics_estimator():
         MissionConfig.from_dict(mission_dict(antennas={"axes_body": [[0, 0, 1]]}))
     with pytest.raises(MissionConfigError, match="antennas.axes_body: a dipole axis must not be zero"):
         MissionConfig.from_dict(mission_dict(antennas={"axes_body": [[0, 0, 1], [0, 0, 0]]}))
+    wide = Localiser(MissionConfig.from_dict(mission_dict())).bounds_xy  # 100 m x 80 m area: ± its size
+    assert wide == ((-150.0, 150.0), (-120.0, 120.0))
+    near = Localiser(MissionConfig.from_dict(mission_dict(localise={"fit_margin_m": 10.0}))).bounds_xy
+    assert near == ((-60.0, 60.0), (-50.0, 50.0))
     c = MissionConfig.from_dict(mission_dict(antennas={"kind": "isotropic"}))
     assert c.antennas.isotropic and MissionConfig.from_dict(mission_dict()).antennas == LegAntennas()
 
