@@ -405,6 +405,7 @@ def fit_path_loss_polarimetric(
     shadowing_sigma_db: float = 0.0,
     decorrelation_m: float = 37.0,
     sigma_db: float = 3.0,
+    ue_dipole: bool = True,
 ) -> PathLossFit:
     """The physics estimator (beyond the paper): the log-distance fit with both ends' antennas modelled.
 
@@ -432,6 +433,8 @@ def fit_path_loss_polarimetric(
     gamma_db : (R, 2) γ per antenna, dB (NaN where an antenna saw nothing)
     antennas : onboard.antennas.LegAntennas (default: the sensing UAV's leg dipoles)
     floor : see :data:`POLARIMETRIC_FLOOR`
+    ue_dipole : False models the UE as isotropic and polarisation-blind (a handset whose antenna is no clean
+        dipole): only the UAV's antennas and their attitude shape the pattern; four unknowns, ``ue_axis`` None.
     """
     from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
 
@@ -455,7 +458,7 @@ def fit_path_loss_polarimetric(
         """(K, 4) rows of (east, north, axis azimuth, elevation) → 10·log₁₀ d and the antenna gain, (K, R, 2) dB."""
         th4 = np.atleast_2d(th4)
         ue = np.stack([th4[:, 0], th4[:, 1], np.full(th4.shape[0], ue_height)], axis=-1)[:, None, None, :]
-        axis = axis_from_angles(th4[:, 2], th4[:, 3])[:, None, None, :]
+        axis = axis_from_angles(th4[:, 2], th4[:, 3])[:, None, None, :] if ue_dipole else None
         gain, d = link_gain_db(axis, ue, ant_pos[None], None if ant_axes is None else ant_axes[None], floor)
         return 10.0 * np.log10(np.maximum(d, 1e-3)), gain
 
@@ -515,6 +518,8 @@ def fit_path_loss_polarimetric(
         return -transform(dm).T  # (n, 6)
 
     best = None
+    if not ue_dipole:
+        starts = [(0.0, 0.0)]  # the axis is not a parameter: one start
     for az, el in starts if starts is not None else _axis_starts():
         th0 = np.clip(np.array([start[0], start[1], 0.0, 2.0, az, el]), lo + 1e-6, hi - 1e-6)
         th0[2] = float(np.median(gv - (model(th0) - th0[2])))
@@ -526,21 +531,23 @@ def fit_path_loss_polarimetric(
     th, r, J = best.x, best.fun, -best.jac
     plain = gv - model(th)
     sigma = 1.4826 * float(np.median(np.abs(plain)))
+    k = 6 if ue_dipole else 4  # without the UE's dipole the axis columns of J are zero
+    J = J[:, :k]
     try:
         if gls:
-            full = np.linalg.inv(J.T @ J) * max(1.0, float(r @ r) / max(n - 6, 1))
+            full = np.linalg.inv(J.T @ J) * max(1.0, float(r @ r) / max(n - k, 1))
         else:
             w = _irls_weights(r, loss, f_scale_db)
             Ai = np.linalg.inv(J.T @ (w[:, None] * J))
-            full = sigma**2 * (Ai @ (J.T @ ((w * w)[:, None] * J)) @ Ai) * (n / max(n - 6, 1))
+            full = sigma**2 * (Ai @ (J.T @ ((w * w)[:, None] * J)) @ Ai) * (n / max(n - k, 1))
     except np.linalg.LinAlgError:
-        full = np.full((6, 6), np.inf)
+        full = np.full((k, k), np.inf)
     cov = full[:4, :4].copy()
     if not np.all(np.isfinite(cov)):
         cov = np.full((4, 4), np.inf)
     az = float((th[4] + np.pi) % (2 * np.pi) - np.pi)
     return PathLossFit(np.array([th[0], th[1]]), float(th[2]), float(th[3]), cov, sigma, n, bool(best.success),
-                       (az, float(th[5])))
+                       (az, float(th[5])) if ue_dipole else None)
 
 
 def bin_antenna_samples(t: np.ndarray, antenna: np.ndarray, gamma_db: np.ndarray, pos: np.ndarray,
@@ -832,15 +839,16 @@ class Localiser:
         if final or last is None:
             start, starts = start_xy, None  # every start of _axis_starts
         elif grown:  # a wider search now and then, from the mean-shift estimate: the previous axis and three more
-            start, starts = start_xy, [last[1].ue_axis, *_axis_starts()[1::4]]
+            start, starts = start_xy, [last[1].ue_axis or (0.0, 0.0), *_axis_starts()[1::4]]
         else:
-            start, starts = last[1].position, [last[1].ue_axis]
+            start, starts = last[1].position, [last[1].ue_axis or (0.0, 0.0)]
         try:
             with threadpool_limits(limits=1):  # small matrices: BLAS threads only contend with the receiver
                 fit = fit_path_loss_polarimetric(
                     pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db,
                     self.bounds_xy, starts=starts, shadowing_sigma_db=lc.shadowing_sigma_db,
                     decorrelation_m=lc.shadowing_decorrelation_m, sigma_db=lc.fit_sigma_db,
+                    ue_dipole=lc.ue_antenna == "dipole",
                 )  # fmt: skip
         except (ValueError, np.linalg.LinAlgError):
             return None

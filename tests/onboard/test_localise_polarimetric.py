@@ -48,7 +48,7 @@ def test_link_gain_peak_null_and_cross_polarisation():
     assert link_gain_db(None, ue, far_east, None)[0][0] == pytest.approx(0.0, abs=1e-9)
 
 
-def _flight(axis_ue, n=2.3, p0=-30.0, noise_db=0.0, seed=1):
+def _flight(axis_ue, n=2.3, p0=-30.0, noise_db=0.0, seed=1):  # axis_ue None: an isotropic UE
     """Lawnmower at 25 m with the emulator's leg antennas and attitude; γ per antenna (dB) of the direct path."""
     rng = np.random.default_rng(seed)
     ant = UavAntennas()
@@ -63,9 +63,12 @@ def _flight(axis_ue, n=2.3, p0=-30.0, noise_db=0.0, seed=1):
             for k in range(2):
                 v = ap[k] - UE
                 d = np.linalg.norm(v)
-                fu, pu = dipole_field(axis_ue, v / d)
                 fa, pa = dipole_field(ax[k], -v / d)
-                amp2 = (fu * fa * (pu @ pa)) ** 2
+                if axis_ue is None:
+                    amp2 = fa**2
+                else:
+                    fu, pu = dipole_field(axis_ue, v / d)
+                    amp2 = (fu * fa * (pu @ pa)) ** 2
                 row.append(p0 - 10 * n * np.log10(d) + 10 * np.log10(amp2 + 0.3) + rng.normal(0, noise_db))
             pos.append([xv, yv, 25.0])
             att.append(a)
@@ -163,3 +166,21 @@ def test_gls_under_correlated_shadowing_beats_independent_residuals():
         e_gls.append(np.hypot(*(gls.position - UE[:2])))
         e_ind.append(np.hypot(*(ind.position - UE[:2])))
     assert np.mean(e_gls) < 0.8 * np.mean(e_ind)
+
+
+def test_isotropic_ue_model_for_handsets():
+    """An isotropic UE seen through the leg dipoles: ``ue_dipole=False`` fits position, P₀ and n only."""
+    pos, att, g = _flight(None, noise_db=0.5)
+    f = fit_path_loss_polarimetric(pos, att, g, np.array([-10.0, 10.0]), ue_height=1.0, ue_dipole=False,
+                                   shadowing_sigma_db=4.0, sigma_db=0.5)
+    assert np.hypot(*(f.position - UE[:2])) < 0.5 and f.ue_axis is None
+    assert f.exponent == pytest.approx(2.3, abs=0.05) and np.all(np.isfinite(f.cov))
+    cfg = MissionConfig.from_dict(mission_dict(localise={"fit_model": "polarimetric", "ue_antenna": "isotropic"}))
+    loc = Localiser(cfg)
+    ue = cfg.ues[0].ue_id
+    loc.add([(ue, 1.0 * i, k, float(g[i, k]), *pos[i], *att[i]) for i in range(len(pos)) for k in (0, 1)])
+    assert np.hypot(*(np.array(loc.estimate(ue, final=True).path_loss) - UE[:2])) < 0.5
+    loc.add([(ue, 1e4, 0, float(g[0, 0]), *pos[0], *att[0])])  # a warm update without an axis
+    assert np.hypot(*(np.array(loc.estimate(ue).path_loss) - UE[:2])) < 0.5
+    with pytest.raises(MissionConfigError, match="localise.ue_antenna"):
+        MissionConfig.from_dict(mission_dict(localise={"ue_antenna": "patch"}))
