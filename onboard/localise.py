@@ -382,6 +382,10 @@ def fit_path_loss_dipole(
 #: RMa/UMa LOS) that fills the patterns' nulls and the polarisation mismatch.
 POLARIMETRIC_FLOOR = 0.3
 
+#: The Localiser refits a UE's polarimetric model once its samples have grown by this fraction (and always for
+#: the final estimates): a few per cent more data moves the solution by far less than its uncertainty.
+REFIT_GROWTH = 0.05
+
 
 def _axis_starts() -> list[tuple[float, float]]:
     """UE axis (azimuth, elevation) starts of the polarimetric fit: 4 azimuths × elevations 10°, 50°, 85°."""
@@ -719,7 +723,8 @@ class Localiser:
             raise ValueError(f"localise.fit_model must be one of {FIT_MODELS}, got {fm!r}")
         self.fit_model = fm
         self.antennas = getattr(config, "antennas", None)
-        self._pol_last: dict[str, tuple[int, PathLossFit]] = {}  # UE → (samples at the last multistart, fit)
+        # UE → (bins at the last multistart, the last fit, raw samples at the last fit)
+        self._pol_last: dict[str, tuple[int, PathLossFit, int]] = {}
         self.samples: dict[str, _UeSamples] = defaultdict(_UeSamples)
         self._cache: dict[str, tuple[int, UeEstimate, bool]] = {}
         a = config.area
@@ -822,6 +827,7 @@ class Localiser:
         Every start (:func:`_axis_starts`, from the mean-shift estimate) for the first and the final fit; four
         (the previous axis and three others) whenever the samples have doubled since the last such search;
         otherwise one start from the previous solution (position and axis), which keeps steering updates cheap.
+        Between those, the previous fit stands until the samples have grown by :data:`REFIT_GROWTH`.
         None when fewer than 8 samples have an attitude (logs without ATTITUDE): the caller falls back to the
         log-distance fit.
         """
@@ -830,11 +836,13 @@ class Localiser:
         raw = raw[np.all(np.isfinite(raw[:, 6:9]), axis=1)]
         if raw.shape[0] < 8:
             return None
+        last = self._pol_last.get(ue_id)
+        if not final and last is not None and raw.shape[0] < (1.0 + REFIT_GROWTH) * last[2]:
+            return last[1]
         tb, gb, pb, ab = bin_antenna_samples(raw[:, 0], raw[:, 1].astype(int), raw[:, 2], raw[:, 3:6], raw[:, 6:9],
                                              lc.fit_bin_s)  # fmt: skip
         if int(np.isfinite(gb).sum()) < 8:
             return None
-        last = self._pol_last.get(ue_id)
         grown = last is None or len(tb) >= 2 * last[0]
         if final or last is None:
             start, starts = start_xy, None  # every start of _axis_starts
@@ -853,7 +861,7 @@ class Localiser:
         except (ValueError, np.linalg.LinAlgError):
             return None
         full = final or grown
-        self._pol_last[ue_id] = (len(tb) if full else last[0], fit)
+        self._pol_last[ue_id] = (len(tb) if full else last[0], fit, raw.shape[0])
         return fit
 
     def estimates(self, t: float | None = None, final: bool = False) -> dict[str, UeEstimate]:

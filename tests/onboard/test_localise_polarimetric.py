@@ -111,9 +111,13 @@ def test_localiser_polarimetric_uses_every_antenna_and_the_attitude_and_falls_ba
     loc.add(rows)
     est = loc.estimate(ue, final=True)
     assert np.hypot(est.path_loss[0] - UE[0], est.path_loss[1] - UE[1]) < 0.5
-    # a later update refines from the previous solution (one start) and stays there
+    # one more sample: the previous fit stands (REFIT_GROWTH); 10 % more: refined from it (one start), stays
     loc.add([(ue, 1e4, 0, float(g[0, 0]), *pos[0], *att[0])])
+    assert loc.estimate(ue).path_loss == est.path_loss
+    more = len(rows) // 10
+    loc.add([(r[0], r[1] + 2e4, *r[2:]) for r in rows[:more]])
     est2 = loc.estimate(ue)
+    assert est2.path_loss != est.path_loss
     assert np.hypot(est2.path_loss[0] - UE[0], est2.path_loss[1] - UE[1]) < 0.5
     # no attitude (a log without ATTITUDE): the log-distance fit still gives an estimate
     old = Localiser(cfg)
@@ -178,9 +182,10 @@ def test_isotropic_ue_model_for_handsets():
     cfg = MissionConfig.from_dict(mission_dict(localise={"fit_model": "polarimetric", "ue_antenna": "isotropic"}))
     loc = Localiser(cfg)
     ue = cfg.ues[0].ue_id
-    loc.add([(ue, 1.0 * i, k, float(g[i, k]), *pos[i], *att[i]) for i in range(len(pos)) for k in (0, 1)])
+    rows = [(ue, 1.0 * i, k, float(g[i, k]), *pos[i], *att[i]) for i in range(len(pos)) for k in (0, 1)]
+    loc.add(rows)
     assert np.hypot(*(np.array(loc.estimate(ue, final=True).path_loss) - UE[:2])) < 0.5
-    loc.add([(ue, 1e4, 0, float(g[0, 0]), *pos[0], *att[0])])  # a warm update without an axis
+    loc.add([(r[0], r[1] + 1e4, *r[2:]) for r in rows[: len(rows) // 10]])  # a warm update without an axis
     assert np.hypot(*(np.array(loc.estimate(ue).path_loss) - UE[:2])) < 0.5
     with pytest.raises(MissionConfigError, match="localise.ue_antenna"):
         MissionConfig.from_dict(mission_dict(localise={"ue_antenna": "patch"}))
