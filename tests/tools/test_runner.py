@@ -77,6 +77,12 @@ def test_fresh_flight_log_replays_without_divergence(smoke):
     rep = replay.replay(smoke["first"] / "flight.mcap")
     assert rep.ok, [str(d) for d in rep.divergences[:5]]
     assert rep.measurements_replayed == rep.measurements_recorded > 0
+    # every measurement carries the UAV's attitude (ATTITUDE is asked for before take-off): the polarimetric fit
+    # steering ci_smoke uses it, and the replayed estimates above matched the recorded ones
+    from onboard.log import iter_topic
+
+    rows = [m for _, rec in iter_topic(smoke["first"] / "flight.mcap", "/measurements") for m in rec["measurements"]]
+    assert rows and all(m["roll"] is not None and abs(m["roll"]) < 0.5 and -3.15 < m["yaw"] <= 3.15 for m in rows)
 
 
 @pytest.mark.slow
