@@ -529,9 +529,10 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
         orc = (u.get("oracle") or {}).get("error_m")
         print(f"  {u['id']:<6} {u['placement']:<8} {('yes' if u['identified'] else 'NO'):<6} {u['measurements']:>6} "
               f"{fmt(ms):>15} {fmt(pl):>14} {u['identification_errors']:>6} {fmt(orc):>11}", file=out)
+    labels = {"mean_shift": "mean_shift (Alg. 2)", "path_loss": f"path_loss ({s.get('fit_model') or 'fit'} fit)"}
     for name, by in s["mean_error_m"].items():
         parts = ", ".join(f"{k} {v:.2f} m" for k, v in by.items() if v is not None)
-        print(f"  mean error {name}: {parts or '-'}", file=out)
+        print(f"  mean error {labels.get(name, name)}: {parts or '-'}", file=out)
     if s.get("oracle_mean_error_m") is not None:
         print(f"  oracle (mean-shift on the true link power along the same flight): {s['oracle_mean_error_m']:.2f} m",
               file=out)
