@@ -28,6 +28,8 @@ from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
+from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
+
 __all__ = [
     "Localiser",
     "bin_samples",
@@ -440,8 +442,6 @@ def fit_path_loss_polarimetric(
     ue_dipole : False models the UE as isotropic and polarisation-blind (a handset whose antenna is no clean
         dipole): only the UAV's antennas and their attitude shape the pattern; four unknowns, ``ue_axis`` None.
     """
-    from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
-
     pos = np.asarray(positions, dtype=float)
     att = np.asarray(attitudes, dtype=float)
     g = np.asarray(gamma_db, dtype=float)
