@@ -262,25 +262,7 @@ def fit_path_loss(
     theta = res.x
     r = res.fun
     J = jac(theta)
-    z = (r / f_scale_db) ** 2
-    if loss == "linear":
-        w = np.ones(n)
-    elif loss == "soft_l1":
-        w = 1.0 / np.sqrt(1.0 + z)
-    elif loss == "huber":
-        w = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
-    elif loss == "cauchy":
-        w = 1.0 / (1.0 + z)
-    else:  # arctan
-        w = 1.0 / (1.0 + z * z)
-    sigma = 1.4826 * float(np.median(np.abs(r)))
-    A = J.T @ (w[:, None] * J)
-    B = J.T @ ((w * w)[:, None] * J)
-    try:
-        Ai = np.linalg.inv(A)
-        cov = sigma**2 * (Ai @ B @ Ai) * (n / max(n - 4, 1))
-    except np.linalg.LinAlgError:
-        cov = np.full((4, 4), np.inf)
+    cov, sigma = _robust_cov(J, r, loss, f_scale_db)
     if not np.all(np.isfinite(cov)):
         cov = np.full((4, 4), np.inf)
     return PathLossFit(theta[:2].copy(), float(theta[2]), float(theta[3]), cov, sigma, n, bool(res.success))
@@ -297,6 +279,23 @@ def _irls_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
     if loss == "cauchy":
         return 1.0 / (1.0 + z)
     return 1.0 / (1.0 + z * z)  # arctan
+
+
+def _robust_cov(J: np.ndarray, r: np.ndarray, loss: str, f_scale: float) -> tuple[np.ndarray, float]:
+    """Robust sandwich covariance of a least-squares solution and its residual scale.
+
+    σ̂²·(JᵀWJ)⁻¹(JᵀW²J)(JᵀWJ)⁻¹·N/(N−k) with W the loss's IRLS weights at the residuals r (N,) and
+    σ̂ = 1.4826·median|r|; J is (N, k). A singular normal matrix gives an all-inf covariance.
+    """
+    n, k = J.shape
+    w = _irls_weights(r, loss, f_scale)
+    sigma = 1.4826 * float(np.median(np.abs(r)))
+    try:
+        Ai = np.linalg.inv(J.T @ (w[:, None] * J))
+        full = sigma**2 * (Ai @ (J.T @ ((w * w)[:, None] * J)) @ Ai) * (n / max(n - k, 1))
+    except np.linalg.LinAlgError:
+        full = np.full((k, k), np.inf)
+    return full, sigma
 
 
 def fit_path_loss_dipole(
@@ -360,15 +359,7 @@ def fit_path_loss_dipole(
         if best is None or res.cost < best.cost:
             best = res
     th, r, J = best.x, best.fun, -best.jac
-    w = _irls_weights(r, loss, f_scale_db)
-    sigma = 1.4826 * float(np.median(np.abs(r)))
-    A = J.T @ (w[:, None] * J)
-    B = J.T @ ((w * w)[:, None] * J)
-    try:
-        Ai = np.linalg.inv(A)
-        full = sigma**2 * (Ai @ B @ Ai) * (n / max(n - k, 1))
-    except np.linalg.LinAlgError:
-        full = np.full((k, k), np.inf)
+    full, sigma = _robust_cov(J, r, loss, f_scale_db)
     idx = [0, 1, 2] + ([5] if free_n else [])
     cov = np.zeros((4, 4))
     cov[np.ix_(range(len(idx)), range(len(idx)))] = full[np.ix_(idx, idx)]
@@ -537,15 +528,13 @@ def fit_path_loss_polarimetric(
     sigma = 1.4826 * float(np.median(np.abs(plain)))
     k = 6 if ue_dipole else 4  # without the UE's dipole the axis columns of J are zero
     J = J[:, :k]
-    try:
-        if gls:
+    if gls:
+        try:
             full = np.linalg.inv(J.T @ J) * max(1.0, float(r @ r) / max(n - k, 1))
-        else:
-            w = _irls_weights(r, loss, f_scale_db)
-            Ai = np.linalg.inv(J.T @ (w[:, None] * J))
-            full = sigma**2 * (Ai @ (J.T @ ((w * w)[:, None] * J)) @ Ai) * (n / max(n - k, 1))
-    except np.linalg.LinAlgError:
-        full = np.full((k, k), np.inf)
+        except np.linalg.LinAlgError:
+            full = np.full((k, k), np.inf)
+    else:
+        full, _ = _robust_cov(J, r, loss, f_scale_db)
     cov = full[:4, :4].copy()
     if not np.all(np.isfinite(cov)):
         cov = np.full((4, 4), np.inf)
