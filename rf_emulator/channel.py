@@ -204,27 +204,31 @@ def thermal_noise_w(bandwidth_hz: float, noise_figure_db: float) -> float:
     return BOLTZMANN * T0_K * bandwidth_hz * 10 ** (noise_figure_db / 10)
 
 
-class GaussianField:
-    """Zero-mean, unit-variance random field over 3-D positions with autocorrelation exp(−|Δx|/d_cor).
+class LinkField:
+    """Zero-mean, unit-variance random field over links: f(x, p) of the UE's horizontal position x and the UAV's p.
 
-    Sum of ``n`` sinusoids: f(x) = √(2/n) Σ cos(k_i·x + φ_i), wave vectors k_i drawn from the exponential
-    kernel's spectral density (k = z/(d_cor·|w|), z ~ N(0, I), w ~ N(0, 1)). The field is horizontal (2-D, x-y)
-    unless ``dims=3``; the same position always gives the same value.
+    Separable autocorrelation exp(−|Δx|/d_ue)·exp(−|Δp|/d_uav): links of nearby UEs are alike (TR 38.901 §7.6.3.1
+    spatial consistency over the UT's positions), and a link changes as the UAV moves over d_uav. ``d_uav_m`` None
+    makes it a field over x alone (the link of a static UE keeps one value). Sum of ``n`` sinusoids
+    f = √(2/n) Σ cos(k_i·x + q_i·p + φ_i), k_i and q_i independent draws from the 2-D exponential kernel's
+    spectral density (k = z/(d·|w|), z ~ N(0, I₂), w ~ N(0, 1)); the same link always gives the same value.
     """
 
-    def __init__(self, rng: np.random.Generator, d_cor_m: float, n: int = 256, dims: int = 2):
-        if not d_cor_m > 0:
-            raise ValueError(f"GaussianField: decorrelation distance must be > 0, got {d_cor_m}")
-        z = rng.standard_normal((n, dims))
-        w = np.abs(rng.standard_normal(n)) + 1e-12
-        self.k = z / (d_cor_m * w[:, None])
+    def __init__(self, rng: np.random.Generator, d_ue_m: float, d_uav_m: float | None = None, n: int = 256):
+        for name, d in (("d_ue_m", d_ue_m), ("d_uav_m", d_uav_m)):
+            if d is not None and not d > 0:
+                raise ValueError(f"LinkField: decorrelation distance {name} must be > 0, got {d}")
+        self.k_ue = rng.standard_normal((n, 2)) / (d_ue_m * (np.abs(rng.standard_normal(n)) + 1e-12)[:, None])
+        q = rng.standard_normal((n, 2)) / (np.abs(rng.standard_normal(n)) + 1e-12)[:, None]  # drawn either way
+        self.k_uav = q / d_uav_m if d_uav_m is not None else np.zeros((n, 2))
         self.phi = rng.uniform(0, 2 * np.pi, n)
-        self.dims = dims
         self.scale = math.sqrt(2.0 / n)
 
-    def __call__(self, positions: np.ndarray) -> np.ndarray:
-        p = np.asarray(positions, dtype=float)
-        return self.scale * np.cos(p[..., : self.dims] @ self.k.T + self.phi).sum(axis=-1)
+    def __call__(self, ue_xy: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
+        """Field values at links (…): UE and UAV positions (…, ≥2) m broadcast against each other."""
+        x = np.asarray(ue_xy, dtype=float)[..., :2]
+        p = np.asarray(uav_xy, dtype=float)[..., :2]
+        return self.scale * np.cos(x @ self.k_ue.T + p @ self.k_uav.T + self.phi).sum(axis=-1)
 
 
 @dataclass(frozen=True)

@@ -24,8 +24,10 @@ Paper §III-C, eq. (Rx_signal): y_ℓ(t) = Σ_u Σ_p a_{p,u,ℓ} z_u(t − τ_{p
 
 Large-scale quantities (path loss, LOS state, shadowing) are evaluated on the global time grid
 k·``LARGE_SCALE_STEP_S`` (50 ms; each slot takes the point nearest its middle; a point is cached and reused by
-later captures while the UAV's position there agrees to 0.25 m) at the UAV's centre (the shadowing field at the UE's
-position instead with ``Environment.shadowing_anchor="ue"``, TR 38.901 §7.6.3.1); the geometry of every path (lengths,
+later captures while the UAV's position there agrees to 0.25 m) for the link from the UE to the UAV's centre: the
+shadowing and LOS-state fields are fields over links, shared by every UE (nearby UEs see alike values, TR 38.901
+§7.6.3.1), that change with the UAV's position too (the shadowing not, with ``Environment.shadowing_anchor="ue"``);
+the geometry of every path (lengths,
 antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms), interpolated to each slot's middle;
 small-scale quantities per slot per antenna. Arithmetic: geometry in float64, per-slot phasors and the signal in
 complex64 (phases reduced modulo 2π in float64 first).
@@ -77,12 +79,13 @@ class Environment:
     shadowing, multipath : switch shadow fading / the scattered paths off (the direct path stays).
     delay_spread_s : scattered-path delay spread; None: the Table 7.5-6 median for the model and state.
     k_factor_db : Rician K under LOS; None: drawn per UE from Table 7.5-6.
-    shadowing_anchor : where the spatially consistent shadow-fading field is evaluated. "uav" (default): at the
-        UAV's horizontal position, so a UE's shadowing changes as the UAV moves (decorrelating over the UT-side
-        distance of Table 7.5-6, e.g. 37 m in RMa LOS). "ue": at the UE's horizontal position, as TR 38.901
-        §7.6.3.1 defines spatial consistency: the field is correlated over the UT's positions, and here the UAV
-        stands on the BS side of the formulas (h_BS = UAV altitude), so the link's shadowing is a constant for a
-        static UE and varies only as a UE moves. The LOS-state field (§7.6.3.3) stays at the UAV in both.
+    shadowing_anchor : what the spatially consistent shadow fading depends on. It is one field over links
+        (``channel.LinkField``), correlated over the UEs' positions with the decorrelation distance of Table 7.5-6
+        (e.g. 37 m in RMa LOS) as TR 38.901 §7.6.3.1 defines spatial consistency, so UEs close together are
+        shadowed alike. "uav" (default): it also decorrelates as the UAV moves, over the same distance, so a
+        static UE's shadowing changes along the flight. "ue": it does not (the UAV stands on the BS side of the
+        formulas, h_BS = UAV altitude), so a static UE's link keeps one value. The LOS-state field (§7.6.3.3) is
+        a field over links in both, decorrelating over the UE's and the UAV's positions (Table 7.6.3.1-2).
     """
 
     model: str = "UMa"
@@ -131,14 +134,11 @@ def _lay_out_symbols(td: np.ndarray, cps, sig: np.ndarray) -> None:
 
 
 class _UeState:
-    """What the scene keeps per UE: random fields, scatterers, O2I loss, precomputed frequency-domain content."""
+    """What the scene keeps per UE: scatterers, O2I loss, precomputed frequency-domain content."""
 
     def __init__(self, ue: Ue, env: Environment, fc: float, n_rb_grid: int, rng: np.random.Generator):
-        r = rng.spawn(7)
+        r = rng.spawn(7)  # r[0:3] unused: the large-scale fields are the scene's, shared by every UE
         self.ue = ue
-        self.sf_field = {True: ch.GaussianField(r[0], ch.sf_decorrelation_m(env.model, True)),
-                         False: ch.GaussianField(r[1], ch.sf_decorrelation_m(env.model, False))}  # fmt: skip
-        self.los_field = ch.GaussianField(r[2], ch.los_decorrelation_m(env.model))
         self.scat = {}
         for los, rr in ((True, r[3]), (False, r[4])):
             params = ch.small_scale_params(env.model, los, fc)
@@ -284,6 +284,18 @@ class RfScene:
         kids = rng.spawn(1 + len(self.ues) + len(self.interferers))
         self._noise_rng = kids[0]
         self._states = [_UeState(u, self.env, self.carrier_hz, self.n_rb_grid, r) for u, r in zip(self.ues, kids[1:])]
+        # the large-scale fields over links (§7.6.3): SF under LOS, SF under NLOS, the LOS state; one set for every UE,
+        # so UEs close together see alike shadowing and LOS (a later child: the other streams are unchanged)
+        f_rng = rng.spawn(1)[0].spawn(3)
+        d_sf = {los: ch.sf_decorrelation_m(self.env.model, los) for los in (True, False)}
+        ue_anchor = self.env.shadowing_anchor == "ue"
+        d_los = ch.los_decorrelation_m(self.env.model)
+        self._link_fields = (ch.LinkField(f_rng[0], d_sf[True], None if ue_anchor else d_sf[True]),
+                             ch.LinkField(f_rng[1], d_sf[False], None if ue_anchor else d_sf[False]),
+                             ch.LinkField(f_rng[2], d_los, d_los))  # fmt: skip
+        self._k_ue = np.stack([f.k_ue for f in self._link_fields])  # (3, N, 2)
+        self._k_uav = np.stack([f.k_uav for f in self._link_fields])
+        self._phi = np.stack([f.phi for f in self._link_fields])  # (3, N)
         self._intf_params = []
         for intf, r in zip(self.interferers, kids[1 + len(self.ues) :]):
             f = r.uniform(0.1, 1.0, (2, 3)) / intf.coherence_s
@@ -294,16 +306,6 @@ class RfScene:
             self._pool = ((z[0] + 1j * z[1]) / np.sqrt(2)).astype(np.complex64)
 
     # ------------------------------------------------------------------ large scale
-    def _field_stack(self, group: tuple[int, ...]):
-        cache = self.__dict__.setdefault("_fields", {})
-        if group not in cache:
-            fields = [[self._states[i].sf_field[True], self._states[i].sf_field[False], self._states[i].los_field]
-                      for i in group]  # fmt: skip
-            k = np.stack([np.stack([f.k for f in fs]) for fs in fields])  # (U, 3, N, 2)
-            phi = np.stack([np.stack([f.phi for f in fs]) for fs in fields])  # (U, 3, N)
-            cache[group] = (k, phi, fields[0][0].scale)
-        return cache[group]
-
     def _ue_positions(self, group: tuple[int, ...], t: np.ndarray) -> np.ndarray:
         """UE positions (U, m, 3) at times t (m,), m; static UEs from one cached table."""
         sts = [self._states[i] for i in group]
@@ -325,15 +327,12 @@ class RfScene:
         d3 = np.linalg.norm(d_vec, axis=-1)
         h_bs = np.broadcast_to(np.maximum(uav_pos[:, 2], 1.0)[None], d2.shape)
         h_ut = np.maximum(ue_pos[..., 2], 0.5)
-        k, phi, scale = self._field_stack(group)
         need_fields = env.shadowing or (env.los == "auto" and not env.buildings)
-        if need_fields:  # every UE's three fields (SF LOS, SF NLOS, LOS state) in one evaluation
-            if env.shadowing_anchor == "uav":
-                f = scale * np.cos(np.einsum("md,ufnd->ufmn", uav_pos[:, :2], k) + phi[:, :, None, :]).sum(axis=-1)
-            else:  # SF fields at each UE's position (§7.6.3.1), the LOS-state field at the UAV's
-                f_sf = np.cos(np.einsum("umd,ufnd->ufmn", ue_pos[..., :2], k[:, :2]) + phi[:, :2, None, :])
-                f_los = np.cos(np.einsum("md,und->umn", uav_pos[:, :2], k[:, 2]) + phi[:, 2, None, :])
-                f = scale * np.concatenate([f_sf, f_los[:, None]], axis=1).sum(axis=-1)
+        if need_fields:  # the three link fields (SF LOS, SF NLOS, LOS state) at every UE's links, one evaluation
+            ph = np.einsum("umd,fnd->ufmn", ue_pos[..., :2], self._k_ue)
+            ph += np.einsum("md,fnd->fmn", uav_pos[:, :2], self._k_uav)[None]
+            ph += self._phi[None, :, None, :]
+            f = self._link_fields[0].scale * np.cos(ph).sum(axis=-1)  # (U, 3, m)
         if env.los == "los":
             los = np.ones(d2.shape, bool)
         elif env.los == "nlos":

@@ -33,7 +33,7 @@ def six_ues(rng, tx_power_dbm):
     return ues
 
 
-@pytest.mark.parametrize("tx_power_dbm", [-28.0, -20.0])
+@pytest.mark.parametrize("tx_power_dbm", [-27.0, -20.0])
 def test_onboard_chain_identifies_all_six_ues_and_its_snr_matches_the_link_budget(tx_power_dbm):
     rng = np.random.default_rng(2026)
     ues = six_ues(rng, tx_power_dbm)

@@ -58,10 +58,11 @@ def test_los_probability_table_7_4_2_1():
     assert ch.los_probability("RMa", d) == pytest.approx(math.exp(-(d - 10) / 1000))
 
 
-def _ring_scene(model, los, n_ue=1, shadowing=False, multipath=True, seed=0, fc=FC):
+def _ring_scene(model, los, n_ue=1, shadowing=False, multipath=True, seed=0, fc=FC, spacing_m=0.0):
+    """``n_ue`` isotropic UEs on a north-south line ``spacing_m`` apart from the origin (all at it by default)."""
     rng = np.random.default_rng(seed)
-    ues = [Ue(i, SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1), position_enu=[0.0, 0.0, 1.5], drift_ppm=0.0,
-              antenna=Dipole(isotropic=True)) for i in range(n_ue)]  # fmt: skip
+    ues = [Ue(i, SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1), position_enu=[0.0, -i * spacing_m, 1.5],
+              drift_ppm=0.0, antenna=Dipole(isotropic=True)) for i in range(n_ue)]  # fmt: skip
     env = Environment(model=model, los="los" if los else "nlos", shadowing=shadowing, multipath=multipath)
     return RfScene(ues, [1000.0, 0, 25], env, carrier_hz=fc, rng=rng, uav_antennas=UavAntennas.isotropic(),
                    noise="off")
@@ -89,7 +90,8 @@ def test_mean_received_power_follows_the_model_within_half_a_db(model, los):
 def test_shadowing_sigma_and_decorrelation_distance_recovered(model, los):
     sigma = ch.shadow_sigma_db(model, los)
     d_cor = ch.sf_decorrelation_m(model, los)
-    scene = _ring_scene(model, los, n_ue=40, shadowing=True, multipath=False, seed=3)
+    # 40 UEs 40·d_cor apart: independent realisations of the field along the same UAV line
+    scene = _ring_scene(model, los, n_ue=40, shadowing=True, multipath=False, seed=3, spacing_m=40 * d_cor)
     step = d_cor / 5
     xs = np.arange(0, 25 * d_cor, step)
     sf = np.array([[lk["shadowing_db"] for lk in scene.link_report(0.0, UavPose(position_enu=[x, 500.0, 25.0]))
@@ -191,10 +193,40 @@ def test_shadowing_anchored_at_the_ue_is_a_per_link_constant_with_the_models_sig
         sf = _sf(_anchor_scene("ue", ue_xy, seed), 0.0, uav_xy)
         assert np.ptp(sf, axis=1).max() < 1e-9  # the same at every UAV position
         per_ue.append(sf[:, 0])
-        # the same field as the UAV-anchored one: a UE at x reads what the UAV-anchored field reads with the UAV at x
-        sf_uav = _sf(_anchor_scene("uav", ue_xy, seed), 0.0, ue_xy[:3])
-        assert np.diag(sf_uav[:3]) == pytest.approx(sf[:3, 0], abs=1e-9)
     assert np.std(np.concatenate(per_ue)) == pytest.approx(sigma, rel=0.15)
+
+
+@pytest.mark.parametrize("anchor", ["uav", "ue"])
+def test_shadowing_is_spatially_consistent_across_ues(anchor):
+    """TR 38.901 §7.6.3.1: the shadowing of UEs Δ apart correlates as exp(−Δ/d_cor) (both anchors); UEs at one
+    spot (phones in one car) are shadowed alike wherever the UAV is."""
+    d_cor = ch.sf_decorrelation_m("UMa", True)
+    far = 30 * d_cor  # pairs this far from each other are independent
+    ue_xy = [(i * far, j * (d_cor if k else 0.0) + k * 0.5 * far) for i in range(30) for k in (0, 1) for j in (0, 1)]
+    # UE 4i: a pair's first UE; 4i+1 at the same spot; 4i+2, 4i+3 half a grid away, d_cor apart
+    pairs_d, pairs_0 = [], []
+    for seed in (1, 2, 3, 4):
+        sf = _sf(_anchor_scene(anchor, ue_xy, seed), 0.0, [(40.0, -60.0), (900.0, 300.0)])
+        assert np.array_equal(sf[0::4], sf[1::4])  # co-located UEs: equal at every UAV position
+        pairs_d.append(sf[2::4]), pairs_0.append(sf[3::4])
+    a, b = np.concatenate(pairs_d).ravel(), np.concatenate(pairs_0).ravel()
+    rho = np.mean(a * b) / math.sqrt(np.mean(a * a) * np.mean(b * b))
+    assert rho == pytest.approx(math.exp(-1), abs=0.15)
+
+
+def test_los_state_is_a_field_over_links_co_located_ues_share_it():
+    """§7.6.3.3 with no buildings: the LOS state is drawn from a spatially consistent field against the LOS
+    probability; UEs at one spot see the same state at every UAV position, and it changes as the UAV flies."""
+    ues = [Ue(i, SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1), position_enu=[x, 0.0, 1.5], drift_ppm=0.0,
+              antenna=Dipole(isotropic=True)) for i, x in enumerate((0.0, 0.0))]  # fmt: skip
+    env = Environment(model="UMa", los="auto", shadowing=False, multipath=False)
+    scene = RfScene(ues, [1000.0, 0, 25], env, carrier_hz=FC, rng=np.random.default_rng(7),
+                    uav_antennas=UavAntennas.isotropic(), noise="off")  # fmt: skip
+    xs = np.linspace(-400, 400, 81)
+    los = np.array([[lk["los"] for lk in scene.link_report(0.0, UavPose(position_enu=[x, 150.0, 25.0]))
+                     if lk["antenna"] == 0] for x in xs]).T  # fmt: skip
+    assert np.array_equal(los[0], los[1])
+    assert 0 < los[0].sum() < len(xs)  # both states along 800 m at 150 m off (P_LOS ≈ 0.2…0.5)
 
 
 def test_shadowing_anchored_at_the_ue_varies_as_the_ue_moves_and_uav_anchor_is_the_default():
