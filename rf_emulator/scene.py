@@ -890,19 +890,20 @@ class RfScene:
         """Per UE id: (2, M) complex channel on its SRS subcarriers at ``t_s`` (amplitude ratio rx/tx, √W per √W),
         with large-scale loss, antennas and multipath; the phase reference is the UE's transmitted symbol and the
         delay reference its direct path to the UAV centre (the common arrival delay is excluded)."""
-        h, _, _, _, _ = self._responses(t_s, pose)
+        h = self._responses(t_s, pose)[0]
         return {st.ue.ue_id: hu for st, hu in zip(self._states, h)}
 
     def _responses(self, t_s: float, pose: UavPose):
         """Every UE's channel on its SRS subcarriers at one instant, geometry vectorised over UEs.
 
         Returns h (list of (2, M_u) complex), the large-scale dict of ``_large_scale_all`` (U, 1), path lengths
-        (U, 2, 1 + P) m, UE positions (U, 3) and the antenna positions (2, 3)."""
+        (U, 2, 1 + P) m, UE positions (U, 3), the antenna positions (2, 3) and the direct path's antenna factor
+        F_t·F_r·(p_t·p_r) (U, 2)."""
         pos = pose.position_enu[None, :]
         ant_pos, ant_axes = self._antenna_world(pos, pose.rotation[None])
         group = tuple(range(len(self._states)))
         if not group:
-            return [], {}, np.zeros((0, 2, 1)), np.zeros((0, 3)), ant_pos[0]
+            return [], {}, np.zeros((0, 2, 1)), np.zeros((0, 3)), ant_pos[0], np.zeros((0, 2))
         ls = self._large_scale_all(group, np.array([t_s]), pos)
         ue_pos = ls["ue_pos"]  # (U, 1, 3)
         length, g = self._paths_all(group, ue_pos, ant_pos, ant_axes)  # (U, 1, 2, 1 + P)
@@ -920,7 +921,7 @@ class RfScene:
         for u, st in enumerate(self._states):
             f_sc = (st.cfg.subcarriers(0) - st.n_sc // 2) * subcarrier_spacing(st.cfg.mu)
             h.append(np.einsum("ap,apk->ak", a[u], np.exp(-2j * np.pi * excess[u][:, :, None] * f_sc)))  # (2, M)
-        return h, ls, length, ue_pos[:, 0], ant_pos[0]
+        return h, ls, length, ue_pos[:, 0], ant_pos[0], g[:, :, 0]
 
     def link_report(self, t_s: float, pose: UavPose) -> list[dict]:
         """Per UE per antenna: propagation truth at ``t_s`` for the world log and checks.
@@ -930,10 +931,11 @@ class RfScene:
         plus the drift error), doppler_hz (direct path), mean_rx_power_dbm (P_tx − PL − SF − O2I: isotropic
         antennas, no fading), rx_power_dbm (SRS power actually received: P_tx · mean |H|² over its subcarriers,
         antennas and fading included), snr_db (rx_power over the noise k·T0·F in the SRS subband 12·m_SRS·Δf —
-        the receiver's √M/(1−√M) convention).
+        the receiver's √M/(1−√M) convention), antenna_gain_db (the direct path's 20·log₁₀|F_t·F_r·(p_t·p_r)|: both
+        dipole patterns and their polarisation match, 0 between isotropic ends; at most −300 dB at a null).
         """
         out = []
-        h_all, ls, length_all, ue_all, ant_pos = self._responses(t_s, pose)
+        h_all, ls, length_all, ue_all, ant_pos, g_dir = self._responses(t_s, pose)
         for u, st in enumerate(self._states):
             h, length, ue_pos = h_all[u], length_all[u], ue_all[u]
             los = bool(ls["los"][u, 0])
@@ -956,5 +958,6 @@ class RfScene:
                     "doppler_hz": float(-np.dot(pose.velocity_enu - st.ue.velocity(t_s), u_dir) * f_u / ch.C),
                     "mean_rx_power_dbm": p_tx - pl - sf - o2i,
                     "rx_power_dbm": float(p_rx), "snr_db": float(p_rx - noise_dbm),
+                    "antenna_gain_db": 20 * math.log10(max(abs(float(g_dir[u, ant])), 1e-15)),
                 })  # fmt: skip
         return out

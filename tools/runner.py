@@ -280,13 +280,26 @@ def summarise(scenario: Scenario, result: dict, *,
 def _mean_budget(oracles: list[dict]) -> dict | None:
     """Mean of each error-budget entry of the UEs' oracles (m), or None when none has a budget."""
     bs = [o["budget_m"] for o in oracles if o.get("budget_m")]
-    return {k: float(np.mean([b[k] for b in bs])) for k in bs[0]} if bs else None
+    return {k: float(np.mean([b[k] for b in bs])) for k in bs[0] if all(k in b for b in bs)} if bs else None
+
+
+#: The oracle's error-budget steps (summary.json ``budget_m`` keys) and how the run and sweep lines name them.
+BUDGET_STEPS = (("path_loss_only", "path loss only"), ("with_shadowing", "+ shadowing"),
+                ("with_antennas", "+ antennas"), ("with_antennas_and_fading", "+ fading"))
+
+
+def budget_line(budget: dict) -> str:
+    """One line of an oracle error budget (m): each step that is present, in order."""
+    parts = [f"{label} {budget[k]:.2f} m" + (" (the flight pattern)" if k == "path_loss_only" else "")
+             for k, label in BUDGET_STEPS if k in budget]
+    return ", ".join(parts)
 
 
 def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> dict | None:
     """Mean-shift (Alg. 2) on the true link power along the flown captures (see :func:`summarise`), and its error
-    budget: the same on the mean path loss alone (what the flight pattern allows), and with the shadowing added
-    (antenna patterns, polarisation and fading are what the full oracle adds to that)."""
+    budget, each step adding one part of the channel: the mean path loss alone (what the flight pattern allows),
+    with the shadowing (and the car's O2I loss), with the direct path's antenna patterns and polarisation match
+    (the better antenna), and with everything (multipath fading too: the full oracle)."""
     from onboard.localise import mean_shift_localise
 
     tracks = links.get(ue_id) or {}
@@ -297,11 +310,13 @@ def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> 
         for row in track:
             t, rx = row[0], row[2]
             mean_rx, pl = (row[3], row[4]) if len(row) >= 5 else (math.nan, math.nan)
+            ant = mean_rx + row[5] if len(row) >= 6 else math.nan
             old = per_t.get(t)
             if old is None:
-                per_t[t] = [rx, -pl, mean_rx]
+                per_t[t] = [rx, -pl, mean_rx, ant]
             else:
                 old[0] = max(old[0], rx)
+                old[3] = max(old[3], ant)
     alt = cfg.flight.altitude_m
     pts, g = [], []
     for t, e, n, u in captures:
@@ -321,9 +336,12 @@ def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> 
 
     e, n = alg2(0)
     out = {"east": e, "north": n, "error_m": float(math.hypot(e - true[0], n - true[1])), "n": len(g)}
-    if np.all(np.isfinite(garr[:, 1:])):
+    if np.all(np.isfinite(garr[:, 1:3])):
         budget = {}
-        for key, col in (("path_loss_only", 1), ("with_shadowing", 2)):
+        steps = [("path_loss_only", 1), ("with_shadowing", 2)]
+        if np.all(np.isfinite(garr[:, 3])):  # logs from before the antenna gain was recorded lack this step
+            steps.append(("with_antennas", 3))
+        for key, col in steps:
             be, bn = alg2(col)
             budget[key] = float(math.hypot(be - true[0], bn - true[1]))
         budget["with_antennas_and_fading"] = out["error_m"]
@@ -538,9 +556,7 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
               file=out)
     if s.get("oracle_budget_m"):
         b = s["oracle_budget_m"]
-        print(f"  oracle error budget: path loss only {b['path_loss_only']:.2f} m (the flight pattern), "
-              f"+ shadowing {b['with_shadowing']:.2f} m, + antennas and fading {b['with_antennas_and_fading']:.2f} m",
-              file=out)
+        print(f"  oracle error budget: {budget_line(b)}", file=out)
     rtf = s.get("realtime_factor")
     rtf_txt = f"{rtf:.1f}x real time" if rtf else ""
     print(f"  sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall: {rtf_txt}", file=out)

@@ -61,7 +61,8 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
     out["oracle"] = {"mean_m": float(np.mean(orc)), "std_m": float(np.std(orc)), "n": len(orc)} if orc else {"n": 0}
     bud = [u["oracle"]["budget_m"] for u in ues if u.get("oracle") and u["oracle"].get("budget_m")]
     if bud:
-        out["oracle"]["budget_m"] = {k: float(np.mean([b[k] for b in bud])) for k in bud[0]}
+        out["oracle"]["budget_m"] = {k: float(np.mean([b[k] for b in bud])) for k in bud[0]
+                                     if all(k in b for b in bud)}  # fmt: skip
     out["found_fraction"] = float(np.mean([u["found"] for u in ues])) if ues else None
     out["identified_fraction"] = float(np.mean([u["identified"] for u in ues])) if ues else None
     out["identification_errors"] = int(sum(u.get("identification_errors", 0) for u in ues))
@@ -137,8 +138,9 @@ def main(argv: list[str]) -> int:
             print(f"{name}: mean error {st['mean_m']:.2f} m ± {st['std_m']:.2f} m over {st['n']} UE estimates")
     b = agg["oracle"].get("budget_m")
     if b:
-        print(f"oracle (Alg. 2 on the true link power): {agg['oracle']['mean_m']:.2f} m; path loss only "
-              f"{b['path_loss_only']:.2f} m (the flight pattern), + shadowing {b['with_shadowing']:.2f} m")
+        from tools import runner
+
+        print(f"oracle (Alg. 2 on the true link power): {agg['oracle']['mean_m']:.2f} m; {runner.budget_line(b)}")
     print(f"found {agg['found_fraction']:.0%}, identified {agg['identified_fraction']:.0%}; "
           f"{out / 'sweep.json'}, {out / 'error_cdf.png'}")
     return 0

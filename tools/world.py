@@ -554,8 +554,8 @@ class World:
     mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``: the vehicle, or the :class:`MavlinkRelay` in
         front of it when the scenario has MAVLink outages)
     link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm, mean received power
-        dBm (P_tx − PL − SF − O2I), path loss dB) of every capture, from the scene's link reports (identification
-        errors, the oracle and its error budget)
+        dBm (P_tx − PL − SF − O2I), path loss dB, direct-path antenna gain dB) of every capture, from the scene's
+        link reports (identification errors, the oracle and its error budget)
     capture_positions : (capture start s, east, north, up) of the UAV's true position at every capture
     realtime : whether the clock is paced to the wall clock
     """
@@ -633,7 +633,7 @@ class World:
             per_ant = self.link_tracks.setdefault(str(lk["ue_id"]), {})
             per_ant.setdefault(int(lk["antenna"]), []).append(
                 (t, float(lk["snr_db"]), float(lk["rx_power_dbm"]), float(lk["mean_rx_power_dbm"]),
-                 float(lk["pathloss_db"])))
+                 float(lk["pathloss_db"]), float(lk["antenna_gain_db"])))
         p = pose.position_enu
         self.capture_positions.append((t, float(p[0]), float(p[1]), float(p[2])))
         if self.log is not None:

@@ -120,6 +120,7 @@ SCHEMAS: dict[str, dict] = {
                         "los": {"type": "boolean"},
                         "delay_s": {"type": "number"},
                         "snr_db": {"type": "number"},
+                        "antenna_gain_db": {"type": "number"},
                     },
                 },
             },
@@ -404,8 +405,8 @@ def metadata(path: str | Path) -> dict[str, dict[str, str]]:
 
 def link_tracks(path: str | Path) -> dict[str, dict[int, list[tuple[float, ...]]]]:
     """Per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm, mean received power dBm, path loss
-    dB) from the ``/links`` topic (``tools.world.World.link_tracks``); missing values are −inf (NaN for the path
-    loss)."""
+    dB, direct-path antenna gain dB) from the ``/links`` topic (``tools.world.World.link_tracks``); missing values
+    are −inf (NaN for the path loss and the antenna gain, which older logs lack)."""
     out: dict[str, dict[int, list[tuple[float, ...]]]] = {}
 
     def num(v, missing):
@@ -416,5 +417,6 @@ def link_tracks(path: str | Path) -> dict[str, dict[int, list[tuple[float, ...]]
         for lk in m.get("links", []):
             out.setdefault(str(lk["ue_id"]), {}).setdefault(int(lk["antenna"]), []).append(
                 (t, num(lk.get("snr_db"), -math.inf), num(lk.get("rx_power_dbm"), -math.inf),
-                 num(lk.get("mean_rx_power_dbm"), -math.inf), num(lk.get("pathloss_db"), math.nan)))
+                 num(lk.get("mean_rx_power_dbm"), -math.inf), num(lk.get("pathloss_db"), math.nan),
+                 num(lk.get("antenna_gain_db"), math.nan)))
     return out

@@ -45,7 +45,7 @@ def test_ci_smoke_flies_the_whole_mission(smoke):
         assert u["measurements"] > 100
         assert u["estimates"]["mean_shift"]["error_m"] <= CI_MAX_ERROR_M, u
     b = s["oracle_budget_m"]
-    assert set(b) == {"path_loss_only", "with_shadowing", "with_antennas_and_fading"}
+    assert set(b) == {"path_loss_only", "with_shadowing", "with_antennas", "with_antennas_and_fading"}
     assert all(0.0 <= v < CI_MAX_ERROR_M for v in b.values()), b
     first = smoke["first"]
     on_disk = json.loads((first / "summary.json").read_text())
@@ -105,9 +105,10 @@ def test_cli_rejects_bad_scenarios(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def test_oracle_error_budget_separates_flight_pattern_and_shadowing():
+def test_oracle_error_budget_separates_flight_pattern_shadowing_and_antennas():
     """The oracle's budget on a synthetic flight: a grid centred on the UE (the flight pattern costs nothing),
-    the mean path loss alone finds it; a shadowing ramp of 0.3 dB/m eastward drags Alg. 2 east by metres."""
+    the mean path loss alone finds it; a shadowing ramp of 0.3 dB/m westward drags Alg. 2 west by metres; an
+    antenna gain ramp of 0.6 dB/m northward, added on top, drags it north."""
     from onboard.mission_config import MissionConfig
 
     s = sc.load("rural_4ue")
@@ -122,14 +123,22 @@ def test_oracle_error_budget_separates_flight_pattern_and_shadowing():
             pl = 20 * np.log10(d) + 40.0
             sf = -0.3 * (x - ue[0])  # shadowing "gain" increasing east
             caps.append((t, float(x), float(y), home_up + 25.0))
-            track.append((t, 30.0, -pl + sf + 0.5 * np.sin(7 * t), -pl + sf, pl))
+            gain = 0.6 * (y - ue[1])
+            track.append((t, 30.0, -pl + sf + gain + 0.5 * np.sin(7 * t), -pl + sf, pl, gain))
             t += 1.0
     links = {"UE1": {0: track}}
     o = runner._oracle(s, cfg, "UE1", links, caps, ue)
     b = o["budget_m"]
     assert b["path_loss_only"] < 1.0
     assert b["with_shadowing"] > 5.0 and o["east"] < ue[0]  # pulled toward the low-loss (west) side
+    assert b["with_antennas"] > b["with_shadowing"] + 3.0 and o["north"] > ue[1] + 3.0  # and toward the gain
     assert b["with_antennas_and_fading"] == o["error_m"]
     assert runner._mean_budget([o, o]) == pytest.approx(b)
+    # a log without the antenna gain: the budget lacks that step; the mean over runs keeps the common steps
+    o5 = runner._oracle(s, cfg, "UE1", {"UE1": {0: [r[:5] for r in track]}}, caps, ue)
+    assert set(o5["budget_m"]) == {"path_loss_only", "with_shadowing", "with_antennas_and_fading"}
+    assert set(runner._mean_budget([o, o5])) == set(o5["budget_m"])
+    line = runner.budget_line(b)
+    assert line.index("path loss only") < line.index("+ shadowing") < line.index("+ antennas") < line.index("+ fading")
     old = {"UE1": {0: [r[:3] for r in track]}}  # tracks of an older world log: no budget, the oracle stays
     assert "budget_m" not in runner._oracle(s, cfg, "UE1", old, caps, ue)
