@@ -13,7 +13,8 @@ topic               schema                  payload
 ``/uav/state``      ``lawnhil.UavTruth``      ENU position/velocity (m, m/s), roll/pitch/yaw (rad), battery
 ``/ue/truth``       ``foxglove.LocationFix``  each UE's true position (frame_id = UE id), at each capture
 ``/map``            ``foxglove.SceneUpdate``  area, obstacles, gNB and UEs in the ENU frame ``enu`` (at t = 0)
-``/links``          ``lawnhil.Links``         per capture, per UE per antenna: path loss, LOS, delay, SNR
+``/links``          ``lawnhil.Links``         per capture, per UE per antenna: path loss, shadowing, LOS, delay,
+                                              SNR, received power, the direct path's antenna gain
 ``/captures``       ``lawnhil.Capture``       each rx() capture: start, duration, UAV pose at its start
 ``/mavlink/to_vehicle``    ``lawnhil.MavlinkRaw``  each MAVLink message onboard → vehicle: fields and raw bytes
 ``/mavlink/from_vehicle``  ``lawnhil.MavlinkRaw``  each MAVLink message vehicle → onboard
