@@ -87,6 +87,22 @@ def test_rural_urban_match_section_va():
     assert not sc.load("rural_4ue").environment.obstacles
 
 
+@pytest.mark.parametrize("base", ["rural_4ue", "urban_4ue"])
+def test_ideal_variants_differ_from_section_va_only_in_the_channel(base):
+    """rural_4ue_ideal / urban_4ue_ideal: the §V-A set-up with no shadowing and isotropic UEs, and the physics
+    estimator told so; everything else (UEs, SRS, area, flight, radio, buildings, seed) is the parent's."""
+    ideal, parent = sc.load(f"{base}_ideal").to_dict(), sc.load(base).to_dict()
+    assert ideal["environment"] == {**parent["environment"], "shadowing": False}
+    assert all(u["antenna"] == {"kind": "isotropic", "orientation_deg": None} for u in ideal["ues"])
+    assert [{**u, "antenna": None} for u in ideal["ues"]] == [{**u, "antenna": None} for u in parent["ues"]]
+    loc = ideal["mission"]["localise"]
+    assert loc == {**parent["mission"]["localise"], "ue_antenna": "isotropic", "shadowing_sigma_db": 0.0}
+    same = set(parent) - {"name", "description", "source", "ues", "environment", "mission", "extends"}
+    assert {k: ideal[k] for k in same} == {k: parent[k] for k in same}
+    assert {k: v for k, v in ideal["mission"].items() if k not in ("name", "localise")} == \
+        {k: v for k, v in parent["mission"].items() if k not in ("name", "localise")}
+
+
 def test_minimal_defaults_and_frozen(tmp_path):
     s = sc.load(write(tmp_path, "mini", MINIMAL))
     assert s.seed == 4 and s.radio.capture_interval_s == 1.0 and s.environment.model == "RMa"
