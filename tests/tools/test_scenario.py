@@ -96,7 +96,7 @@ def test_ideal_variants_differ_from_section_va_only_in_the_channel(base):
     assert all(u["antenna"] == {"kind": "isotropic", "orientation_deg": None} for u in ideal["ues"])
     assert [{**u, "antenna": None} for u in ideal["ues"]] == [{**u, "antenna": None} for u in parent["ues"]]
     loc = ideal["mission"]["localise"]
-    assert loc == {**parent["mission"]["localise"], "ue_antenna": "isotropic", "shadowing_sigma_db": 0.0}
+    assert loc == {**parent["mission"]["localise"], "ue_antenna": "isotropic"}
     same = set(parent) - {"name", "description", "source", "ues", "environment", "mission", "extends"}
     assert {k: ideal[k] for k in same} == {k: parent[k] for k in same}
     assert {k: v for k, v in ideal["mission"].items() if k not in ("name", "localise")} == \
