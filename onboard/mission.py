@@ -66,6 +66,7 @@ class Mission:
         self._waypoints: list[tuple[float, float]] = []
         self._queue: list[str] = []
         self._refined: list[str] = []
+        self._hex_centres: dict[str, tuple[float, float]] = {}  # refined UE → its hexagon's last centre (m)
         self._retried_missing = False
         self.refining: str | None = None
         self._k = 0
@@ -253,6 +254,7 @@ class Mission:
         if self.refining is not None:
             self._refined.append(self.refining)
             self.refine_log.append((self.refining, self._refine_t0, now))
+            self._hex_centres[self.refining] = tuple(self._hex_centre)
             self.refining = None
         if not self._queue and not self._retried_missing:
             self._retried_missing = True
@@ -274,6 +276,14 @@ class Mission:
 
         self._queue.sort(key=dist)
         u = self._queue.pop(0)
+        shared = self._shared_hexagon(u, now, steer_fit)
+        if shared is not None:  # every UE is heard at every capture: the hexagon flown there refined this one too
+            v, d = shared
+            self._event(f"{u} shares the refinement of {v} ({d:.1f} m from its centre)")
+            self._refined.append(u)
+            self.refine_log.append((u, now, now))
+            self._next_ue(now)
+            return
         self.refining = u
         self._refine_t0 = now
         self._hex_centre = self.loc.estimate(u, now, fit=steer_fit).position
@@ -284,6 +294,17 @@ class Mission:
         if self.phase != "REFINE":
             self._go("REFINE", now)
         self._goto(*hexagon(self._hex_centre, self.cfg.refine.radius_m, self._theta0, self._k), now)
+
+    def _shared_hexagon(self, u: str, now: float, steer_fit: bool) -> tuple[str, float] | None:
+        """The refined UE (and the distance, m) whose last hexagon centre lies within ``refine.share_m`` of u's
+        estimate, or None (also when sharing is off)."""
+        share = self.cfg.refine.share_m
+        if share <= 0:
+            return None
+        p = self.loc.estimate(u, now, fit=steer_fit).position
+        near = [(v, math.hypot(p[0] - c[0], p[1] - c[1])) for v, c in self._hex_centres.items()]
+        near = [vd for vd in near if vd[1] <= share]
+        return min(near, key=lambda vd: vd[1]) if near else None
 
     def _refine(self, now):
         if self.paused:

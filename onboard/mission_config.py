@@ -201,6 +201,7 @@ class RefineConfig:
     laps: int = 1
     timeout_s: float = 150.0
     update_period_s: float = 3.0
+    share_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -428,6 +429,7 @@ def _refine(t: _Table) -> RefineConfig:
         laps=t.integer("laps", 1, lo=0, hi=10),
         timeout_s=t.number("timeout_s", 150.0, lo=1.0),
         update_period_s=t.number("update_period_s", 3.0, lo=0.0),
+        share_m=t.number("share_m", 0.0, lo=0.0, hi=500.0, why=" (UEs this close share a hexagon)"),
     )
     t.finish()
     return c

@@ -158,3 +158,19 @@ def test_path_loss_estimate_can_steer_and_refinement_can_be_skipped():
     res0, phases, _, _ = fly(mission=mission_dict(refine={"laps": 0}))
     assert res0.phase == "DONE" and "REFINE" not in [p for _, p in phases] and res0.refine_log == []
     assert res0.mission_time_s < res.mission_time_s
+
+
+def test_ues_close_together_share_one_refinement_hexagon():
+    """refine.share_m: phones in one car (UE4/UE5 1.5 m apart) get one hexagon, since every capture hears both;
+    the mission is shorter and both are still located. Off (0, the default), each UE gets its own."""
+    ues = {"UE1": (-25.0, 18.0, 1.0), "UE4": (-18.0, -14.0, 1.0), "UE5": (-16.8, -14.6, 1.0)}
+    own, _, _, _ = fly(ues=ues)
+    shared, _, _, _ = fly(ues=ues, mission=mission_dict(ues, refine={"share_m": 5.0}))
+    assert sorted(u for u, _, _ in own.refine_log) == sorted(u for u, _, _ in shared.refine_log) == sorted(ues)
+    spans = {u: b - a for u, a, b in shared.refine_log}
+    assert sorted(spans.values())[0] == 0.0 and sorted(spans.values())[1] > 10.0  # one of the car's two flew none
+    assert sum(1 for v in spans.values() if v == 0.0) == 1
+    assert shared.mission_time_s < own.mission_time_s - 10.0
+    for uid, (e, n, _) in ues.items():
+        est = shared.estimates[uid]
+        assert np.hypot(est.path_loss[0] - e, est.path_loss[1] - n) < 4.0, uid
