@@ -135,12 +135,17 @@ def main(argv: list[str]) -> int:
     for name in ("mean_shift", "path_loss"):
         st = agg[name]["all"]
         if st.get("n"):
-            print(f"{name}: mean error {st['mean_m']:.2f} m ± {st['std_m']:.2f} m over {st['n']} UE estimates")
+            groups = [(g, v) for g, v in agg[name].items() if g != "all" and v.get("n")]
+            split = "; " + ", ".join(f"{g} {v['mean_m']:.2f} m ± {v['std_m']:.2f} m" for g, v in groups) \
+                if len(groups) > 1 else ""
+            print(f"{name}: mean error {st['mean_m']:.2f} m ± {st['std_m']:.2f} m over {st['n']} UE estimates{split}")
     b = agg["oracle"].get("budget_m")
     if b:
         from tools import runner
 
         print(f"oracle (Alg. 2 on the true link power): {agg['oracle']['mean_m']:.2f} m; {runner.budget_line(b)}")
-    print(f"found {agg['found_fraction']:.0%}, identified {agg['identified_fraction']:.0%}; "
+    mt = agg.get("mission_time_s")
+    mt_txt = f"mission {mt['mean'] / 60:.2f} min (max {mt['max'] / 60:.2f}); " if mt else ""
+    print(f"found {agg['found_fraction']:.0%}, identified {agg['identified_fraction']:.0%}; {mt_txt}"
           f"{out / 'sweep.json'}, {out / 'error_cdf.png'}")
     return 0

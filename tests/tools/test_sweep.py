@@ -57,3 +57,25 @@ def test_identification_errors_from_true_links():
         {"t": 1.003, "ue_id": "A", "antenna": 0, "gamma_db": 54.0 + 25.0},  # 25 dB above what A can give
     ]
     assert runner.identification_errors(rows, links) == {"B": 1, "A": 1}
+
+
+def test_sweep_flies_every_seed_and_writes_the_aggregate(tmp_path, capsys):
+    """Two ci_smoke seeds as subprocesses (--jobs 2): a run directory each, sweep.json whose figures are the runs'
+    own, the error CDF, and the closing lines naming both estimators, the oracle's budget and the mission time."""
+    import json
+
+    out = tmp_path / "sw"
+    assert sweep.main(["ci_smoke", "--seeds", "1-2", "--out", str(out), "--jobs", "2"]) == 0
+    runs = [json.loads((out / f"seed{s}" / "summary.json").read_text()) for s in (1, 2)]
+    assert [r["seed"] for r in runs] == [1, 2] and all(r["completed"] for r in runs)
+    agg = json.loads((out / "sweep.json").read_text())
+    assert agg["seeds"] == [1, 2] and agg["completed"] == 2
+    errs = [u["estimates"]["path_loss"]["error_m"] for r in runs for u in r["ues"]]
+    assert agg["path_loss"]["all"]["mean_m"] == pytest.approx(sum(errs) / len(errs))
+    assert agg["mission_time_s"]["max"] == max(r["mission_time_s"] for r in runs)
+    assert (out / "error_cdf.png").stat().st_size > 10_000
+    text = capsys.readouterr().out
+    assert "seed 1: DONE" in text and "seed 2: DONE" in text
+    assert "mean_shift: mean error" in text and "path_loss: mean error" in text
+    assert "path loss only" in text and "+ fading" in text and "mission " in text
+    assert sweep.main(["ci_smoke", "--seeds", "2-1"]) == 2  # a bad range is an error, nothing flown
