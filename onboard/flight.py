@@ -205,7 +205,9 @@ class Flight:
         from onboard.dsp.receiver import SrsReceiver, UeSrs
 
         ues = [UeSrs(u.ue_id, make_srs_config(u.srs)) for u in self.cfg.ues]
-        return SrsReceiver(ues, self.radio["sample_rate"], self.cfg.radio.n_rb_grid, m_th=self.cfg.detection.m_th)
+        det = self.cfg.detection
+        return SrsReceiver(ues, self.radio["sample_rate"], self.cfg.radio.n_rb_grid, m_th=det.m_th,
+                           component_snr_db=det.component_snr_db)
 
     # --- logging hooks ------------------------------------------------------------------------------------------
     def _on_rx(self, m) -> None:

@@ -233,6 +233,7 @@ class DetectionConfig:
     m_th: float = 0.6
     gamma_th: float = 0.6
     gamma_scale: str = "amplitude"
+    component_snr_db: float | None = None
 
 
 @dataclass(frozen=True)
@@ -504,6 +505,8 @@ def _detection(t: _Table) -> DetectionConfig:
         m_th=t.number("m_th", 0.6, lo=0.0, hi=1.0, lo_open=True, why=" (§IV-A threshold on M[n] ∈ [0, 1])"),
         gamma_th=t.number("gamma_th", 0.6, lo=0.0, hi=1.0, why=" (§IV-E threshold on normalised γ)"),
         gamma_scale=t.string("gamma_scale", "amplitude", choices=("amplitude", "power")),
+        component_snr_db=t.number("component_snr_db", None, lo=-20.0, hi=40.0,
+                                  why=" (post-de-spreading SNR gate on a component, dB)"),
     )
     t.finish()
     return c

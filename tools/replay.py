@@ -230,7 +230,7 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
             if receiver is None:
                 ues = [UeSrs(u.ue_id, make_srs_config(u.srs)) for u in cfg.ues]
                 receiver = SrsReceiver(ues, float(header["sample_rate"]), cfg.radio.n_rb_grid,
-                                       m_th=cfg.detection.m_th)
+                                       m_th=cfg.detection.m_th, component_snr_db=cfg.detection.component_snr_db)
             fs = float(header["sample_rate"])
             report.processed += 1
             order.append((report.buffers - 1, capture))

@@ -33,12 +33,29 @@ class Components:
         (B,) number of components the BIC supports (0: the detection is a false positive).
     bic : numpy.ndarray
         (B, I + 1) BIC after 0..I components.
+    noise : numpy.ndarray
+        (B,) residual energy per sample left after the ``count`` supported components, E_count/(M − count): the
+        noise level each component's M·|â|² is measured against (:func:`component_snr_db`).
     """
 
     freq: np.ndarray
     amp: np.ndarray
     count: np.ndarray
     bic: np.ndarray
+    noise: np.ndarray
+
+
+def component_snr_db(comp: Components, m_sc: int) -> np.ndarray:
+    """(B, I) post-de-spreading SNR of every component, 10·log₁₀(M·|â|² / noise), dB (−inf for padding).
+
+    Beyond the paper: a UE's component at SNR ρ per subcarrier measures about M·ρ (M = 24: ρ + 13.8 dB, +0.5 dB
+    from the residual's lost degrees of freedom). A component of pure noise that the BIC keeps (the strongest of
+    the dictionary bins, against a residual it has left lower) measures 9 dB at the median and below 12.6 dB in
+    99 % of cases (M = 24). The receiver's ``component_snr_db`` gate drops components below it: the noise the BIC
+    lets through when a UE is not heard (an antenna in a polarisation null, a phone behind a building).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 10 * np.log10(m_sc * np.abs(comp.amp) ** 2 / np.maximum(comp.noise, 1e-300)[:, None])
 
 
 def despread(spectrum: np.ndarray, base: np.ndarray, big_l: int) -> np.ndarray:
@@ -131,7 +148,8 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     beyond = np.arange(max_components)[None, :] >= count[:, None]
     freq[beyond] = np.nan
     amp[beyond] = 0
-    return Components(freq=freq, amp=amp, count=count, bic=bic)
+    noise = energies[np.arange(b), count] / np.maximum(m_sc - count, 1)
+    return Components(freq=freq, amp=amp, count=count, bic=bic, noise=noise)
 
 
 def assign_shifts(freq: np.ndarray, shifts: np.ndarray, n_cs_max: int, big_l: int) -> tuple[np.ndarray, np.ndarray]:

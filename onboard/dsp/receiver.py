@@ -31,7 +31,7 @@ import scipy.fft
 from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
 
 from .channelise import BandFilter, Subband, band_mask, build_subbands
-from .identify import assign_shifts, matching_pursuit
+from .identify import assign_shifts, component_snr_db, matching_pursuit
 from .sync import cfo_from_p, find_first, snr_from_metric
 from .track import Tracker
 
@@ -231,6 +231,9 @@ class SrsReceiver:
         Length of the acquisition band filter (default ≈ 0.38·N, odd).
     on_event : callable | None
         Called with each :class:`SyncEvent`.
+    component_snr_db : float | None
+        Beyond the paper: components whose post-de-spreading SNR (:func:`~onboard.dsp.identify.component_snr_db`)
+        is below this (dB) are not reported as a UE's measurement; None (default) reports every one the BIC keeps.
     """
 
     YOUNG_TRACK = 32
@@ -259,6 +262,7 @@ class SrsReceiver:
         oversample: int = 1,
         numtaps: int | None = None,
         on_event: Callable[[SyncEvent], None] | None = None,
+        component_snr_db: float | None = None,
     ) -> None:
         if not 0.0 < m_th < 1.0:
             raise ValueError(f"m_th = {m_th}: the threshold M_th must be in (0, 1) (paper §IV-A)")
@@ -273,6 +277,7 @@ class SrsReceiver:
         self.m_th = float(m_th)
         self.delta = float(delta)
         self.oversample = int(oversample)
+        self.component_snr_db = None if component_snr_db is None else float(component_snr_db)
         self.mu = ues[0].srs.mu if ues else 1
         self.subbands: list[Subband] = build_subbands([(u.ue_id, u.srs) for u in ues], sample_rate, n_rb_grid)
         self.fft_size = fft_size_for(sample_rate, self.mu)
@@ -681,7 +686,10 @@ class SrsReceiver:
         with np.errstate(divide="ignore"):
             gamma = 20 * np.log10(np.abs(comp.amp))
         # the strongest component of each UE (paper §IV-D): score (B, I, U) of component i for UE slot u
-        score = np.where(slot[:, :, None] == self._slots, np.abs(comp.amp)[:, :, None], -1.0)
+        heard = slot[:, :, None] == self._slots
+        if self.component_snr_db is not None:
+            heard &= (component_snr_db(comp, m_sc) >= self.component_snr_db)[:, :, None]
+        score = np.where(heard, np.abs(comp.amp)[:, :, None], -1.0)
         j = np.argmax(score, axis=1)
         best = np.where(np.max(score, axis=1) >= 0, j, -1)
         return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,

@@ -325,3 +325,21 @@ def test_acquisition_across_search_chunks(lead):
     hits = match(found, "a", 0, arrivals)
     assert all(h is not None for h in hits), [h is not None for h in hits]
     assert rx.stats["acquisitions"] == 1
+
+
+def test_component_snr_gate_drops_the_noise_reported_for_a_ue_that_is_not_there():
+    """Beyond the paper (``component_snr_db``): the receiver is told of UE "b", which does not transmit. The BIC
+    alone now and then keeps a noise component at b's cyclic shift; a 12 dB gate on the component's
+    post-de-spreading SNR drops those, and UE "a" at 10 dB keeps every occasion."""
+    ues = [SceneUe("a", SrsConfig(**LO, n_cs=0), snr_db=10, delay=401.7)]
+    told = ues + [SceneUe("b", SrsConfig(**LO, n_cs=4), snr_db=10, delay=401.7)]
+    scene = build_scene(ues, 600, np.random.default_rng(31))
+    counts = {}
+    for gate in (None, 12.0):
+        _, found = run(scene, told, component_snr_db=gate)
+        counts[gate] = Counter(m.ue_id for _, m in found)
+        for a in (0, 1):
+            hits = match(found, "a", a, complete_occasions(scene, "a"))
+            assert np.mean([h is not None for h in hits]) >= 0.99, (gate, a)
+    assert counts[None]["b"] >= 10  # noise measurements for the absent UE without the gate …
+    assert counts[12.0]["b"] <= 0.1 * counts[None]["b"]  # … and (nearly) none with it

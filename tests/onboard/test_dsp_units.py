@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from onboard.dsp.channelise import BandFilter, band_mask, build_subbands
-from onboard.dsp.identify import assign_shifts, matching_pursuit
+from onboard.dsp.identify import assign_shifts, component_snr_db, matching_pursuit
 from onboard.dsp.sync import cfo_from_p, detections, find_first, half_correlation, metric, smooth, snr_from_metric
 from onboard.dsp.track import Tracker
 from onboard.nr import SrsConfig, srs_waveform
@@ -106,6 +106,25 @@ def test_bic_rejects_noise():
     assert np.mean(comp.count == 0) > 0.8
     tone = noise[:200] + 2.0 * np.exp(2j * np.pi * 0.3 * np.arange(24))  # 6 dB per bin above noise
     assert np.all(matching_pursuit(tone, 64, max_components=8).count >= 1)
+
+
+def test_component_snr_measures_a_tone_against_the_residual_and_gates_the_noise_the_bic_keeps():
+    rng = np.random.default_rng(3)
+    m = np.arange(24)
+    noise = (rng.standard_normal((2000, 24)) + 1j * rng.standard_normal((2000, 24))) / np.sqrt(2)  # σ² = 1
+    for rho_db in (0.0, 10.0, 20.0):  # per-subcarrier SNR ρ: post-de-spreading M·ρ
+        tone = noise[:400] + 10 ** (rho_db / 20) * np.exp(2j * np.pi * 0.3 * m)
+        comp = matching_pursuit(tone, 64, max_components=4)
+        snr = component_snr_db(comp, 24)[:, 0]
+        kept = comp.count >= 1
+        expected = rho_db + 10 * np.log10(24)
+        assert np.median(snr[kept]) == pytest.approx(expected, abs=1.5), rho_db
+    comp = matching_pursuit(noise, 64, max_components=4)
+    snr = component_snr_db(comp, 24)
+    kept = np.arange(4)[None, :] < comp.count[:, None]
+    assert kept.sum() > 40  # the BIC keeps some noise components …
+    assert np.median(snr[kept]) < 10.0 and np.mean(snr[kept] >= 12.0) < 0.05  # … and few reach a 12 dB gate
+    assert np.all(np.isneginf(snr[~kept]))  # padding
 
 
 def test_assign_shifts_decision_regions():
