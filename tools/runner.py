@@ -191,7 +191,7 @@ def summarise(scenario: Scenario, result: dict, *,
         cfg = MissionConfig.from_dict(m, source=scenario.source)
     except (ImportError, ValueError):
         cfg = None
-    misid_counts = identification_errors(rows, links) if links is not None else {}
+    misid_causes = identification_errors(rows, links, by_cause=True) if links is not None else {}
     ues_out = []
     for ue in scenario.ues:
         est = estimates.get(ue.id) or {}
@@ -215,7 +215,8 @@ def summarise(scenario: Scenario, result: dict, *,
             nearest = min(scenario.ues, key=lambda o: math.hypot(steer["east"] - o.position_at(t_est)[0],
                                                                  steer["north"] - o.position_at(t_est)[1])).id
         oracle = _oracle(scenario, cfg, ue.id, links, captures, true) if links and captures and cfg else None
-        misid = misid_counts.get(ue.id, 0)
+        causes = misid_causes.get(ue.id, {"inaudible": 0, "excess": 0})
+        misid = causes["inaudible"] + causes["excess"]
         n_rows = len(per_ue_rows.get(ue.id, []))
         identified = bool(est.get("found")) and misid <= MISID_MAX_FRACTION * max(n_rows, 1)
         ues_out.append({
@@ -228,6 +229,7 @@ def summarise(scenario: Scenario, result: dict, *,
             "measurements_used": int(est.get("n_valid", 0)),
             "measurement_rows": n_rows,
             "identification_errors": misid,
+            "identification_errors_by_cause": causes,
             "nearest_ue": nearest,
             "estimates": out_est,
             "oracle": oracle,
@@ -349,9 +351,11 @@ def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> 
     return out
 
 
-def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tuple[float, float, float]]]]
-                          ) -> dict[str, int]:
-    """Misidentified measurements per UE id (see :data:`MISID_SNR_DB` and :data:`MISID_EXCESS_DB`)."""
+def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tuple[float, float, float]]]],
+                          by_cause: bool = False) -> dict[str, Any]:
+    """Misidentified measurements per UE id (see :data:`MISID_SNR_DB` and :data:`MISID_EXCESS_DB`); with
+    ``by_cause`` per UE id {"inaudible": n (its link was below MISID_SNR_DB), "excess": n (γ more than
+    MISID_EXCESS_DB above its link: another UE's energy)}."""
     # the link report of the last capture that started at or before each measurement: one searchsorted per
     # (UE, antenna) track (as bisect_right - 1 per row, ~10x cheaper on a whole mission's measurements)
     groups: dict[tuple[str, int], list[int]] = {}
@@ -370,12 +374,19 @@ def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tupl
     pairs = list(zip(rows, truths))
     audible = [float(r["gamma_db"]) - tr[2] for r, tr in pairs if tr is not None and tr[1] >= MISID_SNR_DB]
     offset = float(np.median(audible)) if audible else 0.0
-    out: dict[str, int] = {}
+    out: dict[str, Any] = {}
     for r, tr in pairs:
         if tr is None:
             continue
-        if tr[1] < MISID_SNR_DB or float(r["gamma_db"]) - tr[2] - offset > MISID_EXCESS_DB:
-            uid = str(r.get("ue_id"))
+        cause = ("inaudible" if tr[1] < MISID_SNR_DB else
+                 "excess" if float(r["gamma_db"]) - tr[2] - offset > MISID_EXCESS_DB else None)  # fmt: skip
+        if cause is None:
+            continue
+        uid = str(r.get("ue_id"))
+        if by_cause:
+            c = out.setdefault(uid, {"inaudible": 0, "excess": 0})
+            c[cause] += 1
+        else:
             out[uid] = out.get(uid, 0) + 1
     return out
 

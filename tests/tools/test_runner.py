@@ -44,6 +44,7 @@ def test_ci_smoke_flies_the_whole_mission(smoke):
     for u in s["ues"]:
         assert u["measurements"] > 100
         assert u["estimates"]["mean_shift"]["error_m"] <= CI_MAX_ERROR_M, u
+        assert sum(u["identification_errors_by_cause"].values()) == u["identification_errors"]
     b = s["oracle_budget_m"]
     assert set(b) == {"path_loss_only", "with_shadowing", "with_antennas", "with_antennas_and_fading"}
     assert all(0.0 <= v < CI_MAX_ERROR_M for v in b.values()), b

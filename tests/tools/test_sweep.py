@@ -57,6 +57,8 @@ def test_identification_errors_from_true_links():
         {"t": 1.003, "ue_id": "A", "antenna": 0, "gamma_db": 54.0 + 25.0},  # 25 dB above what A can give
     ]
     assert runner.identification_errors(rows, links) == {"B": 1, "A": 1}
+    assert runner.identification_errors(rows, links, by_cause=True) == {"B": {"inaudible": 1, "excess": 0},
+                                                                        "A": {"inaudible": 0, "excess": 1}}
 
 
 def test_sweep_flies_every_seed_and_writes_the_aggregate(tmp_path, capsys):
