@@ -27,8 +27,8 @@ k·``LARGE_SCALE_STEP_S`` (50 ms; each slot takes the point nearest its middle; 
 later captures while the UAV's position there agrees to 0.25 m) for the link from the UE to the UAV's centre: the
 shadowing and LOS-state fields are fields over links, shared by every UE (nearby UEs see alike values, TR 38.901
 §7.6.3.1), that change with the UAV's position too (the shadowing not, with ``Environment.shadowing_anchor="ue"``);
-the geometry of every path (lengths,
-antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms), interpolated to each slot's middle;
+the geometry of every path (lengths, antenna patterns, polarisation) on poses every ``pose_step_s`` (default 5 ms),
+interpolated to each slot's middle;
 small-scale quantities per slot per antenna. Arithmetic: geometry in float64, per-slot phasors and the signal in
 complex64 (phases reduced modulo 2π in float64 first).
 

@@ -196,6 +196,25 @@ def test_shadowing_anchored_at_the_ue_is_a_per_link_constant_with_the_models_sig
     assert np.std(np.concatenate(per_ue)) == pytest.approx(sigma, rel=0.15)
 
 
+def test_link_field_has_unit_variance_and_separable_exponential_correlation():
+    """channel.LinkField: E[f²] = 1 and E[f(x, p)·f(x + Δx, p + Δp)] = exp(−|Δx|/d_ue)·exp(−|Δp|/d_uav), over many
+    independent fields (one pair of links each); with d_uav None the UAV's position does not matter."""
+    rng = np.random.default_rng(8)
+    d_ue, d_uav = 37.0, 60.0
+    cases = {(0.0, 0.0): 1.0, (37.0, 0.0): math.exp(-1), (0.0, 60.0): math.exp(-1), (37.0, 60.0): math.exp(-2)}
+    x0, p0 = np.array([10.0, -5.0]), np.array([-40.0, 25.0])
+    for (dx, dp), rho in cases.items():
+        fields = [ch.LinkField(g, d_ue, d_uav) for g in rng.spawn(3000)]
+        a = np.array([f(x0, p0) for f in fields])
+        b = np.array([f(x0 + [dx, 0.0], p0 + [0.0, dp]) for f in fields])
+        assert np.mean(a * a) == pytest.approx(1.0, abs=0.08)
+        assert np.mean(a * b) == pytest.approx(rho, abs=0.06), (dx, dp)
+    static = ch.LinkField(np.random.default_rng(1), d_ue)
+    assert static(x0, p0) == static(x0, p0 + [500.0, -300.0])
+    with pytest.raises(ValueError, match="d_uav_m"):
+        ch.LinkField(rng, d_ue, 0.0)
+
+
 @pytest.mark.parametrize("anchor", ["uav", "ue"])
 def test_shadowing_is_spatially_consistent_across_ues(anchor):
     """TR 38.901 §7.6.3.1: the shadowing of UEs Δ apart correlates as exp(−Δ/d_cor) (both anchors); UEs at one
