@@ -356,8 +356,11 @@ def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tupl
     """Misidentified measurements per UE id (see :data:`MISID_SNR_DB` and :data:`MISID_EXCESS_DB`); with
     ``by_cause`` per UE id {"inaudible": n (its link was below MISID_SNR_DB), "excess": n (γ more than
     MISID_EXCESS_DB above its link: another UE's energy)}."""
-    # the link report of the last capture that started at or before each measurement: one searchsorted per
-    # (UE, antenna) track (as bisect_right - 1 per row, ~10x cheaper on a whole mission's measurements)
+    # the link report of the capture whose start is nearest each measurement's time: onboard stamps a buffer with
+    # the newest vehicle time it has, which lags the capture by up to a telemetry period (flight.py, "Capture time
+    # rule": 70 ms at 10 Hz), so "the last capture started before it" would often pick the capture before. Exact for
+    # discontinuous captures (the paper's 1 s); with continuous capture the lag spans several buffers and the
+    # truth is that of a buffer a few tens of ms away. One searchsorted per (UE, antenna) track.
     groups: dict[tuple[str, int], list[int]] = {}
     for j, r in enumerate(rows):
         groups.setdefault((str(r.get("ue_id")), int(r.get("antenna", 0))), []).append(j)
@@ -366,11 +369,13 @@ def identification_errors(rows: list[dict], links: dict[str, dict[int, list[tupl
         track = links.get(uid, {}).get(ant)
         if not track:
             continue
-        idx = np.searchsorted(np.array([x[0] for x in track], float),
-                              np.array([float(rows[j]["t"]) for j in js], float), side="right") - 1
+        starts = np.array([x[0] for x in track], float)
+        t = np.array([float(rows[j]["t"]) for j in js], float)
+        hi = np.clip(np.searchsorted(starts, t), 1, len(starts) - 1) if len(starts) > 1 else np.zeros(len(t), int)
+        lo = np.maximum(hi - 1, 0)
+        idx = np.where(np.abs(starts[lo] - t) <= np.abs(starts[hi] - t), lo, hi)
         for j, i in zip(js, idx.tolist()):
-            if i >= 0:
-                truths[j] = track[i]
+            truths[j] = track[i]
     pairs = list(zip(rows, truths))
     audible = [float(r["gamma_db"]) - tr[2] for r, tr in pairs if tr is not None and tr[1] >= MISID_SNR_DB]
     offset = float(np.median(audible)) if audible else 0.0

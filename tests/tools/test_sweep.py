@@ -61,6 +61,20 @@ def test_identification_errors_from_true_links():
                                                                         "A": {"inaudible": 0, "excess": 1}}
 
 
+def test_identification_errors_match_a_row_to_the_capture_nearest_its_time():
+    """Onboard stamps a buffer with the newest vehicle time it has, up to a telemetry period before the capture
+    started (flight.py): a row stamped 70 ms before the capture at t = 1 s belongs to that capture, not to the
+    one at t = 0."""
+    from tools import runner
+
+    links = {"A": {0: [(0.0, 20.0, -60.0), (1.0, 20.0, -60.0)]},
+             "B": {0: [(0.0, 15.0, -65.0), (1.0, -20.0, -100.0)]}}
+    rows = [{"t": 0.001, "ue_id": "A", "antenna": 0, "gamma_db": 56.0},
+            {"t": 0.931, "ue_id": "A", "antenna": 0, "gamma_db": 56.0},
+            {"t": 0.932, "ue_id": "B", "antenna": 0, "gamma_db": 51.0}]  # B was not heard at the 1 s capture
+    assert runner.identification_errors(rows, links) == {"B": 1}
+
+
 def test_sweep_flies_every_seed_and_writes_the_aggregate(tmp_path, capsys):
     """Two ci_smoke seeds as subprocesses (--jobs 2): a run directory each, sweep.json whose figures are the runs'
     own, the error CDF, and the closing lines naming both estimators, the oracle's budget and the mission time."""
