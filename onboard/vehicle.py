@@ -49,6 +49,41 @@ _RESULTS = {0: "accepted", 1: "temporarily_rejected", 2: "denied", 3: "unsupport
             6: "cancelled"}  # fmt: skip
 
 
+class _TimeHistory:
+    """The newest ``size`` rows (t, …) of a telemetry stream in time order, appended in amortised O(1).
+
+    A row not newer than the last is dropped, unless it is more than 5 s older: the autopilot rebooted (its
+    ``time_boot_ms`` restarted), and the history starts again.
+    """
+
+    def __init__(self, size: int, width: int):
+        self._size = size
+        self._buf = np.empty((2 * size, width))  # live rows [_i0, _i1)
+        self._i0 = self._i1 = 0
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self._buf[self._i0 : self._i1]
+
+    def last(self) -> np.ndarray | None:
+        return self._buf[self._i1 - 1] if self._i1 > self._i0 else None
+
+    def append(self, row) -> bool:
+        """Add a row (its first value the time, s); False when it was dropped as not newer."""
+        last = self.last()
+        if last is not None and row[0] <= last[0]:
+            if row[0] >= last[0] - 5.0:
+                return False
+            self._i0 = self._i1 = 0
+        if self._i1 == self._buf.shape[0]:  # keep the newest `size` rows
+            self._buf[: self._size] = self._buf[self._i1 - self._size : self._i1].copy()
+            self._i0, self._i1 = 0, self._size
+        self._buf[self._i1] = row
+        self._i1 += 1
+        self._i0 = max(self._i0, self._i1 - self._size)
+        return True
+
+
 class Vehicle:
     """ArduCopter over pymavlink, non-blocking.
 
@@ -105,11 +140,8 @@ class Vehicle:
         self.n_received = 0
         self.n_received_turn = 0
         self.last_position_t: float | None = None
-        self._hist_max = history
-        self._hist = np.empty((2 * history, 7))  # rows (t, e, n, u, ve, vn, vu); live rows [_h0, _h1)
-        self._h0 = self._h1 = 0
-        self._att = np.empty((2 * history, 4))  # rows (t, roll, pitch, unwrapped yaw); live rows [_a0, _a1)
-        self._a0 = self._a1 = 0
+        self._pos = _TimeHistory(history, 7)  # rows (t, e, n, u, ve, vn, vu)
+        self._att = _TimeHistory(history, 4)  # rows (t, roll, pitch, unwrapped yaw)
         self.attitude: tuple[float, float, float] | None = None  # latest (roll, pitch, yaw) rad
         self.commands: dict[int, CommandState] = {}
         self._streams_requested_t: float | None = None
@@ -218,20 +250,9 @@ class Vehicle:
             e, n = self.mission.area.to_enu(self.lat, self.lon)
             self.enu = (float(e), float(n), self.rel_alt)
             ts = m.time_boot_ms / 1000.0
-            if self._h1 > self._h0 and ts <= self._hist[self._h1 - 1, 0]:
-                if ts < self._hist[self._h1 - 1, 0] - 5.0:  # the autopilot rebooted: start a new history
-                    self._h0 = self._h1 = 0
-                else:
-                    return
-            if self._h1 == self._hist.shape[0]:  # keep the newest `history` rows, amortised O(1)
-                keep = self._hist[self._h1 - self._hist_max : self._h1].copy()
-                self._hist[: self._hist_max] = keep
-                self._h0, self._h1 = 0, self._hist_max
-            self._hist[self._h1] = (ts, self.enu[0], self.enu[1], self.enu[2], self.vel_ned[1], self.vel_ned[0],
-                                    -self.vel_ned[2])  # fmt: skip
-            self._h1 += 1
-            self._h0 = max(self._h0, self._h1 - self._hist_max)
-            self.last_position_t = ts
+            if self._pos.append((ts, self.enu[0], self.enu[1], self.enu[2], self.vel_ned[1], self.vel_ned[0],
+                                 -self.vel_ned[2])):  # fmt: skip
+                self.last_position_t = ts
         elif t == "ATTITUDE":
             self._on_attitude(m.time_boot_ms / 1000.0, float(m.roll), float(m.pitch), float(m.yaw))
         elif t == "GPS_RAW_INT":
@@ -256,28 +277,17 @@ class Vehicle:
 
     def _on_attitude(self, ts: float, roll: float, pitch: float, yaw: float) -> None:
         self.attitude = (roll, pitch, yaw)
-        if self._a1 > self._a0:
-            last_t, last_yaw = self._att[self._a1 - 1, 0], self._att[self._a1 - 1, 3]
-            if ts <= last_t:
-                if ts >= last_t - 5.0:
-                    return
-                self._a0 = self._a1 = 0  # the autopilot rebooted: start a new history
-            else:  # unwrap: the interpolation must not sweep through ±π the long way
-                yaw = last_yaw + (yaw - last_yaw + np.pi) % (2 * np.pi) - np.pi
-        if self._a1 == self._att.shape[0]:
-            keep = self._att[self._a1 - self._hist_max : self._a1].copy()
-            self._att[: self._hist_max] = keep
-            self._a0, self._a1 = 0, self._hist_max
-        self._att[self._a1] = (ts, roll, pitch, yaw)
-        self._a1 += 1
-        self._a0 = max(self._a0, self._a1 - self._hist_max)
+        last = self._att.last()
+        if last is not None and ts > last[0]:  # unwrap: the interpolation must not sweep through ±π the long way
+            yaw = last[3] + (yaw - last[3] + np.pi) % (2 * np.pi) - np.pi
+        self._att.append((ts, roll, pitch, yaw))
 
     def attitudes_at(self, times: np.ndarray, max_gap_s: float = 0.6) -> np.ndarray:
         """(N, 3) roll, pitch, yaw (rad, yaw wrapped to (−π, π]) at vehicle ``times``, interpolated in the ATTITUDE
         history; held for up to ``max_gap_s`` beyond its ends; NaN rows where unknown."""
         times = np.asarray(times, float)
         out = np.full((times.size, 3), np.nan)
-        arr = self._att[self._a0 : self._a1]
+        arr = self._att.rows
         if arr.shape[0] == 0 or times.size == 0:
             return out
         ts = arr[:, 0]
@@ -328,7 +338,7 @@ class Vehicle:
 
     def history(self) -> np.ndarray:
         """(N, 7) array of (t, e, n, u, ve, vn, vu)."""
-        return self._hist[self._h0 : self._h1]
+        return self._pos.rows
 
     # ---------------------------------------------------------------------------------------------------------
     def _send(self, msg) -> None:
