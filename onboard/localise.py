@@ -29,6 +29,7 @@ from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
 from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
+from onboard.mission_config import FIT_MODELS
 
 __all__ = [
     "Localiser",
@@ -48,7 +49,6 @@ __all__ = [
 
 _LN10 = np.log(10.0)
 _NAN3 = (float("nan"),) * 3
-FIT_MODELS = ("log_distance", "dipole", "polarimetric")
 
 
 def linear_gamma(gamma_db, scale: str = "amplitude") -> np.ndarray:

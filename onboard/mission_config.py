@@ -39,6 +39,9 @@ __all__ = [
     "load_mission",
 ]
 
+#: The physics estimators behind ``localise.fit_model`` (onboard.localise).
+FIT_MODELS = ("log_distance", "dipole", "polarimetric")
+
 SUBCARRIER_SPACING_HZ = 30e3  # numerology 1 (paper §III-B, §V-A)
 
 
@@ -526,7 +529,7 @@ def _localise(t: _Table, area: AreaConfig) -> LocaliseConfig:
         occasion_tolerance_s=t.number("occasion_tolerance_s", 2.5e-4, lo=0.0),
         update_period_s=t.number("update_period_s", 20.0, lo=0.0, why=" (vehicle time between estimate updates)"),
         fit_bin_s=t.number("fit_bin_s", 0.25, lo=0.0, why=" (0 fits every occasion)"),
-        fit_model=t.string("fit_model", "log_distance", choices=("log_distance", "dipole", "polarimetric")),
+        fit_model=t.string("fit_model", "log_distance", choices=FIT_MODELS),
         shadowing_sigma_db=t.number("shadowing_sigma_db", 4.0, lo=0.0, hi=20.0,
                                     why=" (σ_SF of the polarimetric fit's correlated residual; 0: independent)"),
         shadowing_decorrelation_m=t.number("shadowing_decorrelation_m", 37.0, lo=0.0, lo_open=True, hi=1000.0),
