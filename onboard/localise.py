@@ -549,10 +549,8 @@ def bin_antenna_samples(t: np.ndarray, antenna: np.ndarray, gamma_db: np.ndarray
     sample, positions (B, 3), attitudes (B, 3); yaw averaged on the circle). ``bin_s`` = 0: one window per
     distinct time (one SRS occasion)."""
     t = np.asarray(t, float)
-    k = np.floor(t / bin_s).astype(np.int64) if bin_s > 0 else t
-    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
+    inv, cnt, m = _windows(t, bin_s)
     nb = cnt.size
-    m = lambda x: np.bincount(inv, weights=x, minlength=nb) / cnt  # noqa: E731
     g = np.full((nb, 2), np.nan)
     for a in (0, 1):
         sel = antenna == a
@@ -573,10 +571,16 @@ def bin_samples(t: np.ndarray, gamma_db: np.ndarray, pos: np.ndarray, bin_s: flo
     """
     if bin_s <= 0 or len(t) == 0:
         return t, gamma_db, pos
-    k = np.floor(np.asarray(t) / bin_s).astype(np.int64)
-    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
-    m = lambda x: np.bincount(inv, weights=x) / cnt  # noqa: E731
+    _, _, m = _windows(np.asarray(t, float), bin_s)
     return m(t), m(gamma_db), np.column_stack([m(pos[:, 0]), m(pos[:, 1]), m(pos[:, 2])])
+
+
+def _windows(t: np.ndarray, bin_s: float):
+    """The windows of ``bin_s`` s that times t fall in (0: one per distinct time): each sample's window index,
+    the windows' sample counts, and the per-window mean of a per-sample array."""
+    k = np.floor(t / bin_s).astype(np.int64) if bin_s > 0 else t
+    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
+    return inv, cnt, lambda x: np.bincount(inv, weights=x, minlength=cnt.size) / cnt
 
 
 # ---------------------------------------------------------------------------------------------------------------
