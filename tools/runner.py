@@ -268,7 +268,7 @@ def summarise(scenario: Scenario, result: dict, *,
                          for name in ("mean_shift", "path_loss")},
         "oracle_mean_error_m": (float(np.mean([u["oracle"]["error_m"] for u in ues_out if u["oracle"]]))
                                 if any(u["oracle"] for u in ues_out) else None),
-        "oracle_budget_m": _mean_budget([u["oracle"] for u in ues_out if u["oracle"]]),
+        "oracle_budget_m": mean_budget([u["oracle"] for u in ues_out if u["oracle"]]),
         "buffers": result.get("buffers"),
         "buffers_lost": result.get("buffers_lost"),
         "measurements": result.get("measurements"),
@@ -279,7 +279,7 @@ def summarise(scenario: Scenario, result: dict, *,
     return summary
 
 
-def _mean_budget(oracles: list[dict]) -> dict | None:
+def mean_budget(oracles: list[dict]) -> dict | None:
     """Mean of each error-budget entry of the UEs' oracles (m), or None when none has a budget."""
     bs = [o["budget_m"] for o in oracles if o.get("budget_m")]
     return {k: float(np.mean([b[k] for b in bs])) for k in bs[0] if all(k in b for b in bs)} if bs else None

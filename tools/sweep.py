@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from tools import runner
 from tools import scenario as scenario_mod
 
 
@@ -59,10 +60,9 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
         out[name] = stats
     orc = [u["oracle"]["error_m"] for u in ues if u.get("oracle")]
     out["oracle"] = {"mean_m": float(np.mean(orc)), "std_m": float(np.std(orc)), "n": len(orc)} if orc else {"n": 0}
-    bud = [u["oracle"]["budget_m"] for u in ues if u.get("oracle") and u["oracle"].get("budget_m")]
+    bud = runner.mean_budget([u["oracle"] for u in ues if u.get("oracle")])
     if bud:
-        out["oracle"]["budget_m"] = {k: float(np.mean([b[k] for b in bud])) for k in bud[0]
-                                     if all(k in b for b in bud)}  # fmt: skip
+        out["oracle"]["budget_m"] = bud
     out["found_fraction"] = float(np.mean([u["found"] for u in ues])) if ues else None
     out["identified_fraction"] = float(np.mean([u["identified"] for u in ues])) if ues else None
     out["identification_errors"] = int(sum(u.get("identification_errors", 0) for u in ues))
@@ -77,8 +77,6 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
 def _run_seed(scenario: str, seed: int, out: Path, iq: bool, in_process: bool) -> dict:
     run_dir = out / f"seed{seed}"
     if in_process:
-        from tools import runner
-
         sc = scenario_mod.load(scenario).with_seed(seed)
         return runner.run(sc, run_dir, progress=False, log_iq=iq).summary
     cmd = [sys.executable, "-m", "tools.cli", "run", scenario, "--seed", str(seed), "--out", str(run_dir), "--quiet"]
@@ -141,8 +139,6 @@ def main(argv: list[str]) -> int:
             print(f"{name}: mean error {st['mean_m']:.2f} m ± {st['std_m']:.2f} m over {st['n']} UE estimates{split}")
     b = agg["oracle"].get("budget_m")
     if b:
-        from tools import runner
-
         print(f"oracle (Alg. 2 on the true link power): {agg['oracle']['mean_m']:.2f} m; {runner.budget_line(b)}")
     mt = agg.get("mission_time_s")
     mt_txt = f"mission {mt['mean'] / 60:.2f} min (max {mt['max'] / 60:.2f}); " if mt else ""

@@ -134,11 +134,11 @@ def test_oracle_error_budget_separates_flight_pattern_shadowing_and_antennas():
     assert b["with_shadowing"] > 5.0 and o["east"] < ue[0]  # pulled toward the low-loss (west) side
     assert b["with_antennas"] > b["with_shadowing"] + 3.0 and o["north"] > ue[1] + 3.0  # and toward the gain
     assert b["with_antennas_and_fading"] == o["error_m"]
-    assert runner._mean_budget([o, o]) == pytest.approx(b)
+    assert runner.mean_budget([o, o]) == pytest.approx(b)
     # a log without the antenna gain: the budget lacks that step; the mean over runs keeps the common steps
     o5 = runner._oracle(s, cfg, "UE1", {"UE1": {0: [r[:5] for r in track]}}, caps, ue)
     assert set(o5["budget_m"]) == {"path_loss_only", "with_shadowing", "with_antennas_and_fading"}
-    assert set(runner._mean_budget([o, o5])) == set(o5["budget_m"])
+    assert set(runner.mean_budget([o, o5])) == set(o5["budget_m"])
     line = runner.budget_line(b)
     assert line.index("path loss only") < line.index("+ shadowing") < line.index("+ antennas") < line.index("+ fading")
     old = {"UE1": {0: [r[:3] for r in track]}}  # tracks of an older world log: no budget, the oracle stays
