@@ -6,6 +6,9 @@ polarisation effects"; UE antennas are half-wave dipoles at random orientations 
 A path's complex amplitude factor is F_t·F_r·(p_t·p_r): the far-field amplitude patterns of both ends
 (half-wave dipole: √1.64·cos(π/2·cos θ)/sin θ, 2.15 dBi peak) times the polarisation match of the unit transverse
 field vectors. An ``isotropic`` antenna has F = 1 and matches any polarisation.
+
+The onboard stack's model of the same antennas (``onboard.antennas``) is written apart on purpose: the emulator is
+the world and the polarimetric fit only a model of it, and the fit's tests check the one against the other.
 """
 
 from __future__ import annotations
