@@ -25,6 +25,7 @@ import numpy as np
 import pymap3d
 
 from tools.scenario import Scenario
+from tools.worldlog import add_link_rows
 
 #: Child generators of the scenario seed, in spawn order. Append only.
 STREAMS = ("scene", "vehicle", "pluto", "faults", "onboard")
@@ -629,11 +630,7 @@ class World:
         t = cap.t_start
         pose = self.timeline.pose(t)
         links = self.scene.link_report(t, pose)
-        for lk in links:
-            per_ant = self.link_tracks.setdefault(str(lk["ue_id"]), {})
-            per_ant.setdefault(int(lk["antenna"]), []).append(
-                (t, float(lk["snr_db"]), float(lk["rx_power_dbm"]), float(lk["mean_rx_power_dbm"]),
-                 float(lk["pathloss_db"]), float(lk["antenna_gain_db"])))
+        add_link_rows(self.link_tracks, t, links)
         p = pose.position_enu
         self.capture_positions.append((t, float(p[0]), float(p[1]), float(p[2])))
         if self.log is not None:

@@ -409,15 +409,20 @@ def link_tracks(path: str | Path) -> dict[str, dict[int, list[tuple[float, ...]]
     dB, direct-path antenna gain dB) from the ``/links`` topic (``tools.world.World.link_tracks``); missing values
     are −inf (NaN for the path loss and the antenna gain, which older logs lack)."""
     out: dict[str, dict[int, list[tuple[float, ...]]]] = {}
+    for _, _, m in iter_topic(path, "/links"):
+        add_link_rows(out, float(m["t"]), m.get("links", []))
+    return out
+
+
+def add_link_rows(tracks: dict[str, dict[int, list[tuple[float, ...]]]], t: float, links: list[dict]) -> None:
+    """Append one capture's link reports (``RfScene.link_report`` dicts) to per-UE, per-antenna tracks as
+    :func:`link_tracks` returns them: (t, SNR, received power, mean received power, path loss, antenna gain)."""
 
     def num(v, missing):
         return missing if v is None else float(v)
 
-    for _, _, m in iter_topic(path, "/links"):
-        t = float(m["t"])
-        for lk in m.get("links", []):
-            out.setdefault(str(lk["ue_id"]), {}).setdefault(int(lk["antenna"]), []).append(
-                (t, num(lk.get("snr_db"), -math.inf), num(lk.get("rx_power_dbm"), -math.inf),
-                 num(lk.get("mean_rx_power_dbm"), -math.inf), num(lk.get("pathloss_db"), math.nan),
-                 num(lk.get("antenna_gain_db"), math.nan)))
-    return out
+    for lk in links:
+        tracks.setdefault(str(lk["ue_id"]), {}).setdefault(int(lk["antenna"]), []).append(
+            (t, num(lk.get("snr_db"), -math.inf), num(lk.get("rx_power_dbm"), -math.inf),
+             num(lk.get("mean_rx_power_dbm"), -math.inf), num(lk.get("pathloss_db"), math.nan),
+             num(lk.get("antenna_gain_db"), math.nan)))
