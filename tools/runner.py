@@ -25,9 +25,11 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
@@ -402,6 +404,68 @@ def comparable(summary: dict) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------------------
+# signals: SIGINT / SIGTERM end a run with its logs finished and a summary
+
+
+class Interrupted(BaseException):  # noqa: N818 - a control-flow signal like KeyboardInterrupt, not an error
+    """Raised in the main thread by SIGINT or SIGTERM during :func:`run` (see :func:`interruptible`).
+
+    A ``BaseException``, so that no ``except Exception`` of the onboard stack swallows it; :func:`run` catches it,
+    finishes both MCAP logs (footer, summary section, index: readable by any MCAP reader) and writes
+    summary.json with ``completed: false``, ``interrupted`` and the reason in ``note``.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        self.signal_name = signal.Signals(self.signum).name
+        super().__init__(f"interrupted by {self.signal_name}")
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number, as a shell reports a process ended by it (130 SIGINT, 143 SIGTERM)."""
+        return 128 + self.signum
+
+
+class interruptible:  # noqa: N801 - used as a context manager, like contextlib's
+    """Within the block, SIGINT and SIGTERM end the run at the next safe point.
+
+    The handler only records the signal; :meth:`check` (called between world steps, from the capture callback,
+    and by the subprocess supervisor) raises :class:`Interrupted` there, never in the middle of a log write. A
+    second signal before a safe point is reached raises at once (a run stuck elsewhere can still be stopped).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    pending: int | None = None
+
+    def __enter__(self):
+        self._old = {}
+        interruptible.pending = None
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._old[s] = signal.signal(s, self._on_signal)
+        return self
+
+    @staticmethod
+    def _on_signal(signum, frame):
+        if interruptible.pending is not None:
+            raise Interrupted(signum)
+        interruptible.pending = signum
+
+    @staticmethod
+    def check() -> None:
+        """Raise :class:`Interrupted` if a signal arrived (and forget it: the run is ending)."""
+        if interruptible.pending is not None and threading.current_thread() is threading.main_thread():
+            signum, interruptible.pending = interruptible.pending, None
+            raise Interrupted(signum)
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        interruptible.pending = None
+        return False
+
+
+# ------------------------------------------------------------------------------------------------------------
 # running
 
 
@@ -466,10 +530,15 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                             + scenario_mod.dump_toml(mission))
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
+    def on_capture(cap) -> None:
+        prog.update(cap.t_start)
+        interruptible.check()  # the world stands between two steps: a safe point to end the run
+
     world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
-                                  speedup=speedup, on_capture=lambda cap: prog.update(cap.t_start))
+                                  speedup=speedup, on_capture=on_capture)
     completed, note = False, ""
     flight_result: dict | None = None
+    interrupted: Interrupted | None = None
     try:
         if onboard == "inprocess":
             from onboard.flight import Flight
@@ -483,9 +552,14 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
             except world_mod.SimulationOver as exc:
                 note = str(exc)
                 res = flight.result
+            except Interrupted as exc:  # flight.run's finally has closed flight.mcap with its /result
+                interrupted, note = exc, str(exc)
+                res = flight.result
             flight_result = res.to_dict() if res is not None else None
         else:
             completed, note = _run_subprocess(world, mission_path, out_dir, prog)
+    except Interrupted as exc:
+        interrupted, note, completed = exc, str(exc), False
     finally:
         world.close()
         prog.close()
@@ -498,8 +572,11 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
                         out_dir=out_dir, note=note)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default)
-                                          + "\n")
+    if interrupted is not None:
+        summary["interrupted"] = interrupted.signal_name
+    tmp = out_dir / "summary.json.tmp"  # written whole, then renamed: never a half summary
+    tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default) + "\n")
+    tmp.replace(out_dir / "summary.json")
     return RunResult(summary, out_dir, flight_result)
 
 
@@ -523,11 +600,20 @@ def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) ->
                         break
                     except subprocess.TimeoutExpired:
                         prog.update(world.timeline.t)
+                        interruptible.check()
                         if world.timeline.over is not None:
                             note = world.timeline.over
                             child.terminate()
                             rc = child.wait(timeout=10)
                             break
+            except Interrupted:
+                if child.poll() is None:  # SIGTERM: onboard fly finishes flight.mcap with its /result
+                    child.terminate()
+                    try:
+                        child.wait(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        pass
+                raise
             finally:
                 if child.poll() is None:
                     child.kill()
@@ -611,8 +697,18 @@ def main(argv: list[str]) -> int:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / f"{sc.name}-seed{sc.seed}"
-    result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard, progress=not args.quiet,
-                 log_iq=False if args.no_iq else None)
+    try:
+        with interruptible():
+            result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard,
+                         progress=not args.quiet, log_iq=False if args.no_iq else None)
+    except Interrupted as exc:  # a signal outside run()'s own handling (while building the world)
+        print(f"hil run: {exc}; nothing recorded yet in {out}", file=sys.stderr)
+        return exc.exit_code
+    if result.summary.get("interrupted"):
+        code = 128 + int(signal.Signals[result.summary["interrupted"]])
+        print(f"hil run: {result.summary['note']} at sim time {result.summary['sim_time_s']:.1f} s; logs and "
+              f"summary written in {out} (completed: false)", file=sys.stderr)
+        return code
     if args.json:
         print(json.dumps(result.summary, indent=2))
     else:
