@@ -12,7 +12,9 @@ import importlib
 import json
 import sys
 
-BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
+BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime"]
+#: What ``hil bench`` with no name runs: ``realtime`` is left out (it takes its 120 s of wall time by design).
+DEFAULT_BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
 
 
 def _run_one(name: str, quick: bool) -> dict:
@@ -25,13 +27,14 @@ def _run_one(name: str, quick: bool) -> dict:
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil bench", description=__doc__)
-    parser.add_argument("names", nargs="*", help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all)")
+    parser.add_argument("names", nargs="*",
+                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in BENCHES]
     if unknown:
         parser.error(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHES)}")
-    names = args.names or BENCHES
+    names = args.names or DEFAULT_BENCHES
     results = {}
     for name in names:
         try:

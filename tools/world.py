@@ -14,7 +14,9 @@ telemetry due) to the capture's start and on to its end, recording the vehicle's
 from __future__ import annotations
 
 import bisect
+import collections
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +33,7 @@ from tools.worldlog import add_link_rows
 STREAMS = ("scene", "vehicle", "pluto", "faults", "onboard")
 
 TRUTH_RATE_HZ = 10.0  # truth history / world-log rate of the UAV between captures (sim time)
+SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a real-time clock runs
 
 
 class SimulationOver(BaseException):  # noqa: N818 - a control-flow signal like KeyboardInterrupt, not an error
@@ -202,8 +205,9 @@ class LockstepTimeline:
         if self.on_truth is not None:
             self.on_truth(s)
 
-    def advance_to(self, t: float) -> None:
-        """Step the world to sim time ``t``, recording the truth every ``1/truth_rate_hz`` s and at ``t``."""
+    def advance_to(self, t: float, record_end: bool = True) -> None:
+        """Step the world to sim time ``t``, recording the truth every ``1/truth_rate_hz`` s and (``record_end``)
+        at ``t``."""
         if t > self.scenario.time_limit_s:
             self.over = (f"sim time {t:.1f} s passed the scenario's time_limit_s {self.scenario.time_limit_s:g} s "
                          "before the mission ended")
@@ -218,7 +222,8 @@ class LockstepTimeline:
             self.t = step
             if relay is not None:
                 relay.from_vehicle(step)
-            self._record()
+            if record_end or step == k * self.truth_dt:
+                self._record()
 
     def next_capture(self, duration_s: float) -> float:
         """Advance the world over the next capture window and return its start (s)."""
@@ -246,23 +251,63 @@ class LockstepTimeline:
         return UavPose(position_enu=pos, velocity_enu=vel, roll=roll, pitch=pitch, yaw=yaw)
 
 
+class Lateness:
+    """Lateness against the wall clock (s): how long after its due wall time a piece of sim time was reached.
+
+    Bounded: keeps the last ``maxlen`` samples (enough for 120 s of 400 Hz steps) and the running maximum.
+    """
+
+    def __init__(self, maxlen: int = 1 << 16):
+        self.samples: collections.deque = collections.deque(maxlen=maxlen)
+        self.max = 0.0
+        self.n = 0
+
+    def add(self, late_s: float) -> None:
+        self.samples.append(late_s)
+        self.n += 1
+        if late_s > self.max:
+            self.max = late_s
+
+    def stats_ms(self) -> dict:
+        """{n, p50, p99, max} in milliseconds (None when empty)."""
+        if not self.samples:
+            return {"n": 0, "p50": None, "p99": None, "max": None}
+        a = np.asarray(self.samples) * 1e3
+        return {"n": self.n, "p50": round(float(np.percentile(a, 50)), 3),
+                "p99": round(float(np.percentile(a, 99)), 3), "max": round(self.max * 1e3, 3)}
+
+
 class RealtimeTimeline(LockstepTimeline):
     """The harness clock paced to the wall clock (rehearsal): sim time = ``speedup`` × wall time since start.
 
     A background thread steps the vehicle continuously (whether or not the onboard stack reads the radio), so
-    telemetry and the autopilot run as on the real UAV. ``next_capture`` starts the capture now — but not before
-    ``capture_interval_s`` after the previous start (the modelled USB gap) nor before the previous capture ended —
-    waits until the world has reached its end and returns its start; samples between captures are lost.
+    telemetry and the autopilot run as on the real UAV: it wakes at the wall time each autopilot step
+    (``step_s``, the SITL's 400 Hz) is due and steps the world to the sim time of that moment. ``next_capture``
+    starts the capture now — but not before ``capture_interval_s`` after the previous start (the modelled USB
+    gap) nor before the previous capture ended — waits (on a condition the clock thread signals, not by polling)
+    until the world has reached its end and returns its start; samples between captures are lost.
+
+    ``step_lateness`` records, per wake-up, how late the earliest autopilot step of that batch was reached
+    against its due wall time; ``capture_lateness`` how late each capture was handed over against the wall time
+    of its end (``hil bench realtime``).
     """
 
     def __init__(self, scenario: Scenario, vehicle: Any, rng: np.random.Generator | None = None,
-                 speedup: float = 1.0, **kw):
+                 speedup: float = 1.0, step_s: float = 1.0 / 400.0, **kw):
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.speedup = float(speedup)
+        self.step_s = float(step_s)
         self._lock = threading.RLock()
+        self._reached = threading.Condition()
         self._stop = threading.Event()
+        self.step_lateness = Lateness()
+        self.capture_lateness = Lateness()
         super().__init__(scenario, vehicle, rng, **kw)
+        # the clock thread shares the interpreter with onboard's DSP in-process: a thread waiting for the GIL gets
+        # it only after the switch interval (5 ms by default), which would be the clock's lateness floor
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._wall0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="hil-realtime-clock", daemon=True)
         self._thread.start()
@@ -270,30 +315,46 @@ class RealtimeTimeline(LockstepTimeline):
     def sim_now(self) -> float:
         return (time.monotonic() - self._wall0) * self.speedup
 
+    def due_wall(self, t: float) -> float:
+        """The wall time (time.monotonic) at which sim time ``t`` is due."""
+        return self._wall0 + t / self.speedup
+
     def _run(self) -> None:
-        while not self._stop.is_set():
-            target = self.sim_now()
-            try:
-                with self._lock:
-                    LockstepTimeline.advance_to(self, target)
-            except SimulationOver:
-                return
-            self._stop.wait(max(0.0, self.truth_dt / self.speedup / 2))
+        try:
+            while not self._stop.is_set():
+                target = self.sim_now()
+                first_step = self.t + self.step_s
+                if target >= first_step - 1e-9:
+                    with self._lock:  # truth at its 10 Hz only: captures record their own end (next_capture)
+                        LockstepTimeline.advance_to(self, target, record_end=False)
+                    self.step_lateness.add(time.monotonic() - self.due_wall(first_step))
+                    with self._reached:
+                        self._reached.notify_all()
+                self._stop.wait(max(0.0, self.due_wall(self.t + self.step_s) - time.monotonic()))
+        except SimulationOver:
+            pass
+        finally:
+            with self._reached:
+                self._reached.notify_all()
 
     def advance_to(self, t: float) -> None:
         """Wait (wall clock) until the world has reached sim time ``t``."""
-        while self.t < t - 1e-9:
-            if self.over is not None:
-                raise SimulationOver(self.over)
-            if not self._thread.is_alive():
-                raise SimulationOver(self.over or "the real-time clock stopped")
-            time.sleep(min(0.01, max(0.0, (t - self.t) / self.speedup)))
+        with self._reached:
+            while self.t < t - 1e-9:
+                if self.over is not None:
+                    raise SimulationOver(self.over)
+                if not self._thread.is_alive():
+                    raise SimulationOver(self.over or "the real-time clock stopped")
+                self._reached.wait(timeout=0.05)
 
     def next_capture(self, duration_s: float) -> float:
         start = max(self.sim_now(), self._next_start, self._last_end)
         while self.loss > 0 and self.rng.random() < self.loss:
             start += max(self.interval, duration_s)
         self.advance_to(start + duration_s)
+        self.capture_lateness.add(time.monotonic() - self.due_wall(start + duration_s))
+        with self._lock:  # a truth sample at or past the window's end, so that pose() interpolates across it
+            self._record()
         self._last_end = start + duration_s
         self._next_start = start + max(self.interval, duration_s)
         cap = Capture(len(self.captures), start, duration_s, 0)
@@ -309,6 +370,7 @@ class RealtimeTimeline(LockstepTimeline):
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+        sys.setswitchinterval(self._switch_interval)
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -568,7 +630,8 @@ class World:
         self.scenario = scenario
         self.realtime = realtime
         self.streams = streams(scenario)
-        self.log = WorldLog(log_path) if log_path is not None else None
+        # real time: records are serialised, decoded and compressed on the log's own thread, off the clock's
+        self.log = WorldLog(log_path, background=realtime) if log_path is not None else None
         self.link_tracks: dict[str, dict[int, list[tuple[float, ...]]]] = {u.id: {} for u in scenario.ues}
         self.capture_positions: list[tuple[float, float, float, float]] = []
         self._static_geo: dict[str, tuple[float, float, float]] = {}
@@ -653,6 +716,11 @@ class World:
             self.relay.sent_by_vehicle(len(raw))
         if self.log is None:
             return
+        self.mavlink_counts[direction] = self.mavlink_counts.get(direction, 0) + 1
+        self.log.defer(lambda: self._log_mavlink(t, direction, raw))
+
+    def _log_mavlink(self, t: float, direction: str, raw: bytes) -> None:
+        """Decode one packet and write it to the world log (on the log's writer thread in real time)."""
         if self._parser is None:
             from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -660,7 +728,6 @@ class World:
             for p in self._parser.values():
                 p.robust_parsing = True
         to_vehicle = direction == "in"
-        self.mavlink_counts[direction] = self.mavlink_counts.get(direction, 0) + 1
         msgs = None
         n = len(raw)
         if n >= 8 and (raw[0] == 0xFD and n == 12 + raw[1] + (13 if raw[2] & 1 else 0)

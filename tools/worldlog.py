@@ -26,10 +26,11 @@ Metadata record ``scenario``: name, seed, source, the scenario as JSON, lawn-hil
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import threading
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -224,7 +225,7 @@ class WorldLog:
     chunk_size : bytes per chunk before it is zstd-compressed
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = 1 << 20):
+    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, background: bool = False):
         self.path = Path(path)
         self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
@@ -234,6 +235,42 @@ class WorldLog:
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()  # the real-time clock writes truth from its own thread
         self.closed = False
+        self.background = bool(background)
+        self._queue: collections.deque = collections.deque()
+        self._wake = threading.Event()
+        self._writer: threading.Thread | None = None
+        self._stopping = False
+        if self.background:
+            self._writer = threading.Thread(target=self._drain_forever, name="hil-worldlog-writer", daemon=True)
+            self._writer.start()
+
+    # -- the background writer (real time: serialising, decoding and compressing off the clock's thread) ---------
+    def defer(self, job: Callable[[], None]) -> None:
+        """Run ``job`` (which calls :meth:`write`) on the writer thread when ``background``, else now. Jobs run in
+        the order they were deferred, so a run's log holds the same records either way."""
+        if not self.background:
+            job()
+            return
+        self._queue.append(job)
+        self._wake.set()
+
+    def _drain(self) -> None:
+        q = self._queue
+        while q:
+            job = q.popleft()
+            try:
+                job()
+            except Exception as exc:  # noqa: BLE001 - one bad record must not end the log
+                self._write_now("/log", {"timestamp": stamp(0.0), "level": 4, "message": f"log job failed: {exc!r}",
+                                         "name": "hil", "file": "", "line": 0}, 0.0)
+
+    def _drain_forever(self) -> None:
+        while True:
+            self._wake.wait(0.2)
+            self._wake.clear()
+            self._drain()
+            if self._stopping and not self._queue:
+                return
 
     def _channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
@@ -249,7 +286,14 @@ class WorldLog:
         return cid
 
     def write(self, topic: str, data: Any, t: float) -> None:
-        """One JSON message on ``topic`` at sim time ``t`` (s)."""
+        """One JSON message on ``topic`` at sim time ``t`` (s) (on the writer thread when ``background``: ``data``
+        must not change after the call)."""
+        if self.background and threading.current_thread() is not self._writer:
+            self.defer(lambda: self._write_now(topic, data, t))
+            return
+        self._write_now(topic, data, t)
+
+    def _write_now(self, topic: str, data: Any, t: float) -> None:
         payload = _dumps(data)
         ns = max(0, int(round(t * 1e9)))
         with self._lock:
@@ -262,6 +306,9 @@ class WorldLog:
 
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """An MCAP metadata record; values that are not strings are stored as JSON."""
+        if self.background and threading.current_thread() is not self._writer:
+            self.defer(lambda: self.metadata(name, data))
+            return
         with self._lock:
             self._w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(_plain(v))
                                         for k, v in data.items()})
@@ -283,11 +330,22 @@ class WorldLog:
         self.write(topic, {"t": t, "type": msg_type, "fields": fields, "raw": bytes(raw).hex()}, t)
 
     def flush(self) -> None:
+        """End the current chunk (queued behind what was written before, when ``background``)."""
+        if self.background and threading.current_thread() is not self._writer:
+            self.defer(self.flush)
+            return
         with self._lock:
             if not self.closed:
                 self._w.flush()
 
     def close(self) -> None:
+        """Write what is queued, then the footer, summary and index (the file is then complete)."""
+        if self._writer is not None:
+            self._stopping = True
+            self._wake.set()
+            if threading.current_thread() is not self._writer:
+                self._writer.join(timeout=30)
+        self._drain()  # whatever the writer thread left (it never started, or it timed out)
         with self._lock:
             if self.closed:
                 return

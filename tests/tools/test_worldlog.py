@@ -65,3 +65,29 @@ def test_identical_writes_identical_digest(tmp_path):
     with worldlog.WorldLog(c) as wl:
         wl.log("other", 0.5)
     assert worldlog.payload_digest(a) != worldlog.payload_digest(c)
+
+
+def test_background_writer_keeps_every_record_in_order(tmp_path):
+    """The real-time world log writes on its own thread: everything written from two threads, deferred jobs
+    included, is in the finished file, each topic in the order it was written."""
+    import threading
+
+    path = tmp_path / "bg.mcap"
+    log = worldlog.WorldLog(path, chunk_size=4096, background=True)
+
+    def producer(topic, n):
+        for i in range(n):
+            log.write(topic, {"i": i}, i * 0.01)
+
+    threads = [threading.Thread(target=producer, args=(f"/t{k}", 2000)) for k in range(2)]
+    for th in threads:
+        th.start()
+    for i in range(500):
+        log.defer(lambda i=i: log.write("/deferred", {"i": i}, i * 0.01))
+    for th in threads:
+        th.join()
+    log.close()
+    got: dict[str, list[int]] = {}
+    for topic, _t, msg in worldlog.iter_topic(path):
+        got.setdefault(topic, []).append(msg["i"])
+    assert got == {"/t0": list(range(2000)), "/t1": list(range(2000)), "/deferred": list(range(500))}
