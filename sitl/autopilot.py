@@ -9,20 +9,35 @@ Cascade as ArduCopter's (AC_PosControl → AC_AttitudeControl → AP_MotorsMatri
   (thrust ∝ duty²) and compensated for battery voltage, roll/pitch before yaw.
 
 Modes carry ArduCopter's ``custom_mode`` numbers (:data:`MODES`).  The paper's UAV (Sec. VI-A) flies its
-mission with a companion computer in GUIDED (take-off, position targets, RTL) and AUTO; the paper's speed is
-at most 6 m/s (Sec. V-A), so WPNAV_SPEED defaults to 5 m/s.
+mission with a companion computer in GUIDED (take-off, position targets, RTL) and AUTO.  Parameters (names,
+defaults, MAVLink types of the ArduCopter release in :data:`sitl.params.RELEASE`) live in :mod:`sitl.params`,
+the failsafes (GCS, radio, battery, EKF, fence) in :mod:`sitl.failsafe`.
 
-Everything here runs on simulation time only: same inputs, same seed → same trajectory to the bit.
+The gains are ArduCopter's parameters with ArduCopter's defaults; the built-in's loops work in thrust
+fraction, not in ArduCopter's normalised motor output, so each gain is scaled by a fixed plant factor
+(:data:`GAIN_SCALE`) that makes the firmware default this F450's tuned response: doubling a parameter doubles
+the loop gain, as on the real vehicle.
+
+Everything here runs on simulation time only (same inputs, same seed → same trajectory to the bit), except
+the ground-station link timeout, which runs on ``link_clock`` (wall time when the world is paced in real time).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import ardupilotmega as _mav
+
+from .failsafe import Failsafes
 from .flight_model import FT, FlightModel
+from .params import PARAM_SPECS, Params, ParamSpec
 from .sensors import Sensors
+
+__all__ = ["ACCEPTED", "DENIED", "FAILED", "MODES", "MODE_NAMES", "PARAM_SPECS", "TEMPORARILY_REJECTED",
+           "UNSUPPORTED", "Autopilot", "MissionItem", "ParamSpec", "Params"]
 
 G = 9.80665
 TWO_PI = 2.0 * math.pi
@@ -32,122 +47,25 @@ MODES: dict[str, int] = {
 }
 MODE_NAMES = {v: k for k, v in MODES.items()}
 ARMABLE = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "AUTO"}
+POSITION_MODES = {"GUIDED", "AUTO", "LOITER", "RTL", "BRAKE"}  # Mode::requires_GPS()
+# parameter → factor from ArduCopter's default to this airframe's loop gain (thrust-fraction units)
+GAIN_SCALE = {"ATC_RAT_RLL_P": 0.10 / 0.135, "ATC_RAT_RLL_I": 0.10 / 0.135, "ATC_RAT_RLL_D": 0.0025 / 0.0036,
+              "ATC_RAT_PIT_P": 0.10 / 0.135, "ATC_RAT_PIT_I": 0.10 / 0.135, "ATC_RAT_PIT_D": 0.0025 / 0.0036,
+              "ATC_RAT_YAW_P": 0.30 / 0.18, "ATC_RAT_YAW_I": 0.03 / 0.018, "PSC_VELZ_P": 4.0 / 5.0,
+              "PSC_ACCZ_P": 1.0 / 0.5, "PSC_ACCZ_I": 0.5 / 1.0}
+S = _mav
+# SYS_STATUS sensors this vehicle has (MAV_SYS_STATUS_SENSOR bits); the fence bit is added when configured
+SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | S.MAV_SYS_STATUS_SENSOR_GPS
+           | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_BATTERY | S.MAV_SYS_STATUS_PREARM_CHECK)
 
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 # MAV_SEVERITY
 SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    default: float
-    lo: float
-    hi: float
-    integer: bool = False
-    doc: str = ""
-
-
-# The parameters the autopilot really uses (ArduCopter names and units).
-PARAM_SPECS: dict[str, ParamSpec] = {
-    "SYSID_THISMAV": ParamSpec(1, 1, 255, True, "our system id"),
-    "SYSID_MYGCS": ParamSpec(255, 1, 255, True, "GCS system id whose heartbeat feeds the GCS failsafe"),
-    "ARMING_CHECK": ParamSpec(1, 0, 0x7FFFF, True, "1: all pre-arm checks; 0: none"),
-    "DISARM_DELAY": ParamSpec(10, 0, 127, True, "s on the ground armed without take-off before auto-disarm"),
-    "ANGLE_MAX": ParamSpec(3000, 1000, 8000, False, "cdeg maximum lean angle"),
-    "WPNAV_SPEED": ParamSpec(500, 20, 2000, False, "cm/s horizontal speed in AUTO/GUIDED"),
-    "WPNAV_SPEED_UP": ParamSpec(250, 10, 1000, False, "cm/s climb speed"),
-    "WPNAV_SPEED_DN": ParamSpec(150, 10, 500, False, "cm/s descent speed"),
-    "WPNAV_ACCEL": ParamSpec(250, 50, 500, False, "cm/s/s horizontal acceleration"),
-    "WPNAV_RADIUS": ParamSpec(200, 5, 1000, False, "cm waypoint radius"),
-    "WP_YAW_BEHAVIOR": ParamSpec(2, 0, 3, True, "0 never change yaw, 1/2 face the next waypoint, 3 not in RTL"),
-    "RTL_ALT": ParamSpec(1500, 200, 300000, False, "cm RTL altitude above home"),
-    "RTL_ALT_FINAL": ParamSpec(0, 0, 1000, False, "cm final altitude (0: land)"),
-    "RTL_SPEED": ParamSpec(0, 0, 2000, False, "cm/s RTL speed (0: WPNAV_SPEED)"),
-    "RTL_LOIT_TIME": ParamSpec(2000, 0, 60000, False, "ms hover above home before descending"),
-    "LAND_SPEED": ParamSpec(50, 30, 200, False, "cm/s final descent speed"),
-    "LAND_SPEED_HIGH": ParamSpec(0, 0, 500, False, "cm/s descent above 10 m (0: WPNAV_SPEED_DN)"),
-    "PILOT_TKOFF_ALT": ParamSpec(0, 0, 1000, False, "cm (unused without RC)"),
-    "ATC_ANG_RLL_P": ParamSpec(4.5, 0.5, 12, False, ""),
-    "ATC_ANG_PIT_P": ParamSpec(4.5, 0.5, 12, False, ""),
-    "ATC_ANG_YAW_P": ParamSpec(4.5, 0.5, 12, False, ""),
-    "ATC_RAT_RLL_P": ParamSpec(0.10, 0.0, 0.5, False, ""),
-    "ATC_RAT_RLL_I": ParamSpec(0.10, 0.0, 2.0, False, ""),
-    "ATC_RAT_RLL_D": ParamSpec(0.0025, 0.0, 0.05, False, ""),
-    "ATC_RAT_PIT_P": ParamSpec(0.10, 0.0, 0.5, False, ""),
-    "ATC_RAT_PIT_I": ParamSpec(0.10, 0.0, 2.0, False, ""),
-    "ATC_RAT_PIT_D": ParamSpec(0.0025, 0.0, 0.05, False, ""),
-    "ATC_RAT_YAW_P": ParamSpec(0.30, 0.0, 2.0, False, ""),
-    "ATC_RAT_YAW_I": ParamSpec(0.03, 0.0, 1.0, False, ""),
-    "PSC_POSXY_P": ParamSpec(1.0, 0.1, 5.0, False, ""),
-    "PSC_VELXY_P": ParamSpec(2.0, 0.1, 6.0, False, ""),
-    "PSC_VELXY_I": ParamSpec(1.0, 0.0, 5.0, False, ""),
-    "PSC_POSZ_P": ParamSpec(1.0, 0.1, 5.0, False, ""),
-    "PSC_VELZ_P": ParamSpec(4.0, 0.1, 10.0, False, ""),
-    "PSC_VELZ_I": ParamSpec(0.5, 0.0, 5.0, False, "thrust fraction per m/s·s"),
-    "MOT_THST_HOVER": ParamSpec(0.5, 0.125, 0.6875, False, "hover duty"),
-    "MOT_SPIN_ARM": ParamSpec(0.10, 0.0, 0.2, False, "duty when armed and idle"),
-    "MOT_SPIN_MIN": ParamSpec(0.15, 0.0, 0.3, False, "minimum duty in flight"),
-    "BATT_CAPACITY": ParamSpec(5000, 0, 100000, True, "mAh"),
-    "BATT_ARM_VOLT": ParamSpec(14.2, 0, 100, False, "V minimum to arm"),
-    "BATT_LOW_VOLT": ParamSpec(14.0, 0, 100, False, "V low-battery failsafe (filtered)"),
-    "BATT_CRT_VOLT": ParamSpec(13.4, 0, 100, False, "V critical-battery failsafe"),
-    "BATT_LOW_MAH": ParamSpec(0, 0, 100000, False, "mAh remaining for low failsafe (0: off)"),
-    "BATT_CRT_MAH": ParamSpec(0, 0, 100000, False, "mAh remaining for critical failsafe (0: off)"),
-    "BATT_LOW_TIMER": ParamSpec(10, 0, 120, True, "s below the threshold before the failsafe"),
-    "BATT_FS_LOW_ACT": ParamSpec(2, 0, 5, True, "0 none, 1 land, 2 RTL"),
-    "BATT_FS_CRT_ACT": ParamSpec(1, 0, 5, True, "0 none, 1 land, 2 RTL"),
-    "FS_GCS_ENABLE": ParamSpec(1, 0, 7, True, "0 off, 1 RTL, 5 land"),
-    "FS_GCS_TIMEOUT": ParamSpec(5, 2, 120, False, "s without GCS heartbeat"),
-}
-# fixed facts of this vehicle that ground stations read (ArduCopter names); only their own value is accepted
-PARAM_SPECS.update({
-    "FORMAT_VERSION": ParamSpec(120, 120, 120, True, "parameter storage format (ArduCopter)"),
-    "FRAME_CLASS": ParamSpec(1, 1, 1, True, "1: quad"),
-    "FRAME_TYPE": ParamSpec(1, 1, 1, True, "1: X"),
-    "BATT_MONITOR": ParamSpec(4, 4, 4, True, "4: analog voltage and current"),
-    "GPS_TYPE": ParamSpec(2, 2, 2, True, "2: u-blox"),
-})
-for _g in ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3", "PARAMS",
-           "ADSB"):
-    PARAM_SPECS[f"MAV1_{_g}"] = ParamSpec(0, 0, 50, True, "Hz stream rate for the group on every link")
-
-
-class Params:
-    """Named parameters with ranges; ``set`` refuses unknown names and out-of-range values."""
-
-    def __init__(self, overrides: dict | None = None):
-        self.values = {k: float(s.default) for k, s in PARAM_SPECS.items()}
-        self.names = list(PARAM_SPECS)
-        self.listeners = []
-        for k, v in (overrides or {}).items():
-            ok, why = self.set(k, v)
-            if not ok:
-                raise ValueError(f"params.{k}: {why}")
-
-    @staticmethod
-    def canonical(name: str) -> str:
-        if name.startswith("SR0_"):
-            return "MAV1_" + name[4:]
-        return name
-
-    def __getitem__(self, name: str) -> float:
-        return self.values[self.canonical(name)]
-
-    def set(self, name: str, value: float) -> tuple[bool, str]:
-        name = self.canonical(name)
-        spec = PARAM_SPECS.get(name)
-        if spec is None:
-            return False, "unknown parameter"
-        v = float(value)
-        if not math.isfinite(v) or not spec.lo <= v <= spec.hi:
-            return False, f"{v} out of range {spec.lo}..{spec.hi}"
-        if spec.integer:
-            v = float(round(v))
-        self.values[name] = v
-        for fn in self.listeners:
-            fn(name, v)
-        return True, ""
 
 
 def _sqrt_ctrl(err: float, p: float, accel: float) -> float:
@@ -191,7 +109,10 @@ FRAMES_ABSOLUTE = {0, 5}  # MAV_FRAME_GLOBAL(_INT): altitude AMSL; 3, 6, 10, 11:
 class Autopilot:
     """Modes, mission, failsafes and the control cascade over a :class:`FlightModel` and :class:`Sensors`."""
 
-    def __init__(self, fm: FlightModel, sensors: Sensors, params: Params):
+    POSITION_MODES = POSITION_MODES
+
+    def __init__(self, fm: FlightModel, sensors: Sensors, params: Params,
+                 link_clock: Callable[[], float] | None = None):
         self.fm = fm
         self.sensors = sensors
         self.params = params
@@ -234,6 +155,7 @@ class Autopilot:
         self.prev_rate = [0.0, 0.0]
         self.v_ratio = 1.0
         self.takeoff_alt = None
+        self.rtl_alt = 0.0  # m above home RTL returns at (computed on entry)
         self.phase = ""
         self.phase_t = 0.0
         self.land_t = 0.0
@@ -243,10 +165,7 @@ class Autopilot:
         self.mission_seq = 0
         self.mission_hold_until = None
         self.mission_reached_sent = -1
-        self.last_gcs_hb = None
-        self.fs_gcs = self.fs_batt_low = self.fs_batt_crit = False
-        self.batt_low_since = self.batt_crit_since = None
-        self.batt_filt = fm.battery.voltage
+        self.failsafe = Failsafes(self, link_clock)
         self.params.listeners.append(self._on_param)
         self._load_gains()
         self.boot_text_sent = False
@@ -257,10 +176,18 @@ class Autopilot:
 
     def _load_gains(self):
         p = self.params
+        k = GAIN_SCALE
         self.k_ang = (p["ATC_ANG_RLL_P"], p["ATC_ANG_PIT_P"], p["ATC_ANG_YAW_P"])
-        self.k_rate_p = (p["ATC_RAT_RLL_P"], p["ATC_RAT_PIT_P"], p["ATC_RAT_YAW_P"])
-        self.k_rate_i = (p["ATC_RAT_RLL_I"], p["ATC_RAT_PIT_I"], p["ATC_RAT_YAW_I"])
-        self.k_rate_d = (p["ATC_RAT_RLL_D"], p["ATC_RAT_PIT_D"])
+        self.k_rate_p = (p["ATC_RAT_RLL_P"] * k["ATC_RAT_RLL_P"], p["ATC_RAT_PIT_P"] * k["ATC_RAT_PIT_P"],
+                         p["ATC_RAT_YAW_P"] * k["ATC_RAT_YAW_P"])
+        self.k_rate_i = (p["ATC_RAT_RLL_I"] * k["ATC_RAT_RLL_I"], p["ATC_RAT_PIT_I"] * k["ATC_RAT_PIT_I"],
+                         p["ATC_RAT_YAW_I"] * k["ATC_RAT_YAW_I"])
+        self.k_rate_d = (p["ATC_RAT_RLL_D"] * k["ATC_RAT_RLL_D"], p["ATC_RAT_PIT_D"] * k["ATC_RAT_PIT_D"])
+        # vertical: velocity P → acceleration; acceleration P scales it into thrust; the thrust integrator
+        # (ArduCopter's PSC_ACCZ_I, plus PSC_VELZ_I) learns the hover thrust
+        self.k_velz = p["PSC_VELZ_P"] * k["PSC_VELZ_P"]
+        self.k_accz = p["PSC_ACCZ_P"] * k["PSC_ACCZ_P"]
+        self.k_iz = p["PSC_ACCZ_I"] * k["PSC_ACCZ_I"] + p["PSC_VELZ_I"]
         self.angle_max = math.radians(p["ANGLE_MAX"] / 100.0)
         self.hover_T = p["MOT_THST_HOVER"] ** 2
         self.spin_arm = p["MOT_SPIN_ARM"]
@@ -269,13 +196,65 @@ class Autopilot:
         self.speed_up = p["WPNAV_SPEED_UP"] / 100.0
         self.speed_dn = p["WPNAV_SPEED_DN"] / 100.0
         self.accel_xy = p["WPNAV_ACCEL"] / 100.0
+        self.loit_speed = p["LOIT_SPEED"] / 100.0
+        self.loit_accel = p["LOIT_ACC_MAX"] / 100.0
+        # pilot climb/descent limits (m/s) for stick input in ALT_HOLD / LOITER (RC override handlers)
+        self.pilot_speed_up = p["PILOT_SPEED_UP"] / 100.0
+        self.pilot_speed_dn = (p["PILOT_SPEED_DN"] or p["PILOT_SPEED_UP"]) / 100.0
 
     def text(self, severity: int, msg: str):
         self.events.append(("statustext", severity, msg))
         self.history.append((round(self.t, 4), "statustext", msg))
 
-    def set_gcs_heartbeat(self):
-        self.last_gcs_hb = self.t
+    def heartbeat(self, sysid: int) -> None:
+        """A HEARTBEAT from system ``sysid`` arrived (GCS failsafe: only SYSID_MYGCS's count)."""
+        self.failsafe.gcs_seen(sysid)
+
+    def set_gcs_heartbeat(self, sysid: int | None = None) -> None:
+        """A heartbeat from the ground station (default: from SYSID_MYGCS)."""
+        self.failsafe.gcs_seen(int(self.params["SYSID_MYGCS"]) if sysid is None else sysid)
+
+    def accept_packet(self, sysid: int) -> bool:
+        """SYSID_ENFORCE: whether a message from ``sysid`` is listened to."""
+        return self.failsafe.accept_packet(sysid)
+
+    @property
+    def fs_gcs(self) -> bool:
+        return self.failsafe.gcs
+
+    @property
+    def fs_batt_low(self) -> bool:
+        return self.failsafe.batt_low
+
+    @property
+    def fs_batt_crit(self) -> bool:
+        return self.failsafe.batt_crit
+
+    def position_ok(self) -> bool:
+        """Copter::position_ok: the EKF has an absolute position and no EKF failsafe."""
+        return self.ekf_ok and not self.failsafe.ekf
+
+    def sensor_health(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) MAV_SYS_STATUS_SENSOR bitmasks, GEOFENCE included."""
+        fs = self.failsafe
+        present = enabled = health = SENSORS
+        fix = self.sensors.last_fix
+        if not self.ekf_ok or fs.ekf:
+            health &= ~S.MAV_SYS_STATUS_AHRS
+        if fix is None or fix.fix_type < 3 or not self.ekf_ok:
+            health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
+        if self.prearm_failure() is not None:
+            health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
+        if fs.batt_low or fs.batt_crit:
+            health &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
+        if fs.fence_present:
+            fence = S.MAV_SYS_STATUS_GEOFENCE
+            present |= fence
+            if fs.fence_enabled:
+                enabled |= fence
+            if not (self.params["FENCE_ENABLE"] and fs.fence_breaches):
+                health |= fence
+        return present, enabled, health
 
     # ------------------------------------------------------------------ geometry
     def rel_alt(self) -> float:
@@ -302,31 +281,46 @@ class Autopilot:
         return [n, e, -alt]
 
     # ------------------------------------------------------------------ commands (return MAV_RESULT, text)
-    def prearm_failure(self) -> str | None:
+    def prearm_failures(self) -> list[str]:
+        """AP_Arming_Copter's failing checks for the current mode (without the "PreArm: "/"Arm: " prefix)."""
+        why = []
+        fs = self.failsafe.prearm_failure()
+        if fs:
+            why.append(fs)
         if self.params["ARMING_CHECK"] == 0:
-            return None
-        fix = self.sensors.last_fix
-        if fix is None or fix.fix_type < 3:
-            return "PreArm: GPS 1: Bad fix"
-        if not self.ekf_ok:
-            return "PreArm: Need Position Estimate"
-        if fix.hdop > 2.0:
-            return "PreArm: GPS 1: High GPS HDOP"
+            return why
+        fence_gps = bool(self.params["FENCE_ENABLE"]) and self.failsafe.fence_present
+        if self.mode in POSITION_MODES or fence_gps:
+            fix = self.sensors.last_fix
+            if fix is None or fix.fix_type < 3:
+                why.append("GPS 1: Bad fix")
+            elif not self.position_ok():
+                why.append("Need Position Estimate" if self.mode in POSITION_MODES else
+                           "Fence enabled, need position estimate")
+            elif fix.hdop > 2.0:
+                why.append("High GPS HDOP")
         if self.fm.battery.voltage < self.params["BATT_ARM_VOLT"]:
-            return "PreArm: Battery 1 below minimum arming voltage"
-        if self.fs_batt_low or self.fs_batt_crit:
-            return "PreArm: Battery failsafe"
-        return None
+            why.append("Battery 1 below minimum arming voltage")
+        return why
+
+    def prearm_failure(self) -> str | None:
+        """The first pre-arm failure as reported while disarmed ("PreArm: ..."), or None."""
+        why = self.prearm_failures()
+        return f"PreArm: {why[0]}" if why else None
 
     def arm(self, force: bool = False) -> tuple[int, str | None]:
+        """Arm; refusals are sent as AP_Arming does on an arm attempt: "Arm: ..." at MAV_SEVERITY_CRITICAL."""
         if self.armed:
             return ACCEPTED, None
         if self.mode not in ARMABLE:
-            return FAILED, "Arm: Mode not armable"
+            self.text(SEV_CRITICAL, "Arm: Mode not armable")
+            return FAILED, None
         if not force:
-            why = self.prearm_failure()
+            why = self.prearm_failures()
             if why:
-                return FAILED, why
+                for w in why:
+                    self.text(SEV_CRITICAL, f"Arm: {w}")
+                return FAILED, None
         self.armed = True
         self.landed = True
         self.armed_idle_t = self.t
@@ -350,27 +344,34 @@ class Autopilot:
         return ACCEPTED, None
 
     def set_mode(self, name: str, reason: str = "") -> tuple[int, str | None]:
+        """Copter::set_mode: any mode while disarmed; armed, position modes need a position estimate.
+
+        Re-selecting the current mode changes nothing (an RTL stays in its phase), except AUTO, which
+        restarts the current item.  Refusals go out as "Mode change to X failed: why" (MAV_SEVERITY_WARNING).
+        """
         if name not in MODES:
             return UNSUPPORTED, None
-        needs_pos = name in ("GUIDED", "AUTO", "LOITER", "RTL", "BRAKE")
-        if needs_pos and not self.ekf_ok and self.params["ARMING_CHECK"] != 0:
-            return FAILED, f"Mode change to {name} failed: requires position"
+        if name == self.mode and name != "AUTO":
+            return ACCEPTED, None
+        if self.armed and name in POSITION_MODES and not self.position_ok():
+            self.text(SEV_WARNING, f"Mode change to {name} failed: requires position")
+            return FAILED, None
         if name == "AUTO" and self.armed and not self.mission_nav_items():
-            return FAILED, "Mode change to AUTO failed: no mission"
-        prev = self.mode
+            self.text(SEV_WARNING, "Mode change to AUTO failed: init failed")
+            return FAILED, None
         self.mode = name
         self.phase, self.phase_t = "", self.t
         self.yaw_rate_cmd = None
         self.tgt_vel = None
         if name in ("GUIDED", "LOITER", "BRAKE", "ALT_HOLD"):
-            if not (name == "GUIDED" and prev == "GUIDED" and self.tgt_pos is not None):
-                self.tgt_pos = list(self.pos)  # hold here (re-selecting GUIDED keeps its target)
+            self.tgt_pos = list(self.pos)  # hold here
             self.speed_xy = self.wp_speed
         elif name == "AUTO":
             self.mission_seq = max(1, self.mission_seq) if self.mission_seq < len(self.mission) else 1
             self._start_item()
         elif name == "RTL":
             self.phase = "climb"
+            self.rtl_alt = self._rtl_return_alt()
             self.speed_xy = self.params["RTL_SPEED"] / 100.0 or self.wp_speed
         elif name == "LAND":
             self.tgt_pos = [self.pos[0], self.pos[1], self.pos[2]]
@@ -495,6 +496,7 @@ class Autopilot:
         elif it.command == NAV_RTL:
             self.phase = "rtl"
             self.rtl_phase = "climb"
+            self.rtl_alt = self._rtl_return_alt()
 
     def _reached(self, tgt, radius: float) -> bool:
         return (math.hypot(tgt[0] - self.pos[0], tgt[1] - self.pos[1]) <= radius
@@ -545,7 +547,7 @@ class Autopilot:
 
     def _rtl_update(self) -> bool:
         """RTL state machine (also used by the NAV_RTL mission item); True when landed or at final alt."""
-        rtl_alt = max(self.params["RTL_ALT"] / 100.0, 2.0)
+        rtl_alt = self.rtl_alt
         ph = self.phase if self.mode == "RTL" else getattr(self, "rtl_phase", "climb")
 
         def setp(p):
@@ -556,8 +558,8 @@ class Autopilot:
             self.phase_t = self.t
 
         if ph in ("", "climb"):
-            self.tgt_pos = [self.pos[0], self.pos[1], -max(rtl_alt, self.rel_alt())]
-            if self.rel_alt() >= rtl_alt - 0.5 or self.rel_alt() >= -self.tgt_pos[2] - 0.5:
+            self.tgt_pos = [self.pos[0], self.pos[1], -rtl_alt]
+            if self.rel_alt() >= rtl_alt - 0.5:
                 setp("return")
         elif ph == "return":
             self.tgt_pos = [0.0, 0.0, self.tgt_pos[2]]
@@ -575,11 +577,30 @@ class Autopilot:
             return self.landed
         return False
 
+    def _rtl_return_alt(self) -> float:
+        """ModeRTL::compute_return_target: the altitude above home (m) RTL returns at.
+
+        RTL_ALT (at least 2 m; 0: the current altitude), lowered near home by RTL_CONE_SLOPE (not below 2.5 m
+        above the current altitude), at least RTL_CLIMB_MIN above the current altitude, capped at FENCE_ALT_MAX
+        less FENCE_MARGIN when the altitude fence is enabled, and never below the current altitude.
+        """
+        p = self.params
+        cur = self.rel_alt()
+        target = max(p["RTL_ALT"] / 100.0, 2.0) if p["RTL_ALT"] > 0 else cur
+        target = max(target, cur)
+        slope = p["RTL_CONE_SLOPE"]
+        if slope >= 0.5:
+            target = min(target, max(math.hypot(self.pos[0], self.pos[1]) * slope, cur + 2.5))
+        target = max(target, cur + p["RTL_CLIMB_MIN"] / 100.0)
+        if p["FENCE_ENABLE"] and int(p["FENCE_TYPE"]) & 1:
+            target = min(target, p["FENCE_ALT_MAX"] - p["FENCE_MARGIN"])
+        return max(target, cur)
+
     def _land_descent(self):
-        """Descend at LAND_SPEED_HIGH above 10 m, LAND_SPEED below; horizontal position held."""
-        high = self.params["LAND_SPEED_HIGH"] / 100.0 or self.speed_dn
-        rate = high if self.rel_alt() > 10.0 else self.params["LAND_SPEED"] / 100.0
-        self.land_rate = rate
+        """Descend at LAND_SPEED_HIGH (0: WPNAV_SPEED_DN) above LAND_ALT_LOW, LAND_SPEED below; position held."""
+        p = self.params
+        high = p["LAND_SPEED_HIGH"] / 100.0 or self.speed_dn
+        self.land_rate = high if self.rel_alt() > p["LAND_ALT_LOW"] / 100.0 else p["LAND_SPEED"] / 100.0
 
     def _update_estimate(self):
         fm = self.fm
@@ -606,50 +627,6 @@ class Autopilot:
         else:
             self.land_t = 0.0
 
-    def _failsafes(self):
-        p = self.params.values
-        b = self.fm.battery
-        self.batt_filt += (b.voltage - self.batt_filt) * min(1.0, 0.02 / 1.0)
-        remaining_mah = p["BATT_CAPACITY"] - b.consumed_mah
-        low = (p["BATT_LOW_VOLT"] > 0 and self.batt_filt < p["BATT_LOW_VOLT"]) or \
-            (p["BATT_LOW_MAH"] > 0 and remaining_mah < p["BATT_LOW_MAH"])
-        crit = (p["BATT_CRT_VOLT"] > 0 and self.batt_filt < p["BATT_CRT_VOLT"]) or \
-            (p["BATT_CRT_MAH"] > 0 and remaining_mah < p["BATT_CRT_MAH"])
-        timer = p["BATT_LOW_TIMER"]
-        self.batt_low_since = (self.batt_low_since if self.batt_low_since is not None else self.t) if low else None
-        self.batt_crit_since = (self.batt_crit_since if self.batt_crit_since is not None else self.t) \
-            if crit else None
-        if crit and not self.fs_batt_crit and self.t - self.batt_crit_since >= timer:
-            self.fs_batt_crit = True
-            self.text(SEV_CRITICAL, f"Battery 1 is critical {self.batt_filt:.2f}V used {b.consumed_mah:.0f} mAh")
-            self._fs_action(p["BATT_FS_CRT_ACT"], "Battery Failsafe")
-        elif low and not self.fs_batt_low and self.t - self.batt_low_since >= timer:
-            self.fs_batt_low = True
-            self.text(SEV_CRITICAL, f"Battery 1 is low {self.batt_filt:.2f}V used {b.consumed_mah:.0f} mAh")
-            self._fs_action(p["BATT_FS_LOW_ACT"], "Battery Failsafe")
-        if p["FS_GCS_ENABLE"] and self.last_gcs_hb is not None and self.armed:
-            lost = self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]
-            if lost and not self.fs_gcs:
-                self.fs_gcs = True
-                self.text(SEV_CRITICAL, "GCS Failsafe")
-                self._fs_action(5 if p["FS_GCS_ENABLE"] == 5 else 2, "GCS Failsafe")
-            elif not lost and self.fs_gcs:
-                self.fs_gcs = False
-                self.text(SEV_CRITICAL, "GCS Failsafe Cleared")
-
-    def _fs_action(self, action: float, why: str):
-        if not self.armed:
-            return
-        if self.landed:
-            self.disarm(reason=why)
-            return
-        if action in (2, 3, 4) and self.mode not in ("RTL", "LAND"):
-            if self.ekf_ok:
-                self.set_mode("RTL", f"{why}: RTL")
-                return
-        if action in (1, 2, 3, 4, 5) and self.mode != "LAND":
-            self.set_mode("LAND", f"{why}: LAND")
-
     # ------------------------------------------------------------------ the 50 Hz outer loop
     def _outer(self):
         dt = 8 * self.dt
@@ -666,7 +643,7 @@ class Autopilot:
                 if not self.home_set:
                     self._set_home_here()
         self.v_ratio = max(0.3, self.fm.battery.voltage / 16.8)
-        self._failsafes()
+        self.failsafe.update()
         if not self.armed:
             self.land_rate = None
             return
@@ -684,8 +661,8 @@ class Autopilot:
             self._rtl_update()
         elif mode == "LAND":
             self._land_descent()
-        elif mode == "GUIDED" and self.tgt_vel is not None and self.t - self.tgt_vel_t > 3.0:
-            self.tgt_vel = [0.0, 0.0, 0.0]  # velocity commands time out like ArduCopter's guided (3 s)
+        elif mode == "GUIDED" and self.tgt_vel is not None and self.t - self.tgt_vel_t > pv["GUID_TIMEOUT"]:
+            self.tgt_vel = [0.0, 0.0, 0.0]  # velocity commands time out after GUID_TIMEOUT, as ArduCopter's
         self._land_detector()
         if self.landed:
             return
@@ -707,7 +684,8 @@ class Autopilot:
             ex, ey = tp[0] - pos[0], tp[1] - pos[1]
             dist = math.hypot(ex, ey)
             kp = pv["PSC_POSXY_P"]
-            lim = self.wp_speed if mode in ("LOITER", "BRAKE", "LAND") else self.speed_xy
+            lim = self.loit_speed if mode == "LOITER" else \
+                (self.wp_speed if mode in ("BRAKE", "LAND") else self.speed_xy)
             vs = min(lim, _sqrt_ctrl(dist, kp, self.accel_xy)) if dist > 1e-6 else 0.0
             vdx, vdy = (ex / dist * vs, ey / dist * vs) if dist > 1e-6 else (0.0, 0.0)
         yaw = self._psi()
@@ -716,7 +694,7 @@ class Autopilot:
             self.iv = [0.0, 0.0]
         else:
             # acceleration-limited velocity demand (WPNAV_ACCEL); BRAKE stops harder
-            amax = self.accel_xy * (2.0 if mode == "BRAKE" else 1.0) * dt
+            amax = (self.loit_accel if mode == "LOITER" else self.accel_xy * (2.0 if mode == "BRAKE" else 1.0)) * dt
             dvx, dvy = vdx - self.v_des[0], vdy - self.v_des[1]
             dvn = math.hypot(dvx, dvy)
             shaping = dvn > amax  # demand still ramping: hold the integrator (anti wind-up)
@@ -735,10 +713,10 @@ class Autopilot:
             an = math.hypot(ax, ay)
             if an > alim:
                 ax, ay = ax * alim / an, ay * alim / an
-            # yaw: face the next waypoint on long legs (WP_YAW_BEHAVIOR 1/2; 3: except in RTL)
+            # yaw: face the next waypoint on long legs (WP_YAW_BEHAVIOR 1, 3; 2: except in RTL)
             yaw_beh = pv["WP_YAW_BEHAVIOR"]
             if mode in ("AUTO", "RTL", "GUIDED") and yaw_beh and tv is None \
-                    and not (yaw_beh == 3 and mode == "RTL") and not getattr(self, "yaw_fixed", False):
+                    and not (yaw_beh == 2 and mode == "RTL") and not getattr(self, "yaw_fixed", False):
                 tp = self.tgt_pos
                 if math.hypot(tp[0] - pos[0], tp[1] - pos[1]) > 3.0:
                     self.tgt_yaw = math.atan2(tp[1] - pos[1], tp[0] - pos[0])
@@ -763,10 +741,10 @@ class Autopilot:
         dvz = max(-2.5 * dt, min(2.5 * dt, vzd - self.v_des[2]))
         self.v_des[2] += dvz
         ez_v = vel[2] - self.v_des[2]
-        self.iz = max(-0.2, min(0.2, self.iz + pv["PSC_VELZ_I"] * ez_v * dt * self.hover_T))
-        az = pv["PSC_VELZ_P"] * (self.v_des[2] - vel[2])  # down-positive acceleration demand
+        self.iz = max(-0.2, min(0.2, self.iz + self.k_iz * ez_v * dt * self.hover_T))
+        az = self.k_velz * (self.v_des[2] - vel[2])  # down-positive acceleration demand
         tilt = max(0.5, math.cos(self._phi()) * math.cos(self._theta()))
-        T = (self.hover_T * (1.0 - az / G) + self.iz) / tilt
+        T = (self.hover_T * (1.0 - self.k_accz * az / G) + self.iz) / tilt
         if self.land_t:  # land complete maybe: throttle down to the minimum within 0.5 s, relax the rate loop
             self.maybe_T = max(self.spin_min_T, (self.maybe_T if self.maybe_T is not None else self.thrust)
                                - 2.0 * self.hover_T * dt)

@@ -2,9 +2,9 @@
 
 Behaves like ArduCopter SITL towards any client: sysid 1 / compid 1, HEARTBEAT at 1 Hz and STATUSTEXT
 unasked, every other stream only once asked — by REQUEST_DATA_STREAM (ArduPilot's stream groups), by
-MAV_CMD_SET_MESSAGE_INTERVAL, or by the ``MAV1_*`` (alias ``SR0_*``) stream-rate parameters; commands answered
+MAV_CMD_SET_MESSAGE_INTERVAL, or by the ``SR0_*`` (alias ``MAV1_*``) stream-rate parameters; commands answered
 with COMMAND_ACK; the mission protocol (upload, download, clear, set current, MISSION_CURRENT,
-MISSION_ITEM_REACHED); the parameter protocol over :data:`sitl.autopilot.PARAM_SPECS`.  Anything unknown,
+MISSION_ITEM_REACHED); the parameter protocol over the autopilot's :class:`sitl.params.Params`.  Anything unknown,
 malformed or out of range is answered (UNSUPPORTED / DENIED / FAILED) or dropped, never raised.
 Timestamps are simulation time.
 
@@ -33,14 +33,13 @@ from .autopilot import (
     FAILED,
     MODE_NAMES,
     MODES,
-    PARAM_SPECS,
     UNSUPPORTED,
     Autopilot,
     MissionItem,
 )
+from .params import FIRMWARE_VERSION, RELEASE
 
 M = mavlink
-FIRMWARE_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # reported as ArduCopter 4.5.7 official
 EPOCH_UNIX_S = 1_765_000_000  # SYSTEM_TIME: a fixed epoch plus simulation time (deterministic)
 
 # ArduCopter's stream groups (GCS_Mavlink.cpp) restricted to what we produce; MAV_DATA_STREAM ids.
@@ -62,16 +61,10 @@ STREAM_GROUPS: dict[str, tuple[int, tuple[int, ...]]] = {
 }
 GROUP_BY_STREAM_ID = {sid: name for name, (sid, _) in STREAM_GROUPS.items()}
 
-SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
-           | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-           | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
 GUIDED_LIKE = {"AUTO", "GUIDED", "LOITER", "RTL", "BRAKE"}
 MAX_OUT_BUFFER = 1 << 20
 MAX_UDP_PEERS = 16
-BANNER = ("ArduCopter V4.5.7 (lawn-hil SITL)", "JSBSim F450 lawn-hil", "Frame: QUAD/X")
+BANNER = (f"{RELEASE} (lawn-hil SITL)", "JSBSim F450 lawn-hil", "Frame: QUAD/X")
 UINT16_MAX = 65535
 
 
@@ -151,9 +144,9 @@ class MavlinkEndpoint:
             self._udp_link(s, peers, (host, int(port)))
         self.ap.params.listeners.append(self._on_param)
         for name in STREAM_GROUPS:
-            rate = self.ap.params[f"MAV1_{name}"]
+            rate = self.ap.params[f"SR0_{name}"]
             if rate:
-                self._on_param(f"MAV1_{name}", rate)
+                self._on_param(f"SR0_{name}", rate)
 
     @staticmethod
     def _udp_socket(bind: str, port: int) -> socket.socket:
@@ -179,7 +172,7 @@ class MavlinkEndpoint:
 
     def _apply_group_params(self, link: Link):
         for name, (_sid, ids) in STREAM_GROUPS.items():
-            rate = self.ap.params[f"MAV1_{name}"]
+            rate = self.ap.params[f"SR0_{name}"]
             if rate:
                 for mid in ids:
                     link.intervals[mid] = 1.0 / rate
@@ -378,8 +371,8 @@ class MavlinkEndpoint:
 
     def _on_param(self, name: str, value: float):
         self._wake = 0.0
-        if name.startswith("MAV1_"):
-            ids = STREAM_GROUPS.get(name[5:], (0, ()))[1]
+        if name.startswith("SR0_"):
+            ids = STREAM_GROUPS.get(name[4:], (0, ()))[1]
             for link in self.links:
                 for mid in ids:
                     if value > 0:
@@ -464,15 +457,8 @@ class MavlinkEndpoint:
     def _msg_sys_status(self, link):
         ap = self.ap
         b = ap.fm.battery
-        health = SENSORS
-        if not ap.ekf_ok:
-            health &= ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS)
-        if ap.prearm_failure() is not None:
-            health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
-        if ap.fs_batt_low or ap.fs_batt_crit:
-            health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
-        enabled = SENSORS
-        return link.mav.sys_status_encode(SENSORS, enabled, health, 150, int(b.voltage * 1000),
+        present, enabled, health = ap.sensor_health()
+        return link.mav.sys_status_encode(present, enabled, health, 150, int(b.voltage * 1000),
                                           int(b.current * 100), int(round(100 * b.soc)), 0, 0, 0, 0, 0, 0)
 
     def _msg_battery_status(self, link):
@@ -617,8 +603,7 @@ class MavlinkEndpoint:
 
     def _msg_param_value(self, link, name):
         idx = self.ap.params.names.index(name)
-        spec = PARAM_SPECS[name]
-        ptype = M.MAV_PARAM_TYPE_INT32 if spec.integer else M.MAV_PARAM_TYPE_REAL32
+        ptype = self.ap.params.mav_type(name)
         return link.mav.param_value_encode(name.encode(), self.ap.params[name], ptype, len(self.ap.params.names),
                                            idx)
 
@@ -631,10 +616,9 @@ class MavlinkEndpoint:
     def _handle(self, link: Link, msg):
         mtype = msg.get_type()
         if mtype == "HEARTBEAT":
-            if msg.get_srcSystem() != self.sysid and (
-                    msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)
-                    or msg.get_srcSystem() == self.ap.params["SYSID_MYGCS"]):
-                self.ap.set_gcs_heartbeat()
+            self.ap.heartbeat(msg.get_srcSystem())
+            return
+        if not self.ap.accept_packet(msg.get_srcSystem()):
             return
         if hasattr(msg, "target_system") and not self._for_us(msg):
             return
@@ -684,14 +668,14 @@ class MavlinkEndpoint:
             if msg.param_index < len(names):
                 link.param_queue.append(names[msg.param_index])
             return
-        name = Params_canonical(_pid(msg.param_id))
-        if name in PARAM_SPECS:
+        name = self.ap.params.canonical(_pid(msg.param_id))
+        if name in self.ap.params:
             self._send(link, self._msg_param_value(link, name))
 
     def _on_param_set(self, link, msg):
-        name = Params_canonical(_pid(msg.param_id))
+        name = self.ap.params.canonical(_pid(msg.param_id))
         ok, why = self.ap.params.set(name, msg.param_value)
-        if name in PARAM_SPECS:
+        if name in self.ap.params:
             if not ok:
                 self._text(link, 3, f"Param {name}: {why}")
             self._send(link, self._msg_param_value(link, name))  # ArduPilot answers with the value it holds
@@ -1006,10 +990,6 @@ class MavlinkEndpoint:
 
     def _on_mission_ack(self, link, msg):
         return
-
-
-def Params_canonical(name: str) -> str:  # noqa: N802 - mirrors Params.canonical
-    return "MAV1_" + name[4:] if name.startswith("SR0_") else name
 
 
 def _pid(param_id) -> str:

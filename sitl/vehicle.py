@@ -59,7 +59,7 @@ class SitlVehicle:
     wind : Wind, optional
     battery : BatteryConfig, optional
     params : dict, optional
-        ArduCopter parameter overrides (names of :data:`sitl.autopilot.PARAM_SPECS`).
+        ArduCopter parameter overrides (names or aliases of :data:`sitl.params.PARAM_SPECS`).
     sensors : SensorConfig, optional
     tcp_port : int or None
         TCP server port (default 5760; 0 = any free port; None = no TCP).
@@ -74,13 +74,17 @@ class SitlVehicle:
         Raw MAVLink packets both ways, for the world log.
     epoch_unix_s : int
         Unix time of sim time 0, reported in SYSTEM_TIME (default 1 765 000 000, fixed for determinism).
+    link_clock : callable returning s, optional
+        Clock of the ground-station link timeout (FS_GCS_TIMEOUT); default simulation time.  A harness pacing
+        the world in real time passes ``time.monotonic`` so that a ground station's 1 Hz heartbeat counts in
+        wall time whatever the speed-up.
     """
 
     def __init__(self, home, rng: np.random.Generator, *, wind: Wind | None = None,
                  battery: BatteryConfig | None = None, params: dict | None = None,
                  sensors: SensorConfig | None = None, tcp_port: int | None = 5760, udp_ports=(), udp_out=(),
                  bind: str = "127.0.0.1", on_mavlink: Callable[[float, str, bytes], None] | None = None,
-                 epoch_unix_s: int = EPOCH_UNIX_S):
+                 epoch_unix_s: int = EPOCH_UNIX_S, link_clock: Callable[[], float] | None = None):
         rng_fm, rng_sens = rng.spawn(2)
         self.flight_model = FlightModel(home, rng_fm, wind=wind, battery=battery)
         self.sensors = Sensors(sensors or SensorConfig(), rng_sens)
@@ -89,7 +93,7 @@ class SitlVehicle:
         defaults = {"BATT_CAPACITY": round(bc.capacity_mah), "BATT_ARM_VOLT": 3.55 * bc.cells,
                     "BATT_LOW_VOLT": 3.5 * bc.cells, "BATT_CRT_VOLT": 3.35 * bc.cells}
         self.params = Params({**defaults, **(params or {})})
-        self.autopilot = Autopilot(self.flight_model, self.sensors, self.params)
+        self.autopilot = Autopilot(self.flight_model, self.sensors, self.params, link_clock=link_clock)
         self.endpoint = MavlinkEndpoint(self.autopilot, tcp_port=tcp_port, udp_ports=udp_ports, udp_out=udp_out,
                                         bind=bind, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)
         self.home = self.flight_model.home

@@ -114,10 +114,15 @@ def test_arming_refused_until_position_estimate_then_auto_disarm():
     v = vehicle(sensors=SensorConfig(ekf_ready_s=8.0))
     ap = v.autopilot
     v.advance_to(5.0)
+    assert ap.set_mode("GUIDED")[0] == ACCEPTED  # ArduCopter takes any mode while disarmed
+    ap.events.clear()
     res, text = ap.arm()
-    assert res == FAILED and text == "PreArm: Need Position Estimate"
+    # AP_Arming::arm runs the pre-arm checks with the "Arm: " prefix, at MAV_SEVERITY_CRITICAL
+    assert res == FAILED and text is None
+    assert ("statustext", 2, "Arm: Need Position Estimate") in ap.events
+    assert ap.prearm_failure() == "PreArm: Need Position Estimate"  # as reported while disarmed
     v.advance_to(9.0)
-    assert ap.ekf_ok and ap.set_mode("GUIDED")[0] == ACCEPTED
+    assert ap.ekf_ok and ap.prearm_failure() is None
     assert ap.arm()[0] == ACCEPTED
     v.advance_to(v.time + 9.0)
     assert ap.armed
@@ -125,11 +130,14 @@ def test_arming_refused_until_position_estimate_then_auto_disarm():
     assert not ap.armed
     res, _ = ap.set_mode("RTL")
     assert res == ACCEPTED and ap.arm()[0] == FAILED  # RTL is not armable
+    assert ("statustext", 2, "Arm: Mode not armable") in ap.events
 
 
 def test_low_battery_failsafe_returns_home():
     batt = BatteryConfig(capacity_mah=5000, initial_remaining=0.22)
-    v = vehicle(battery=batt, params={"BATT_LOW_VOLT": 14.6, "BATT_CRT_VOLT": 0, "BATT_ARM_VOLT": 14.0})
+    # ArduCopter's BATT_FS_LOW_ACT default is 0 (warn only): the field team's RTL is set explicitly
+    v = vehicle(battery=batt, params={"BATT_LOW_VOLT": 14.6, "BATT_CRT_VOLT": 0, "BATT_ARM_VOLT": 14.0,
+                                      "BATT_FS_LOW_ACT": 2})
     ap = airborne(v, alt=15.0, t_climb=12.0)
     ap.goto(30.0, 0.0, -15.0)
     t0 = v.time
@@ -144,9 +152,9 @@ def test_low_battery_failsafe_returns_home():
 
 
 def test_gcs_heartbeat_loss_triggers_rtl():
-    v = vehicle(params={"FS_GCS_TIMEOUT": 5})
+    v = vehicle(params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 5})
     ap = airborne(v, alt=10.0, t_climb=10.0)
-    ap.set_gcs_heartbeat()  # a GCS was seen once ...
+    ap.set_gcs_heartbeat()  # SYSID_MYGCS was seen once ...
     v.advance_to(v.time + 4.0)
     assert ap.mode == "GUIDED"
     v.advance_to(v.time + 2.0)  # ... and is silent for more than FS_GCS_TIMEOUT
@@ -158,7 +166,8 @@ def test_params_refuse_unknown_and_out_of_range():
     assert p.set("WPNAV_SPEED", 600) == (True, "")
     assert p.set("WPNAV_SPEED", 1e6)[0] is False
     assert p.set("NOT_A_PARAM", 1)[0] is False
-    assert p.set("SR0_POSITION", 3)[0] and p["MAV1_POSITION"] == 3
+    assert p.set("SR0_POSITION", 3)[0] and p["MAV1_POSITION"] == 3  # 4.7's name is an alias
+    assert p.set("MAV_GCS_SYSID", 42)[0] and p["SYSID_MYGCS"] == 42
     with pytest.raises(ValueError, match="ANGLE_MAX"):
         Params({"ANGLE_MAX": 99999})
 

@@ -88,7 +88,9 @@ def test_parameter_protocol(client):
         if m.get_type() == "PARAM_VALUE":
             got[m.param_id] = m
     assert set(got) == set(PARAM_SPECS) and all(m.param_count == len(PARAM_SPECS) for m in got.values())
-    assert got["WPNAV_SPEED"].param_value == 500
+    assert got["WPNAV_SPEED"].param_value == 1000  # ArduCopter 4.6's default, cm/s
+    assert got["WPNAV_SPEED"].param_type == M.MAV_PARAM_TYPE_REAL32
+    assert got["RTL_ALT"].param_type == M.MAV_PARAM_TYPE_INT32
     client.mav.param_set_send(1, 1, b"WPNAV_SPEED", 350.0, M.MAV_PARAM_TYPE_REAL32)
     pv = client.wait_type("PARAM_VALUE", cond=lambda m: m.param_id == "WPNAV_SPEED")
     assert pv.param_value == 350.0
@@ -102,8 +104,8 @@ def test_parameter_protocol(client):
     msgs = client.run(0.5)
     assert [m.param_value for m in msgs if m.get_type() == "PARAM_VALUE"] == [350.0]
     assert any(m.get_type() == "STATUSTEXT" and "out of range" in m.text for m in msgs)
-    # stream-rate parameters drive the streams (SR0_ is the older alias)
-    client.mav.param_set_send(1, 1, b"SR0_EXTRA1", 10.0, M.MAV_PARAM_TYPE_INT32)
+    # stream-rate parameters drive the streams (MAV1_ is 4.7's name for SR0_, accepted as an alias)
+    client.mav.param_set_send(1, 1, b"MAV1_EXTRA1", 10.0, M.MAV_PARAM_TYPE_INT16)
     client.step()
     assert count(client.run(3.0), "ATTITUDE") == pytest.approx(30, abs=2)
 
@@ -171,11 +173,14 @@ def test_mission_upload_download_and_auto_flight(client, vehicle):
 def test_guided_commands_and_acks(client, vehicle):
     ap = vehicle.autopilot
     client.run(1.0)
-    ack = client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert ack.result == M.MAV_RESULT_FAILED  # before the position estimate, with a reason
-    assert any(m.get_type() == "STATUSTEXT" and "PreArm" in m.text for m in client.log)
-    client.run(3.0)
+    # GUIDED is accepted while disarmed (ArduCopter checks position only when armed) ...
     assert client.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == 0
+    ack = client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == M.MAV_RESULT_FAILED  # ... but arming needs the position estimate, with a reason
+    client.run(0.2)
+    assert any(m.get_type() == "STATUSTEXT" and m.text == "Arm: Need Position Estimate" and m.severity == 2
+               for m in client.log)
+    client.run(3.0)
     assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
     assert client.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 12).result == 0
     client.run(10.0)
