@@ -27,10 +27,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 
-from pymavlink.dialects.v20 import ardupilotmega as _mav
-
+from .attitude import AttitudeControl
+from .auto_mission import (
+    AutoMission,
+    MissionItem,
+)
 from .failsafe import Failsafes
 from .flight_model import FT, FlightModel
 from .params import PARAM_SPECS, Params, ParamSpec
@@ -40,32 +42,22 @@ __all__ = ["ACCEPTED", "DENIED", "FAILED", "MODES", "MODE_NAMES", "PARAM_SPECS",
            "UNSUPPORTED", "Autopilot", "MissionItem", "ParamSpec", "Params"]
 
 G = 9.80665
-TWO_PI = 2.0 * math.pi
 
 MODES: dict[str, int] = {
     "STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17,
 }
 MODE_NAMES = {v: k for k, v in MODES.items()}
 ARMABLE = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "AUTO"}
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
 POSITION_MODES = {"GUIDED", "AUTO", "LOITER", "RTL", "BRAKE"}  # Mode::requires_GPS()
 # parameter → factor from ArduCopter's default to this airframe's loop gain (thrust-fraction units)
 GAIN_SCALE = {"ATC_RAT_RLL_P": 0.10 / 0.135, "ATC_RAT_RLL_I": 0.10 / 0.135, "ATC_RAT_RLL_D": 0.0025 / 0.0036,
               "ATC_RAT_PIT_P": 0.10 / 0.135, "ATC_RAT_PIT_I": 0.10 / 0.135, "ATC_RAT_PIT_D": 0.0025 / 0.0036,
               "ATC_RAT_YAW_P": 0.30 / 0.18, "ATC_RAT_YAW_I": 0.03 / 0.018, "PSC_VELZ_P": 4.0 / 5.0,
               "PSC_ACCZ_P": 1.0 / 0.5, "PSC_ACCZ_I": 0.5 / 1.0}
-S = _mav
-# SYS_STATUS sensors this vehicle has (MAV_SYS_STATUS_SENSOR bits); the fence bit is added when configured
-SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | S.MAV_SYS_STATUS_SENSOR_3D_MAG
-           | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | S.MAV_SYS_STATUS_SENSOR_GPS
-           | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-           | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-           | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_BATTERY | S.MAV_SYS_STATUS_PREARM_CHECK)
-
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
 
 
 def _sqrt_ctrl(err: float, p: float, accel: float) -> float:
@@ -78,35 +70,7 @@ def _sqrt_ctrl(err: float, p: float, accel: float) -> float:
     return p * err
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % TWO_PI - math.pi
-
-
-@dataclass
-class MissionItem:
-    """One mission item as received (MISSION_ITEM_INT fields); x/y in degE7 for global frames."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = 0
-
-
-NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF = 16, 17, 19, 20, 21, 22
-DO_CHANGE_SPEED, DO_JUMP = 178, 177
-FRAMES_ABSOLUTE = {0, 5}  # MAV_FRAME_GLOBAL(_INT): altitude AMSL; 3, 6, 10, 11: relative to home
-
-
-class Autopilot:
+class Autopilot(AutoMission, AttitudeControl):
     """Modes, mission, failsafes and the control cascade over a :class:`FlightModel` and :class:`Sensors`."""
 
     POSITION_MODES = POSITION_MODES
@@ -236,25 +200,7 @@ class Autopilot:
 
     def sensor_health(self) -> tuple[int, int, int]:
         """SYS_STATUS (present, enabled, health) MAV_SYS_STATUS_SENSOR bitmasks, GEOFENCE included."""
-        fs = self.failsafe
-        present = enabled = health = SENSORS
-        fix = self.sensors.last_fix
-        if not self.ekf_ok or fs.ekf:
-            health &= ~S.MAV_SYS_STATUS_AHRS
-        if fix is None or fix.fix_type < 3 or not self.ekf_ok:
-            health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
-        if self.prearm_failure() is not None:
-            health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
-        if fs.batt_low or fs.batt_crit:
-            health &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
-        if fs.fence_present:
-            fence = S.MAV_SYS_STATUS_GEOFENCE
-            present |= fence
-            if fs.fence_enabled:
-                enabled |= fence
-            if not (self.params["FENCE_ENABLE"] and fs.fence_breaches):
-                health |= fence
-        return present, enabled, health
+        return self.failsafe.sensor_health()
 
     # ------------------------------------------------------------------ geometry
     def rel_alt(self) -> float:
@@ -270,15 +216,6 @@ class Autopilot:
         lat = lat0 + math.degrees(n / fm._k_north)
         scale = fm._k_east * math.cos(math.radians(0.5 * (lat + lat0))) / fm._cos0
         return (lat, lon0 + math.degrees(e / scale), alt0 - d)
-
-    def item_target(self, it: MissionItem) -> list[float]:
-        """NED target of a mission item; lat/lon 0 means 'here', alt 0 on a waypoint means 'current'."""
-        if it.x == 0 and it.y == 0:
-            n, e = self.pos[0], self.pos[1]
-        else:
-            n, e, _ = self.ned_of(it.x / 1e7, it.y / 1e7, 0.0)
-        alt = it.z - self.home[2] if it.frame in FRAMES_ABSOLUTE else it.z
-        return [n, e, -alt]
 
     # ------------------------------------------------------------------ commands (return MAV_RESULT, text)
     def prearm_failures(self) -> list[str]:
@@ -428,18 +365,6 @@ class Autopilot:
         self.speed_xy = speed
         return ACCEPTED, None
 
-    def mission_nav_items(self):
-        return [it for it in self.mission[1:] if it.command in (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME,
-                                                                 NAV_RTL, NAV_LAND, NAV_TAKEOFF)]
-
-    def set_mission_current(self, seq: int) -> bool:
-        if not 0 <= seq < max(1, len(self.mission)):
-            return False
-        self.mission_seq = max(1, seq)
-        if self.mode == "AUTO":
-            self._start_item()
-        return True
-
     # ------------------------------------------------------------------ internals
     def _set_home_here(self):
         """Home is the take-off point (the flight model's origin); mark it set and announce HOME_POSITION."""
@@ -451,99 +376,6 @@ class Autopilot:
         self.iz = 0.0
         self.ir = [0.0, 0.0, 0.0]
         self.v_des = [0.0, 0.0, 0.0]
-
-    def _start_item(self):
-        """Begin mission item ``mission_seq`` (skipping DO items after applying them)."""
-        while self.mission_seq < len(self.mission):
-            it = self.mission[self.mission_seq]
-            if it.command == DO_CHANGE_SPEED:
-                if it.param2 > 0:
-                    self.speed_xy = float(it.param2)
-                self.mission_seq += 1
-                continue
-            if it.command == DO_JUMP:
-                self.mission_seq += 1
-                continue
-            if it.command not in (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF):
-                self.text(SEV_WARNING, f"Mission: {it.seq} unsupported command {it.command} skipped")
-                self.mission_seq += 1
-                continue
-            break
-        self.mission_hold_until = None
-        self.events.append(("mission_current", self.mission_seq))
-        if self.mission_seq >= len(self.mission):
-            self.phase = "done"
-            self.tgt_pos = list(self.pos)
-            return
-        it = self.mission[self.mission_seq]
-        self.phase = "item"
-        if it.command == NAV_TAKEOFF:
-            alt = it.z - self.home[2] if it.frame in FRAMES_ABSOLUTE else it.z
-            self.tgt_pos = [self.pos[0], self.pos[1], -max(alt, 1.0)]
-            if self.landed and self.armed:
-                self.landed = False
-                self.takeoff_alt = max(alt, 1.0)
-                self._reset_integrators()
-        elif it.command in (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME):
-            tgt = self.item_target(it)
-            if it.z == 0 and it.frame not in FRAMES_ABSOLUTE:
-                tgt[2] = self.pos[2]
-            self.tgt_pos = tgt
-        elif it.command == NAV_LAND:
-            tgt = self.item_target(it)
-            self.tgt_pos = [tgt[0], tgt[1], self.pos[2]]
-            self.phase = "land_fly"
-        elif it.command == NAV_RTL:
-            self.phase = "rtl"
-            self.rtl_phase = "climb"
-            self.rtl_alt = self._rtl_return_alt()
-
-    def _reached(self, tgt, radius: float) -> bool:
-        return (math.hypot(tgt[0] - self.pos[0], tgt[1] - self.pos[1]) <= radius
-                and abs(tgt[2] - self.pos[2]) <= max(0.5, radius / 2))
-
-    def _mission_update(self):
-        if self.phase == "done" or self.mission_seq >= len(self.mission):
-            return
-        it = self.mission[self.mission_seq]
-        radius = self.params["WPNAV_RADIUS"] / 100.0
-        if self.phase == "rtl":
-            if self._rtl_update():
-                self._item_done()
-            return
-        if self.phase in ("land_fly", "land"):
-            if self.phase == "land_fly" and self._reached([self.tgt_pos[0], self.tgt_pos[1], self.pos[2]], radius):
-                self.phase = "land"
-            if self.phase == "land":
-                self._land_descent()
-            return
-        if it.command == NAV_TAKEOFF:
-            if self.rel_alt() >= -self.tgt_pos[2] - 0.5:
-                self._item_done()
-            return
-        if it.command == NAV_LOITER_UNLIM:
-            return
-        if self.mission_hold_until is None:
-            if self._reached(self.tgt_pos, radius if it.command == NAV_WAYPOINT and it.param1 <= 0 else 0.5):
-                hold = it.param1 if it.command == NAV_WAYPOINT else it.param1
-                self.mission_hold_until = self.t + max(0.0, hold)
-                self._send_reached(it.seq)
-        elif self.t >= self.mission_hold_until:
-            self._item_done(sent=True)
-
-    def _send_reached(self, seq):
-        if self.mission_reached_sent != seq:
-            self.mission_reached_sent = seq
-            self.events.append(("mission_reached", seq))
-            self.history.append((round(self.t, 4), "mission_reached", seq))
-            self.text(SEV_INFO, f"Reached command #{seq}")
-
-    def _item_done(self, sent: bool = False):
-        it = self.mission[self.mission_seq]
-        if not sent:
-            self._send_reached(it.seq)
-        self.mission_seq += 1
-        self._start_item()
 
     def _rtl_update(self) -> bool:
         """RTL state machine (also used by the NAV_RTL mission item); True when landed or at final alt."""
@@ -769,72 +601,3 @@ class Autopilot:
             self.motors = self._attitude_rate_mix()
         self.fm.step(self.motors)
         self.t = self.fm.t
-
-    def _attitude_rate_mix(self):
-        dt = self.dt
-        phi, theta, psi = self._phi(), self._theta(), self._psi()
-        gn = self.sensors.gyro_noise()
-        p, q, r = self._p() + gn[0], self._q() + gn[1], self._r() + gn[2]
-        lim = self.angle_max
-        rd = self.roll_d
-        rd = rd if -lim <= rd <= lim else (lim if rd > 0 else -lim)
-        pd = self.pitch_d
-        pd = pd if -lim <= pd <= lim else (lim if pd > 0 else -lim)
-        ka = self.k_ang
-        phid = ka[0] * (rd - phi)
-        thetad = ka[1] * (pd - theta)
-        if self.yaw_rate_cmd is not None:
-            psid = self.yaw_rate_cmd
-            self.tgt_yaw = psi
-        else:
-            psid = ka[2] * _wrap_pi(self.tgt_yaw - psi)
-            psid = psid if -1.0 <= psid <= 1.0 else (1.0 if psid > 0 else -1.0)
-        sphi, cphi = math.sin(phi), math.cos(phi)
-        sth, cth = math.sin(theta), math.cos(theta)
-        p_d = phid - sth * psid
-        q_d = cphi * thetad + sphi * cth * psid
-        r_d = -sphi * thetad + cphi * cth * psid
-        kp, ki, kd = self.k_rate_p, self.k_rate_i, self.k_rate_d
-        ir = self.ir
-        ep, eq, er = p_d - p, q_d - q, r_d - r
-        i0, i1, i2 = ir[0] + ki[0] * ep * dt, ir[1] + ki[1] * eq * dt, ir[2] + ki[2] * er * dt
-        ir[0] = i0 if -0.2 <= i0 <= 0.2 else (0.2 if i0 > 0 else -0.2)
-        ir[1] = i1 if -0.2 <= i1 <= 0.2 else (0.2 if i1 > 0 else -0.2)
-        ir[2] = i2 if -0.2 <= i2 <= 0.2 else (0.2 if i2 > 0 else -0.2)
-        # derivative on measurement, 20 Hz low-pass
-        dl = self.dlp
-        dl[0] += 0.27 * ((p - self.prev_rate[0]) / dt - dl[0])
-        dl[1] += 0.27 * ((q - self.prev_rate[1]) / dt - dl[1])
-        self.prev_rate[0], self.prev_rate[1] = p, q
-        ur = kp[0] * ep + ir[0] - kd[0] * dl[0]
-        up = kp[1] * eq + ir[1] - kd[1] * dl[1]
-        uy = kp[2] * er + ir[2]
-        uy = uy if -0.15 <= uy <= 0.15 else (0.15 if uy > 0 else -0.15)
-        T = self.thrust
-        # quad-X in thrust space, motor order 1 FR(CCW) 2 BL(CCW) 3 FL(CW) 4 BR(CW)
-        hr, hp, hy = 0.5 * ur, 0.5 * up, 0.5 * uy
-        t1 = T - hr + hp + hy
-        t2 = T + hr - hp + hy
-        t3 = T + hr + hp - hy
-        t4 = T - hr - hp - hy
-        hi = max(t1, t2, t3, t4)
-        lo = min(t1, t2, t3, t4)
-        if hi > 1.0 or lo < 0.0:
-            span = hi - lo
-            if span > 1.0:  # not enough room: scale roll/pitch/yaw, keep collective centred
-                k = 1.0 / span
-                t1, t2, t3, t4 = (0.5 + (t1 - T) * k, 0.5 + (t2 - T) * k, 0.5 + (t3 - T) * k, 0.5 + (t4 - T) * k)
-                lo = min(t1, t2, t3, t4)
-                hi = max(t1, t2, t3, t4)
-            shift = (1.0 - hi) if hi > 1.0 else (-lo if lo < 0.0 else 0.0)
-            t1 += shift
-            t2 += shift
-            t3 += shift
-            t4 += shift
-        c = 1.0 / self.v_ratio
-        sq = math.sqrt
-        d1 = sq(t1) * c if t1 > 0.0 else 0.0
-        d2 = sq(t2) * c if t2 > 0.0 else 0.0
-        d3 = sq(t3) * c if t3 > 0.0 else 0.0
-        d4 = sq(t4) * c if t4 > 0.0 else 0.0
-        return (d1 if d1 < 1.0 else 1.0, d2 if d2 < 1.0 else 1.0, d3 if d3 < 1.0 else 1.0, d4 if d4 < 1.0 else 1.0)

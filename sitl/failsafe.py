@@ -32,6 +32,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from pymavlink.dialects.v20 import ardupilotmega as _mav
+
 # ArduCopter FailsafeAction
 NONE, LAND, RTL, SMARTRTL, SMARTRTL_LAND, TERMINATE, AUTO_DO_LAND_START, BRAKE_LAND = range(8)
 # FS_GCS_ENABLE / FS_THR_ENABLE value → FailsafeAction
@@ -51,6 +53,14 @@ EKF_CHECK_ITERATIONS = 10  # ekf_check at 10 Hz: 1 s of bad variance
 GNSS_STALE_S = 1.0  # a fix older than this counts as lost
 AUTOPILOT_MODES = {"AUTO", "GUIDED", "RTL", "LAND"}  # Mode::is_autopilot(); the rest are pilot-controlled
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE = 2, 4, 5
+S = _mav
+# SYS_STATUS sensors this vehicle has (MAV_SYS_STATUS_SENSOR bits); the fence bit is added when configured
+SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | S.MAV_SYS_STATUS_SENSOR_GPS
+           | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_BATTERY | S.MAV_SYS_STATUS_PREARM_CHECK)
 
 
 class Failsafes:
@@ -350,3 +360,25 @@ class Failsafes:
     def fence_enabled(self) -> bool:
         p = self.ap.params
         return self.fence_present and bool(p["FENCE_ENABLE"]) and int(p["FENCE_ACTION"]) != 0
+
+    def sensor_health(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) MAV_SYS_STATUS_SENSOR bitmasks, GEOFENCE included."""
+        fs, ap = self, self.ap
+        present = enabled = health = SENSORS
+        fix = ap.sensors.last_fix
+        if not ap.ekf_ok or fs.ekf:
+            health &= ~S.MAV_SYS_STATUS_AHRS
+        if fix is None or fix.fix_type < 3 or not ap.ekf_ok:
+            health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
+        if ap.prearm_failure() is not None:
+            health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
+        if fs.batt_low or fs.batt_crit:
+            health &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
+        if fs.fence_present:
+            fence = S.MAV_SYS_STATUS_GEOFENCE
+            present |= fence
+            if fs.fence_enabled:
+                enabled |= fence
+            if not (ap.params["FENCE_ENABLE"] and fs.fence_breaches):
+                health |= fence
+        return present, enabled, health
