@@ -227,11 +227,14 @@ class Failsafes:
             ap.text(SEV_WARNING, "Radio Failsafe")
         self.do_action(action)
 
+    def gnss_ok(self) -> bool:
+        """A 3-D fix no older than GNSS_STALE_S."""
+        fix = self.ap.sensors.last_fix
+        return fix is not None and fix.fix_type >= 3 and self.ap.t - fix.t <= GNSS_STALE_S
+
     def _ekf(self):
         ap = self.ap
-        fix = ap.sensors.last_fix
-        good = fix is not None and fix.fix_type >= 3 and ap.t - fix.t <= GNSS_STALE_S
-        if good:
+        if self.gnss_ok():
             self.ekf_variance = 0.0
         elif ap.ekf_ok:
             self.ekf_variance = min(2.0, self.ekf_variance + 0.1 / EKF_DR_S)
@@ -365,10 +368,9 @@ class Failsafes:
         """SYS_STATUS (present, enabled, health) MAV_SYS_STATUS_SENSOR bitmasks, GEOFENCE included."""
         fs, ap = self, self.ap
         present = enabled = health = SENSORS
-        fix = ap.sensors.last_fix
         if not ap.ekf_ok or fs.ekf:
             health &= ~S.MAV_SYS_STATUS_AHRS
-        if fix is None or fix.fix_type < 3 or not ap.ekf_ok:
+        if not fs.gnss_ok() or not ap.ekf_ok:
             health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
         if ap.prearm_failure() is not None:
             health &= ~S.MAV_SYS_STATUS_PREARM_CHECK

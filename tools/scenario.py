@@ -189,13 +189,15 @@ class Uav:
 
     ``autopilot`` is ``"builtin"`` (sitl's ArduCopter-compatible autopilot, no binary needed) or ``"ardupilot"``
     (a real arducopter through the SIM_JSON bridge, docs/ardupilot.md); ``arducopter`` is that binary's path
-    (None: the ``ARDUCOPTER`` environment variable).
+    (None: the ``ARDUCOPTER`` environment variable).  ``params`` are ArduCopter parameters set after boot
+    (``sitl.params`` names of the release the built-in autopilot is, or their aliases; ranges checked).
     """
 
     home: tuple[float, float, float]
     battery: Battery
     autopilot: str = "builtin"
     arducopter: str | None = None
+    params: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
 
 
 @dataclass(frozen=True)
@@ -440,6 +442,26 @@ class _Table:
                 raise self.error(name, f"unknown key{hint}")
 
 
+def _uav_params(t: _Table) -> Mapping[str, float]:
+    """``[uav] params``: NAME = number, each an ArduCopter parameter of ``sitl.params`` within its range."""
+    from sitl.params import PARAM_SPECS, canonical
+
+    out = {}
+    for name in list(t.data):
+        key = canonical(name)
+        spec = PARAM_SPECS.get(key)
+        if spec is None:
+            close = difflib.get_close_matches(key, sorted(PARAM_SPECS), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise t.error(name, f"not an ArduCopter parameter of the built-in autopilot{hint}")
+        value = t.number(name, lo=spec.lo, hi=spec.hi, why=spec.doc)
+        if spec.integer and value != round(value):
+            raise t.error(name, f"must be an integer ({spec.type_name}), got {value:g}")
+        out[key] = value
+    t.finish()
+    return MappingProxyType(out)
+
+
 def _show(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
@@ -641,7 +663,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
     autopilot = t.string("autopilot", "builtin", choices=AUTOPILOTS)
     arducopter = t.string("arducopter", None)
     uav = Uav(home=home if len(home) == 3 else (*home, 0.0), battery=battery, autopilot=autopilot,
-              arducopter=arducopter)
+              arducopter=arducopter, params=_uav_params(t.table("params")))
     t.finish()
 
     t = top.table("radio")

@@ -1,0 +1,127 @@
+"""sitl.params: the ArduCopter parameter table as data, its consistency, and every parameter read back over MAVLink.
+
+The data file against ArduPilot's own source cannot be checked offline; it carries the release and the source
+file of each entry, and here it is checked for internal consistency and against what the vehicle sends.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from importlib import resources
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from sitl import params as P
+from sitl.params import ALIASES, INT_LIMITS, PARAM_SPECS, Params, ParamSpec
+from sitl.sensors import SensorConfig
+from sitl.vehicle import SitlVehicle
+from tools import scenario as sc
+
+HOME = (45.4642, 9.19, 120.0)
+DATA = json.loads(resources.files("sitl").joinpath("ardupilot_params.json").read_text(encoding="utf-8"))
+ROWS = {r["name"]: r for r in DATA["params"]}
+# parameters SitlVehicle sets from the battery pack (docs/parameters.md)
+FROM_PACK = {"BATT_CAPACITY", "BATT_ARM_VOLT", "BATT_LOW_VOLT", "BATT_CRT_VOLT"}
+
+
+def test_the_data_names_one_release_and_a_source_for_every_parameter():
+    assert DATA["release"] == "ArduCopter V4.6.3" and DATA["tag"] == "Copter-4.6.3"
+    assert P.FIRMWARE_VERSION == (4 << 24) | (6 << 16) | (3 << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
+    for name, r in ROWS.items():
+        assert r["source"].startswith(("ArduCopter/", "libraries/")) and r["source"].endswith(".cpp"), name
+        assert r["doc"], name
+    # the names of this release, not 4.7's or older ones
+    for gone in ("SYSID_THISMAV_X", "MAV_SYSID", "MAV_GCS_SYSID", "GPS_TYPE", "MAV1_EXTRA1"):
+        assert gone not in ROWS
+    assert {"SYSID_THISMAV", "SYSID_MYGCS", "GPS1_TYPE", "SR0_EXTRA1"} <= set(ROWS)
+
+
+@pytest.mark.parametrize("name", sorted(ROWS))
+def test_each_entry_is_consistent(name):
+    r = ROWS[name]
+    lo, hi = r["range"]
+    assert lo <= hi
+    value = r.get("vehicle", r["default"])
+    spec = PARAM_SPECS[name]
+    assert spec.mav_param_type == P.MAV_PARAM_TYPES[r["type"]]
+    if r["type"] == "REAL32":
+        assert not spec.integer
+    else:  # integer types: integer default and range that fit the type
+        tlo, thi = INT_LIMITS[r["type"]]
+        assert spec.integer and float(r["default"]).is_integer() and float(value).is_integer()
+        assert tlo <= lo <= hi <= thi and tlo <= r["default"] <= thi
+    if r.get("fixed"):
+        assert spec.lo == spec.hi == value
+    else:
+        assert lo <= r["default"] <= hi and spec.default == value
+
+
+def test_ardupilot_defaults_the_issue_found_different():
+    """The values a real ArduCopter reports where the old table differed (FS_*, BATT_FS_*, WPNAV, RTL, gains)."""
+    d = {k: r["default"] for k, r in ROWS.items()}
+    assert (d["FS_GCS_ENABLE"], d["BATT_FS_LOW_ACT"], d["BATT_FS_CRT_ACT"]) == (0, 0, 0)
+    assert (d["WPNAV_SPEED"], d["RTL_LOIT_TIME"], d["FS_OPTIONS"], d["FS_THR_ENABLE"]) == (1000, 5000, 16, 1)
+    assert (d["ATC_RAT_RLL_P"], d["ATC_RAT_RLL_I"], d["ATC_RAT_RLL_D"]) == (0.135, 0.135, 0.0036)
+    assert (d["PSC_VELZ_P"], d["PSC_VELZ_I"], d["FENCE_TYPE"], d["FENCE_ACTION"]) == (5.0, 0.0, 7, 1)
+    t = {k: r["type"] for k, r in ROWS.items()}
+    assert (t["ANGLE_MAX"], t["LAND_SPEED"], t["RTL_ALT"], t["FS_GCS_ENABLE"]) == ("INT16", "INT16", "INT32", "INT8")
+
+
+def test_aliases_and_extra_specs():
+    assert ALIASES["MAV_GCS_SYSID"] == "SYSID_MYGCS" and ALIASES["GPS_TYPE"] == "GPS1_TYPE"
+    p = Params({"MAV_SYSID": 7, "MAV1_POSITION": 4})
+    assert p["SYSID_THISMAV"] == 7 and p["SR0_POSITION"] == 4 and "MAV_SYSID" in p
+    sim = {"SIM_GPS1_ENABLE": ParamSpec(1, 0, 1, True, "GNSS on", "INT8")}
+    p = Params({"SIM_GPS1_ENABLE": 0}, extra_specs=sim)
+    assert p["SIM_GPS1_ENABLE"] == 0 and p.names[-1] == "SIM_GPS1_ENABLE" and p.mav_type("SIM_GPS1_ENABLE") == 2
+    assert ParamSpec(1.0, 0.0, 2.0).mav_param_type == M.MAV_PARAM_TYPE_REAL32  # positional, as before
+    assert ParamSpec(1, 0, 2, True).mav_param_type == M.MAV_PARAM_TYPE_INT32
+    with pytest.raises(ValueError, match="already an ArduCopter parameter"):
+        Params(extra_specs={"RTL_ALT": ParamSpec(1, 0, 2)})
+    assert p.set("FRAME_CLASS", 2)[0] is False and p["FRAME_CLASS"] == 1  # fixed facts of this vehicle
+
+
+def test_scenario_uav_params_are_validated_by_name_and_range():
+    base = (sc.resolve("ci_smoke")).read_text()
+    s = sc.loads(base.replace("[uav]", "[uav]\nparams = { WPNAV_SPEED = 500, MAV_GCS_SYSID = 250 }", 1))
+    assert dict(s.uav.params) == {"WPNAV_SPEED": 500.0, "SYSID_MYGCS": 250.0}
+    with pytest.raises(sc.ScenarioError, match=r"uav\.params\.WPNAV_SPED.*did you mean 'WPNAV_SPEED'"):
+        sc.loads(base.replace("[uav]", "[uav]\nparams = { WPNAV_SPED = 500 }", 1))
+    with pytest.raises(sc.ScenarioError, match=r"uav\.params\.FS_GCS_ENABLE.*≤ 7"):
+        sc.loads(base.replace("[uav]", "[uav]\nparams = { FS_GCS_ENABLE = 9 }", 1))
+    with pytest.raises(sc.ScenarioError, match="integer"):
+        sc.loads(base.replace("[uav]", "[uav]\nparams = { FS_GCS_ENABLE = 1.5 }", 1))
+
+
+def test_every_parameter_read_back_over_mavlink_with_its_default_and_type():
+    """PARAM_REQUEST_LIST from pymavlink against a SitlVehicle on a free TCP port."""
+    v = SitlVehicle(HOME, np.random.default_rng(2), tcp_port=0, sensors=SensorConfig.ideal())
+    host, port = v.addresses["tcp"]
+    conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=255, source_component=190)
+    try:
+        got, t_sim, t_end = {}, 0.0, time.monotonic() + 30.0
+        conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        v.advance_to(0.1)
+        conn.mav.param_request_list_send(1, 1)
+        while len(got) < len(v.params.names) and time.monotonic() < t_end:
+            t_sim += 0.05
+            v.advance_to(t_sim)
+            while (m := conn.recv_match(type="PARAM_VALUE", blocking=False)) is not None:
+                got[m.param_id] = m
+        assert set(got) == set(v.params.names)
+        bc = v.flight_model.battery_config
+        pack = {"BATT_CAPACITY": round(bc.capacity_mah), "BATT_ARM_VOLT": 3.55 * bc.cells,
+                "BATT_LOW_VOLT": 3.5 * bc.cells, "BATT_CRT_VOLT": 3.35 * bc.cells}
+        for name, m in got.items():
+            r = ROWS[name]
+            want = pack[name] if name in FROM_PACK else r.get("vehicle", r["default"])
+            assert m.param_type == P.MAV_PARAM_TYPES[r["type"]], name
+            assert m.param_value == pytest.approx(want, rel=1e-6), name
+            assert m.param_count == len(ROWS) and v.params.names[m.param_index] == name
+    finally:
+        conn.close()
+        v.close()
