@@ -3,10 +3,11 @@
 Cascade as ArduCopter's (AC_PosControl → AC_AttitudeControl → AP_MotorsMatrix):
 
 * 50 Hz: position (sqrt controller with WPNAV_ACCEL, speed limits WPNAV_SPEED / _UP / _DN) → velocity PI →
-  acceleration → lean angles (ANGLE_MAX) and collective thrust (MOT_THST_HOVER, learnt by the vertical
-  velocity integrator).  Modes, mission, land detector, arming and failsafes are evaluated here too.
-* 400 Hz: angle P (ATC_ANG_*_P) → body-rate PID (ATC_RAT_*) → quad-X mixer in thrust space, linearised
-  (thrust ∝ duty²) and compensated for battery voltage, roll/pitch before yaw.
+  acceleration → lean angles (ANGLE_MAX) and collective thrust (MOT_THST_HOVER, learnt by the thrust
+  integrator, PSC_ACCZ_I).  Modes, the AUTO mission (:mod:`sitl.auto_mission`), land detector, arming and
+  failsafes are evaluated here too.
+* 400 Hz (:mod:`sitl.attitude`): angle P (ATC_ANG_*_P) → body-rate PID (ATC_RAT_*) → quad-X mixer in thrust
+  space, linearised (thrust ∝ duty²) and compensated for battery voltage, roll/pitch before yaw.
 
 Modes carry ArduCopter's ``custom_mode`` numbers (:data:`MODES`).  The paper's UAV (Sec. VI-A) flies its
 mission with a companion computer in GUIDED (take-off, position targets, RTL) and AUTO.  Parameters (names,
@@ -182,17 +183,10 @@ class Autopilot(AutoMission, AttitudeControl):
         """SYSID_ENFORCE: whether a message from ``sysid`` is listened to."""
         return self.failsafe.accept_packet(sysid)
 
-    @property
-    def fs_gcs(self) -> bool:
-        return self.failsafe.gcs
-
-    @property
-    def fs_batt_low(self) -> bool:
-        return self.failsafe.batt_low
-
-    @property
-    def fs_batt_crit(self) -> bool:
-        return self.failsafe.batt_crit
+    # failsafe flags (sitl.failsafe.Failsafes) under their old names
+    fs_gcs = property(lambda self: self.failsafe.gcs)
+    fs_batt_low = property(lambda self: self.failsafe.batt_low)
+    fs_batt_crit = property(lambda self: self.failsafe.batt_crit)
 
     def position_ok(self) -> bool:
         """Copter::position_ok: the EKF has an absolute position and no EKF failsafe."""
