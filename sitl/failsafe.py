@@ -20,8 +20,8 @@ triggers, the same deviations from the configured action and the same STATUSTEXT
   ``FS_EKF_ACTION`` in modes that need a position.
 * **Fence** (``AC_Fence.cpp``, ``ArduCopter/fence.cpp``): keep-in circle of ``FENCE_RADIUS`` around home and
   ``FENCE_ALT_MAX`` above home (``FENCE_TYPE`` bits 2 and 1), checked when ``FENCE_ENABLE``; a breach runs
-  ``FENCE_ACTION`` (LAND when more than 100 m outside), then a backup fence 20 m further out; polygons and the
-  minimum-altitude fence are not modelled.
+  ``FENCE_ACTION`` (LAND when more than 100 m outside), then a backup fence 20 m further out; texts "Circle
+  fence breached" / "Fence breach cleared"; polygons and the minimum-altitude fence are not modelled.
 
 Actions are ArduCopter's ``FailsafeAction`` numbers; SmartRTL and DO_LAND_START are not available in the
 built-in, so their actions fall back as ArduCopter's do when those are unavailable (RTL, then LAND).
@@ -61,6 +61,13 @@ SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
            | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_BATTERY | S.MAV_SYS_STATUS_PREARM_CHECK)
+
+
+def fence_names(bits: int) -> str:
+    """AC_Fence::get_fence_names: "Circle fence", "Max Alt and Circle fences" …"""
+    names = [n for b, n in ((1, "Max Alt"), (2, "Circle"), (4, "Polygon"), (8, "Min Alt")) if bits & b]
+    text = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    return text + (" fences" if len(names) > 1 else " fence")
 
 
 class Failsafes:
@@ -288,12 +295,12 @@ class Failsafes:
             elif self.fence_breaches & bit:
                 self.fence_breaches &= ~bit
                 self.fence_backup[bit] = 0.0
-                if not self.fence_breaches:
+                if not self.fence_breaches and not ap.landed:
                     ap.text(SEV_NOTICE, "Fence breach cleared")
         if not new or not ap.armed:
             return
         if not ap.landed:
-            ap.text(SEV_NOTICE, "Fence Breached")
+            ap.text(SEV_NOTICE, f"{fence_names(new)} breached")
         action = FENCE_ACTIONS.get(int(p["FENCE_ACTION"]), RTL)
         if action == NONE:
             return
@@ -352,12 +359,12 @@ class Failsafes:
         if self.batt_low or self.batt_crit:
             return "Battery 1 low voltage failsafe"
         if p["FENCE_ENABLE"] and self.fence_breaches:
-            return "Fence: vehicle outside fence"
+            return f"Vehicle breaching {fence_names(self.fence_breaches)}"
         return None
 
     @property
     def fence_present(self) -> bool:
-        return bool(int(self.ap.params["FENCE_TYPE"]) & (FENCE_CIRCLE | FENCE_ALT_MAX))
+        return bool(int(self.ap.params["FENCE_TYPE"]) & (FENCE_CIRCLE | FENCE_ALT_MAX | FENCE_ALT_MIN))
 
     @property
     def fence_enabled(self) -> bool:

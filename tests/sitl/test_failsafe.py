@@ -218,7 +218,7 @@ def test_fence_breach_rtl_and_sys_status_geofence_bit():
         c.run(8.0)
         c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 80, 0, -15,
                                                  0, 0, 0, 0, 0, 0, 0, 0)
-        breach = c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Fence Breached", 30.0)
+        breach = c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Circle fence breached", 30.0)
         assert breach is not None and ap.mode == "RTL"
         assert 38.0 < math.hypot(*ap.pos[:2]) < 45.0  # at the circle, not at the target
         st = c.wait_type("SYS_STATUS")
@@ -246,6 +246,15 @@ def test_fence_disabled_by_default_but_present_and_rtl_stays_below_alt_max():
     assert ap.rtl_alt == pytest.approx(23.0)  # FENCE_ALT_MAX - FENCE_MARGIN, not RTL_ALT
     v.advance_to(v.time + 15.0)
     assert -v.truth().position_ned[2] < 24.0 and not ap.failsafe.fence_breaches
+    assert ap.set_mode("GUIDED")[0] == ACCEPTED and ap.goto(0.0, 0.0, -30.0)[0] == ACCEPTED
+    v.advance_to(v.time + 10.0)
+    assert ap.mode == "RTL" and "Max Alt fence breached" in texts(ap)
+
+
+def test_fence_names_as_arducopter():
+    from sitl.failsafe import fence_names
+    assert fence_names(2) == "Circle fence" and fence_names(3) == "Max Alt and Circle fences"
+    assert fence_names(7) == "Max Alt, Circle and Polygon fences"
 
 
 def test_rtl_climb_min_and_cone_slope():
