@@ -100,12 +100,12 @@ class Failsafes:
     # ---------------------------------------------------------------- inputs
     def gcs_seen(self, sysid: int) -> None:
         """A HEARTBEAT (or RC override) from ``sysid``: refreshes the GCS timer if it is SYSID_MYGCS's."""
-        if sysid == int(self.ap.params["SYSID_MYGCS"]):
+        if sysid == int(self.ap.params.values["SYSID_MYGCS"]):
             self.gcs_last_seen = self.link_clock()
 
     def accept_packet(self, sysid: int) -> bool:
         """SYSID_ENFORCE: with 1, only this vehicle's own components and SYSID_MYGCS are listened to."""
-        p = self.ap.params
+        p = self.ap.params.values
         return not p["SYSID_ENFORCE"] or sysid in (int(p["SYSID_THISMAV"]), int(p["SYSID_MYGCS"]))
 
     # ---------------------------------------------------------------- the checks (outer loop, 50 Hz)
@@ -158,7 +158,7 @@ class Failsafes:
         self.do_action(action)
 
     def _gcs(self):
-        ap, p = self.ap, self.ap.params
+        ap, p = self.ap, self.ap.params.values
         if not p["FS_GCS_ENABLE"] or self.gcs_last_seen is None:
             return
         lost = self.link_clock() - self.gcs_last_seen > p["FS_GCS_TIMEOUT"]
@@ -196,7 +196,7 @@ class Failsafes:
         self.do_action(action)
 
     def _radio(self):
-        ap, p = self.ap, self.ap.params
+        ap, p = self.ap, self.ap.params.values
         if not p["FS_THR_ENABLE"]:
             if self.radio:
                 self.radio = False
@@ -245,7 +245,7 @@ class Failsafes:
             self.ekf_variance = 0.0
         elif ap.ekf_ok:
             self.ekf_variance = min(2.0, self.ekf_variance + 0.1 / EKF_DR_S)
-        thresh = ap.params["FS_EKF_THRESH"]
+        thresh = ap.params.values["FS_EKF_THRESH"]
         bad = thresh > 0 and self.ekf_variance >= thresh
         if bad:
             self.ekf_fail_count = min(EKF_CHECK_ITERATIONS, self.ekf_fail_count + 1)
@@ -271,7 +271,7 @@ class Failsafes:
         ap.set_mode("LAND")
 
     def _fence(self):
-        ap, p = self.ap, self.ap.params
+        ap, p = self.ap, self.ap.params.values
         if not p["FENCE_ENABLE"] or not ap.home_set:
             if self.fence_breaches:
                 self.fence_breaches = 0
@@ -337,7 +337,7 @@ class Failsafes:
             ap.set_mode("LAND")
 
     def _option(self, bit: int) -> bool:
-        return bool(int(self.ap.params["FS_OPTIONS"]) & bit)
+        return bool(int(self.ap.params.values["FS_OPTIONS"]) & bit)
 
     def _should_disarm(self) -> bool:
         """Copter::should_disarm_on_failsafe: on the ground (AUTO: and the mission not started)."""
@@ -351,7 +351,7 @@ class Failsafes:
     # ---------------------------------------------------------------- arming
     def prearm_failure(self) -> str | None:
         """The first failsafe that refuses arming, as AP_Arming_Copter words it (without the prefix)."""
-        p = self.ap.params
+        p = self.ap.params.values
         if self.gcs:
             return "GCS failsafe on"
         if p["FS_THR_ENABLE"] and (self.radio or self.rc_lost or self.rc_throttle_pwm < p["FS_THR_VALUE"]):
@@ -364,11 +364,11 @@ class Failsafes:
 
     @property
     def fence_present(self) -> bool:
-        return bool(int(self.ap.params["FENCE_TYPE"]) & (FENCE_CIRCLE | FENCE_ALT_MAX | FENCE_ALT_MIN))
+        return bool(int(self.ap.params.values["FENCE_TYPE"]) & (FENCE_CIRCLE | FENCE_ALT_MAX | FENCE_ALT_MIN))
 
     @property
     def fence_enabled(self) -> bool:
-        p = self.ap.params
+        p = self.ap.params.values
         return self.fence_present and bool(p["FENCE_ENABLE"]) and int(p["FENCE_ACTION"]) != 0
 
     def sensor_health(self) -> tuple[int, int, int]:
