@@ -111,6 +111,7 @@ PARAM_SPECS.update({
 for _g in ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3", "PARAMS",
            "ADSB"):
     PARAM_SPECS[f"MAV1_{_g}"] = ParamSpec(0, 0, 50, True, "Hz stream rate for the group on every link")
+from . import pilot_input, sim_params  # noqa: E402,F401  h-simfx: they add SIM_* and pilot-input specs
 
 
 class Params:
@@ -250,6 +251,7 @@ class Autopilot:
         self.params.listeners.append(self._on_param)
         self._load_gains()
         self.boot_text_sent = False
+        self.pilot = pilot_input.PilotInput(params)  # h-simfx: RC receiver, overrides, LOITER/ALT_HOLD sticks
 
     # ------------------------------------------------------------------ parameters and messages
     def _on_param(self, name, value):
@@ -665,6 +667,9 @@ class Autopilot:
                 self.text(SEV_INFO, "EKF3 IMU0 is using GPS")
                 if not self.home_set:
                     self._set_home_here()
+            elif self.ekf_ok and not sens.nav_position_ok(self.t):  # h-simfx: no GNSS, dead reckoning over
+                self.ekf_ok = False
+                self.text(SEV_WARNING, "EKF3 IMU0 stopped aiding")
         self.v_ratio = max(0.3, self.fm.battery.voltage / 16.8)
         self._failsafes()
         if not self.armed:
@@ -690,10 +695,16 @@ class Autopilot:
         if self.landed:
             return
         pos, vel = self.pos, self.vel
+        pil = self.pilot.demand(self, dt) if mode in ("LOITER", "ALT_HOLD") else None  # h-simfx: sticks
+        if pil is not None:
+            self.yaw_rate_cmd = pil.yaw_rate
         # -- horizontal
         tv = self.tgt_vel
         if mode in ("STABILIZE", "ALT_HOLD"):
             vdx = vdy = None
+        elif pil is not None and pil.vel_ne is not None:  # h-simfx: LOITER sticks → velocity
+            vdx, vdy = pil.vel_ne
+            self.tgt_pos = [pos[0], pos[1], self.tgt_pos[2]]
         elif tv is not None:
             vdx, vdy = tv[0], tv[1]
             self.tgt_pos = [pos[0], pos[1], self.tgt_pos[2] if self.tgt_pos else pos[2]]
@@ -747,6 +758,8 @@ class Autopilot:
         a_right = -ax * sy + ay * cy
         self.pitch_d = math.atan2(-a_fwd, G)
         self.roll_d = math.atan2(a_right * math.cos(self.pitch_d), G)
+        if pil is not None and pil.lean is not None:  # h-simfx: ALT_HOLD sticks → lean angles
+            self.roll_d, self.pitch_d = pil.lean
         if self.land_t:  # "land complete maybe": on the legs, level out and stop fighting the wind
             self.pitch_d = self.roll_d = 0.0
             self.iv = [0.0, 0.0]
@@ -754,6 +767,9 @@ class Autopilot:
         if self.land_rate is not None:
             vzd = self.land_rate
             self.tgt_pos = [self.tgt_pos[0], self.tgt_pos[1], pos[2]] if self.tgt_pos else list(pos)
+        elif pil is not None and pil.climb is not None:  # h-simfx: throttle stick → climb rate
+            vzd = -pil.climb
+            self.tgt_pos[2] = pos[2]
         elif tv is not None and mode == "GUIDED":
             vzd = tv[2]
         else:

@@ -127,6 +127,11 @@ def cell_ocv(soc: float) -> float:
     return float(np.interp(soc, _SOC, _OCV))
 
 
+def cell_soc(ocv: float) -> float:
+    """State of charge (0..1) of one LiPo cell resting at ``ocv`` volts (inverse of :func:`cell_ocv`)."""
+    return float(np.interp(ocv, _OCV, _SOC))
+
+
 class Battery:
     """The pack's electrical state, stepped with the total current drawn (A) over ``dt`` (s)."""
 
@@ -137,12 +142,34 @@ class Battery:
         self.current = 0.0
         self.consumed_mah = 0.0
         self.voltage = cfg.cells * cell_ocv(self.soc)
+        # state of charge = soc0 - (consumed_mah - mah0) / capacity_mah; reinit() moves the origin
+        self.capacity_mah = cfg.capacity_mah
+        self.soc0 = cfg.initial_remaining
+        self.mah0 = 0.0
+
+    def reinit(self, resting_voltage: float, capacity_mah: float) -> None:
+        """Re-initialise the charge as ArduPilot's SIM_BATT_VOLTAGE / SIM_BATT_CAP_AH do (SIM_Battery).
+
+        Parameters
+        ----------
+        resting_voltage : float
+            Pack voltage at rest (no load sag), V; clipped to the full pack (4.2 V a cell).  The state of charge
+            becomes the one whose open-circuit voltage this is.
+        capacity_mah : float
+            Capacity from now on, mAh; 0 means unlimited (the charge no longer drops).
+        """
+        cells = self.cfg.cells
+        self.soc0 = self.soc = cell_soc(min(max(resting_voltage, 0.0), cells * _OCV[-1]) / cells)
+        self.mah0 = self.consumed_mah  # the monitor's consumed mAh keeps counting, as the autopilot's does
+        self.capacity_mah = max(0.0, capacity_mah)
+        self.voltage = max(0.0, cells * cell_ocv(self.soc) - self.current * self.cfg.r0_ohm - self.v1)
 
     def step(self, current_a: float, dt: float) -> float:
         cfg = self.cfg
         self.current = current_a
         self.consumed_mah += current_a * dt / 3.6
-        self.soc = max(0.0, cfg.initial_remaining - self.consumed_mah / cfg.capacity_mah)
+        if self.capacity_mah > 0.0:
+            self.soc = max(0.0, self.soc0 - (self.consumed_mah - self.mah0) / self.capacity_mah)
         a = math.exp(-dt / cfg.tau1_s)
         self.v1 = a * self.v1 + (1.0 - a) * current_a * cfg.r1_ohm
         self.voltage = max(0.0, cfg.cells * cell_ocv(self.soc) - current_a * cfg.r0_ohm - self.v1)
@@ -269,6 +296,13 @@ class FlightModel:
         self._amps = [self.getter(f"propulsion/engine[{i}]/current-amperes") for i in range(4)]
         self._duty = [self.getter(f"systems/esc/duty[{i}]") for i in range(4)]
         self._set_vratio = pm.get_node("systems/battery/voltage-ratio").set_double_value
+        self._set_wind = [pm.get_node(f"atmosphere/wind-{a}-fps").set_double_value for a in ("north", "east", "down")]
+        self._h_agl = self.getter("position/h-agl-ft")
+        self.motor_mul = None  # SIM_ENGINE_FAIL/MUL: factor on each motor's command, None = all 1
+        self.sim_wind = None  # SIM_WIND_*: see set_sim_wind
+        self.sim_wind_ned = [0.0, 0.0, 0.0]  # the SIM_* part of the wind now (filtered + turbulence), NED m/s
+        self._sw_steady = [0.0, 0.0, 0.0]
+        self._turb = [0.0, 0.0, 0.0]  # horizontal speed, azimuth (deg), vertical speed
         self.battery = Battery(self.battery_config)
         self._set_vratio(self.battery.voltage / MAX_VOLTS)
         self.t = 0.0
@@ -290,6 +324,11 @@ class FlightModel:
         """Advance one step (``dt`` = 1/400 s) with ESC commands ``throttles[4]`` in 0..1 (clipped)."""
         s = self._set
         m1, m2, m3, m4 = throttles
+        mm = self.motor_mul
+        if mm is not None:  # SIM_ENGINE_FAIL: the ESC command scaled, as SITL scales the PWM above 1000 us
+            m1, m2, m3, m4 = m1 * mm[0], m2 * mm[1], m3 * mm[2], m4 * mm[3]
+        if self.sim_wind is not None:
+            self._step_sim_wind()
         s[0](m1 if 0.0 <= m1 <= 1.0 else (0.0 if not m1 > 0.0 else 1.0))  # NaN → 0
         s[1](m2 if 0.0 <= m2 <= 1.0 else (0.0 if not m2 > 0.0 else 1.0))
         s[2](m3 if 0.0 <= m3 <= 1.0 else (0.0 if not m3 > 0.0 else 1.0))
@@ -304,6 +343,67 @@ class FlightModel:
             for i in range(4):
                 current += abs(amps[i]()) * duty[i]()
             self._set_vratio(self.battery.step(current, 8 * self.dt) / MAX_VOLTS)
+
+    # -- SIM_WIND_* (ArduPilot SITL's wind, on top of the scenario's) ----------------------------------------
+    def set_sim_wind(self, speed: float, dir_from_deg: float, dir_z_deg: float, turbulence: float, tc_s: float,
+                     profile: int, profile_alt_m: float, profile_coef: float) -> None:
+        """Set ArduPilot SITL's wind (SIM_WIND_SPD/DIR/DIR_Z/TURB/TC/T/T_ALT/T_COEF), added to :attr:`wind`.
+
+        The steady part follows ``speed`` from ``dir_from_deg`` (true, direction it comes from) scaled by the
+        altitude profile of SIM_WIND_T and approaches it with time constant ``tc_s``; ``turbulence`` (m/s) adds
+        ArduPilot's random variation (``Aircraft::update_wind``: speed and azimuth random walks through a 0.98
+        IIR at 1200 Hz, i.e. a standard deviation of about ``turbulence`` m/s and a 42 ms correlation time,
+        reproduced here at 400 Hz), off while on the ground.  Applied from the next step.
+        """
+        from .sim_params import sim_wind_ned
+
+        self.sim_wind = (sim_wind_ned(1.0, dir_from_deg, dir_z_deg), speed, turbulence, tc_s, profile,
+                         profile_alt_m, profile_coef)
+        if turbulence > 0.0 and not hasattr(self, "_turb_rng"):
+            self._turb_rng = self.rng.spawn(1)[0]  # its own stream: the turbulence seed draws stay as they were
+            self._turb_block, self._turb_i = [], 0
+
+    def _step_sim_wind(self) -> None:
+        from .sim_params import TURB_IIR, wind_profile_speed
+
+        unit, speed, turb, tc, prof, t_alt, coef = self.sim_wind
+        dt = self.dt
+        alt = self._h_agl() * FT - LEG_HEIGHT_M
+        sp = wind_profile_speed(speed, alt, prof, t_alt, coef)
+        k = 1.0 if tc <= 0.0 else 1.0 - math.exp(-dt / tc)
+        st = self._sw_steady
+        for i in range(3):
+            st[i] += (unit[i] * sp - st[i]) * k
+        tb = self._turb
+        if turb > 0.0 and alt > 0.05:
+            if self._turb_i >= len(self._turb_block):
+                self._turb_block = self._turb_rng.standard_normal((4096, 3)).tolist()
+                self._turb_i = 0
+            z = self._turb_block[self._turb_i]
+            self._turb_i += 1
+            a = TURB_IIR ** (1200.0 * dt)  # the same filter per second as SITL's 1200 Hz loop
+            g = 10.0 * turb * (1.0 - TURB_IIR) * math.sqrt((1.0 - a * a) / (1.0 - TURB_IIR * TURB_IIR))
+            tb[0] = a * tb[0] + g * z[0]
+            tb[1] += 2.0 * z[1] * math.sqrt(1200.0 * dt)  # azimuth random walk, deg
+            tb[2] = a * tb[2] + g * z[2]
+        elif turb <= 0.0:
+            tb[0] = tb[2] = 0.0
+        az = math.radians(tb[1])
+        w = self.sim_wind_ned
+        w[0] = st[0] - math.cos(az) * tb[0]
+        w[1] = st[1] - math.sin(az) * tb[0]
+        w[2] = st[2] - tb[2]
+        base = self.wind
+        self._set_wind[0]((base.north_mps + w[0]) / FT)
+        self._set_wind[1]((base.east_mps + w[1]) / FT)
+        self._set_wind[2]((base.down_mps + w[2]) / FT)
+        if speed == 0.0 and turb <= 0.0 and abs(st[0]) + abs(st[1]) + abs(st[2]) < 1e-6:
+            self.sim_wind = None  # decayed: back to the scenario's wind alone
+            self._sw_steady = [0.0, 0.0, 0.0]
+            self.sim_wind_ned = [0.0, 0.0, 0.0]
+            self._set_wind[0](base.north_mps / FT)
+            self._set_wind[1](base.east_mps / FT)
+            self._set_wind[2](base.down_mps / FT)
 
     # -- state --------------------------------------------------------------------------------------------
     def local_ned(self, lat_rad: float, lon_rad: float, alt_m: float) -> tuple[float, float, float]:

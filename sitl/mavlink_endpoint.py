@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from . import pilot_input
 from .autopilot import (
     ACCEPTED,
     DENIED,
@@ -566,6 +567,9 @@ class MavlinkEndpoint:
         return link.mav.servo_output_raw_encode(int(self.t * 1e6) & 0xFFFFFFFF, 0, *m, 0, 0, 0, 0)
 
     def _msg_rc_channels(self, link):
+        ch = self.ap.pilot.channels(self.t)  # h-simfx: the receiver and overrides (sitl/pilot_input.py)
+        if ch is not None:
+            return link.mav.rc_channels_encode(self._tboot(), len(ch), *ch, *([UINT16_MAX] * (18 - len(ch))), 255)
         return link.mav.rc_channels_encode(self._tboot(), 0, *([UINT16_MAX] * 18), 255)
 
     def _msg_ahrs(self, link):
@@ -638,6 +642,8 @@ class MavlinkEndpoint:
             return
         if hasattr(msg, "target_system") and not self._for_us(msg):
             return
+        if mtype in pilot_input.HANDLERS:  # h-simfx: RC_CHANNELS_OVERRIDE, MANUAL_CONTROL (sitl/pilot_input.py)
+            return pilot_input.HANDLERS[mtype](self.ap, msg, self.t)
         h = getattr(self, f"_on_{mtype.lower()}", None)
         if h is not None:
             h(link, msg)

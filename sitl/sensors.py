@@ -9,6 +9,14 @@ drift and white noise.  The IMU adds gyro bias and white noise.  All noise comes
 The navigation solution (``NavEstimate``) is what ArduPilot's EKF would output: truth plus the slowly varying
 GNSS/baro error, smoothed; it becomes usable ``ekf_ready_s`` after boot (ArduCopter refuses to arm with
 "Need Position Estimate" before that).
+
+ArduPilot SITL's GNSS faults (``sitl/sim_params.py``) act here: ``gnss_enabled`` False (SIM_GPS1_ENABLE 0) makes
+the receiver report no lock with 3 satellites, as SITL's u-blox does; ``numsats`` (SIM_GPS1_NUMSATS, once set)
+fixes the satellite count, with no 3-D fix below 4; ``glitch`` (SIM_GPS1_GLTCH_X/Y/Z: degrees of latitude,
+degrees of longitude, metres up) is added to the reported position as SIM_GPS.cpp adds it.  Without a fix the
+estimate dead-reckons: its horizontal error grows from a constant accelerometer-bias-like drift
+(``DEAD_RECKON_ACCEL_MPS2``), and after ``DEAD_RECKON_S`` (EKF3's 7 s without position aiding) the estimate is no
+longer a position (:meth:`Sensors.nav_position_ok`); the next 3-D fix resets it onto the GNSS.
 """
 
 from __future__ import annotations
@@ -96,8 +104,16 @@ class GnssFix:
     v_acc_m: float
 
 
+DEAD_RECKON_S = 7.0  # AP_NavEKF3 posRetryTimeNoVel_ms / gpsRetryTimeNoTAS_ms: aiding stops after 7 s
+DEAD_RECKON_ACCEL_MPS2 = 0.05  # horizontal drift of the inertial solution without GNSS (accelerometer bias), m/s²
+
+
 class Sensors:
-    """Seeded sensor errors, advanced at the GNSS rate by :meth:`update_gnss` with the truth."""
+    """Seeded sensor errors, advanced at the GNSS rate by :meth:`update_gnss` with the truth.
+
+    ``gps_healthy`` is True while the receiver has a 3-D fix; ``gps_lost_t`` is the sim time it was lost
+    (None while healthy).  The failsafes read these and :meth:`nav_position_ok`.
+    """
 
     BLOCK = 4096
 
@@ -115,6 +131,13 @@ class Sensors:
         self.next_gnss_t = 0.0
         self.nav_error = (0.0, 0.0, 0.0)  # the estimate's error (N, E, D), m, smoothed GNSS/baro error
         self.vel_error = (0.0, 0.0, 0.0)
+        # ArduPilot SITL GNSS faults (set by sitl.sim_params.SimFaults)
+        self.gnss_enabled = True
+        self.numsats: int | None = None
+        self.glitch = (0.0, 0.0, 0.0)  # deg lat, deg lon, m up
+        self.gps_healthy = False
+        self.gps_lost_t: float | None = None
+        self._dr_vel = (0.0, 0.0)  # dead-reckoning velocity error, m/s
 
     def gyro_noise(self) -> tuple[float, float, float]:
         """Bias plus white noise for one 400 Hz gyro sample (rad/s)."""
@@ -148,20 +171,48 @@ class Sensors:
             if self.satellites < 10 or self.rng.random() < 0.02:
                 self.satellites = int(np.clip(self.satellites + self.rng.integers(-1, 2) + (self.satellites < 10),
                                               10, 16))
-            self.hdop = round(0.6 + 6.0 / self.satellites + 0.05 * abs(z[7]), 2)
+            if self.numsats is not None:  # SIM_GPS1_NUMSATS
+                self.satellites = self.numsats
+                fix_type = 3 if self.numsats >= 4 else 1
+            self.hdop = round(0.6 + 6.0 / max(self.satellites, 1) + 0.05 * abs(z[7]), 2)
+        if not self.gnss_enabled:  # SIM_GPS1_ENABLE 0: SITL's u-blox reports no lock and 3 satellites
+            fix_type, self.satellites, self.hdop = 1, 3, 99.99
         self.satellites = int(self.satellites)
         vn = cfg.gnss_vel_noise_mps
-        fix = GnssFix(t=t, fix_type=fix_type, lat_deg=lat_deg + math.degrees(dn / k_north),
-                      lon_deg=lon_deg + math.degrees(de / k_east), alt_m=alt_m - dd,
+        gx, gy, gz = self.glitch  # SIM_GPS1_GLTCH_X/Y/Z: deg, deg, m (SIM_GPS.cpp adds them to lat, lon, alt)
+        fix = GnssFix(t=t, fix_type=fix_type, lat_deg=lat_deg + math.degrees(dn / k_north) + gx,
+                      lon_deg=lon_deg + math.degrees(de / k_east) + gy, alt_m=alt_m - dd + gz,
                       vel_ned=(vel_ned[0] + vn * z[8], vel_ned[1] + vn * z[7], vel_ned[2] + vn * z[6]),
                       satellites=self.satellites, hdop=self.hdop, vdop=round(self.hdop * 1.4, 2),
                       h_acc_m=cfg.gnss_h_drift_m + cfg.gnss_h_noise_m + 0.3,
                       v_acc_m=cfg.gnss_v_drift_m + cfg.gnss_v_noise_m + 0.5)
         self.last_fix = fix
-        # estimate: horizontal follows GNSS drift (white noise smoothed away), vertical follows the baro
-        self.nav_error = (self.drift[0], self.drift[1], self.baro_drift + cfg.baro_noise_m * z[3] * 0.3)
+        vert = self.baro_drift + cfg.baro_noise_m * z[3] * 0.3
+        if fix_type >= 3 or not (self.gps_healthy or self.gps_lost_t is not None):
+            # estimate: horizontal follows GNSS drift (white noise smoothed away), vertical follows the baro
+            if gx or gy:  # the glitch moves the estimate too (EKF3 ends up resetting onto the GNSS)
+                self.nav_error = (self.drift[0] + math.radians(gx) * k_north,
+                                  self.drift[1] + math.radians(gy) * k_east, vert)
+            else:
+                self.nav_error = (self.drift[0], self.drift[1], vert)
+            if fix_type >= 3:
+                self.gps_healthy, self.gps_lost_t = True, None
+        else:  # the fix was lost in use: dead reckoning
+            if self.gps_healthy:
+                self.gps_healthy, self.gps_lost_t = False, t
+                ang = 2.0 * math.pi * (0.5 + 0.5 * math.tanh(self.gyro_bias[2] * 1e3))  # fixed by the seed
+                self._dr_vel = (0.0, 0.0)
+                self._dr_acc = (DEAD_RECKON_ACCEL_MPS2 * math.cos(ang), DEAD_RECKON_ACCEL_MPS2 * math.sin(ang))
+            a = self._dr_acc
+            self._dr_vel = (self._dr_vel[0] + a[0] * dt, self._dr_vel[1] + a[1] * dt)
+            ne = self.nav_error
+            self.nav_error = (ne[0] + self._dr_vel[0] * dt, ne[1] + self._dr_vel[1] * dt, vert)
         self.next_gnss_t = t + dt
         return fix
+
+    def nav_position_ok(self, t: float) -> bool:
+        """True while the estimate is a usable horizontal position: a 3-D fix, or dead reckoning < 7 s old."""
+        return self.gps_healthy or (self.gps_lost_t is not None and t - self.gps_lost_t < DEAD_RECKON_S)
 
     def baro_alt_error(self) -> float:
         """Barometric altitude error, m (drift; white noise added per reading by the caller)."""

@@ -25,6 +25,7 @@ from .autopilot import Autopilot, Params
 from .flight_model import BatteryConfig, FlightModel, Wind
 from .mavlink_endpoint import EPOCH_UNIX_S, MavlinkEndpoint
 from .sensors import SensorConfig, Sensors
+from .sim_params import SimFaults, pack_defaults
 
 
 @dataclass(frozen=True)
@@ -87,9 +88,10 @@ class SitlVehicle:
         # battery parameters follow the pack unless given: per-cell thresholds as on a 4S setup
         bc = self.flight_model.battery_config
         defaults = {"BATT_CAPACITY": round(bc.capacity_mah), "BATT_ARM_VOLT": 3.55 * bc.cells,
-                    "BATT_LOW_VOLT": 3.5 * bc.cells, "BATT_CRT_VOLT": 3.35 * bc.cells}
+                    "BATT_LOW_VOLT": 3.5 * bc.cells, "BATT_CRT_VOLT": 3.35 * bc.cells, **pack_defaults(bc)}
         self.params = Params({**defaults, **(params or {})})
         self.autopilot = Autopilot(self.flight_model, self.sensors, self.params)
+        self.sim_faults = SimFaults(self.params, self.flight_model, self.sensors, self.autopilot.pilot)
         self.endpoint = MavlinkEndpoint(self.autopilot, tcp_port=tcp_port, udp_ports=udp_ports, udp_out=udp_out,
                                         bind=bind, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)
         self.home = self.flight_model.home
@@ -120,6 +122,23 @@ class SitlVehicle:
                             yaw=math.remainder(s.euler[2], 2 * math.pi), angular_rates=s.gyro_body,
                             armed=ap.armed, mode=ap.mode, battery_voltage=s.battery_voltage,
                             battery_remaining=s.battery_remaining, on_ground=s.on_ground)
+
+    def set_param(self, name: str, value: float) -> tuple[bool, str]:
+        """Set a parameter exactly as a ground station's PARAM_SET does (e.g. ``SIM_GPS1_ENABLE``, 0).
+
+        The harness's fault events use this; the change reaches the flight model and sensors before the next
+        physics step, and ground stations are told the new value (PARAM_VALUE) as after a PARAM_SET.
+
+        Returns
+        -------
+        (ok, why) : (bool, str)
+            ``why`` names the refusal (unknown parameter, out of range).
+        """
+        ok, why = self.params.set(name, value)
+        if ok:  # every ground station hears the new value, as ArduPilot sends PARAM_VALUE on all links
+            ep, canon = self.endpoint, Params.canonical(name)
+            ep._broadcast(lambda link: ep._msg_param_value(link, canon))
+        return ok, why
 
     @property
     def addresses(self) -> dict:

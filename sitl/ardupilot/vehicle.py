@@ -111,6 +111,17 @@ class ArduPilotVehicle:
                             battery_voltage=s.battery_voltage, battery_remaining=s.battery_remaining,
                             on_ground=s.on_ground)
 
+    def set_param(self, name: str, value: float) -> tuple[bool, str]:
+        """Not available yet: the relay only observes arducopter's MAVLink and has no way to inject a PARAM_SET.
+
+        Raises
+        ------
+        NotImplementedError
+            Always; set SIM_* on a real arducopter from a ground station (MAVProxy ``param set``) instead.
+        """
+        raise NotImplementedError(f"ArduPilotVehicle.set_param({name!r}): the MAVLink relay of sitl/ardupilot "
+                                  "cannot inject messages yet; use a ground station's PARAM_SET")
+
     @property
     def addresses(self) -> dict:
         host, port = self.sitl.mavlink_url.removeprefix("tcp:").rsplit(":", 1)
