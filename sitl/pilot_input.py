@@ -179,12 +179,10 @@ class PilotInput:
         """The stick demand for ``ap`` in LOITER or ALT_HOLD this tick (``dt`` s), None when hands off."""
         t = ap.t
         ch = self.channels(t)
-        if ch is None or self.radio_failsafe(t):
-            if self._active:  # release whatever the sticks held (yaw rate) once
-                self._active, self._moving = False, False
-                self._v_cmd = [0.0, 0.0]
-                return PilotDemand()
-            return None
+        if ch is None or self.radio_failsafe(t):  # no pilot input: sticks centred (LOITER still brakes)
+            if not (self._active or self._moving):
+                return None
+            ch = [RC_TRIM] * N_CHANNELS
         pv = self._pv
 
         def get(name, d):
@@ -239,7 +237,7 @@ class PilotInput:
             dx, dy = dx * step / dn, dy * step / dn
         v[0] += dx
         v[1] += dy
-        if not (roll or pitch) and math.hypot(v[0], v[1]) < 1e-3:
+        if not (roll or pitch) and math.hypot(v[0], v[1]) < 1e-3 and math.hypot(ap.vel[0], ap.vel[1]) < 0.3:
             self._moving = False  # stopped: hold here
             return None
         return (v[0], v[1])
