@@ -675,6 +675,10 @@ class Autopilot:
         if not self.armed:
             self.land_rate = None
             return
+        if self.landed and self.mode in ("LOITER", "ALT_HOLD") and self.pilot.takeoff(self):  # h-simfx
+            self.landed = False  # pilot take-off: throttle above the dead zone
+            self.tgt_pos = list(self.pos)
+            self._reset_integrators()
         if self.landed:
             if self.t - self.armed_idle_t >= pv["DISARM_DELAY"] > 0 and self.mode != "AUTO":
                 self.disarm(reason="auto disarm")
@@ -691,13 +695,15 @@ class Autopilot:
             self._land_descent()
         elif mode == "GUIDED" and self.tgt_vel is not None and self.t - self.tgt_vel_t > 3.0:
             self.tgt_vel = [0.0, 0.0, 0.0]  # velocity commands time out like ArduCopter's guided (3 s)
+        pil = self.pilot.demand(self, dt) if mode in ("LOITER", "ALT_HOLD") else None  # h-simfx: sticks
+        if pil is not None:
+            self.yaw_rate_cmd = pil.yaw_rate
+            if pil.climb is not None and pil.climb < 0.0:  # pilot descent: the land detector may see touchdown
+                self.land_rate = -pil.climb
         self._land_detector()
         if self.landed:
             return
         pos, vel = self.pos, self.vel
-        pil = self.pilot.demand(self, dt) if mode in ("LOITER", "ALT_HOLD") else None  # h-simfx: sticks
-        if pil is not None:
-            self.yaw_rate_cmd = pil.yaw_rate
         # -- horizontal
         tv = self.tgt_vel
         if mode in ("STABILIZE", "ALT_HOLD"):

@@ -175,6 +175,15 @@ class PilotInput:
         return bool(self._pv("FS_THR_ENABLE", 1)) and 0 < thr < self._pv("FS_THR_VALUE", 975)
 
     # -- stick laws
+    def takeoff(self, ap) -> bool:
+        """Armed on the ground in LOITER/ALT_HOLD: True when the throttle asks to climb (pilot take-off)."""
+        t = ap.t
+        ch = self.channels(t)
+        if ch is None or self.radio_failsafe(t):
+            return False
+        thr = ch[int(self._pv("RCMAP_THROTTLE", 3)) - 1]
+        return bool(thr) and climb_rate(throttle_control_in(thr), 1.0, 1.0, self._pv("THR_DZ", 100)) > 0.0
+
     def demand(self, ap, dt: float) -> PilotDemand | None:
         """The stick demand for ``ap`` in LOITER or ALT_HOLD this tick (``dt`` s), None when hands off."""
         t = ap.t

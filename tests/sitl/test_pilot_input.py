@@ -138,3 +138,35 @@ def test_override_from_another_system_is_ignored(hover):
         assert v.autopilot.pilot.channels(v.time) is None
     finally:
         other.close()
+
+
+def test_pilot_takes_off_and_lands_in_alt_hold():
+    import numpy as np
+
+    from sitl.sensors import SensorConfig
+    from sitl.vehicle import SitlVehicle
+
+    from .helpers import HOME, LockstepClient
+
+    v = SitlVehicle(HOME, np.random.default_rng(2), tcp_port=0, sensors=SensorConfig(fix_time_s=1.0,
+                                                                                     ekf_ready_s=3.0))
+    c = LockstepClient(v)
+    try:
+        c.run(4.0)
+        set_mode(c, "ALT_HOLD")
+        assert c.command(400, 1).result == 0  # MAV_CMD_COMPONENT_ARM_DISARM
+        c.run(1.0)
+        assert v.truth().on_ground
+        for _ in range(8):
+            override(c, ch3=1800)  # throttle up: take off and climb
+            c.run(0.5)
+        assert -v.truth().position_ned[2] > 3.0 and v.truth().velocity_ned[2] < -1.0
+        for _ in range(30):
+            override(c, ch3=1150)  # throttle down: descend to the ground, the land detector disarms
+            c.run(0.5)
+            if not v.autopilot.armed:
+                break
+        assert v.truth().on_ground and not v.autopilot.armed
+    finally:
+        c.close()
+        v.close()
