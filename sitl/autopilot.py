@@ -29,6 +29,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 
+from . import pilot_input
 from .attitude import AttitudeControl
 from .auto_mission import (
     AutoMission,
@@ -134,6 +135,7 @@ class Autopilot(AutoMission, AttitudeControl):
         self.params.listeners.append(self._on_param)
         self._load_gains()
         self.boot_text_sent = False
+        self.pilot = pilot_input.PilotInput(params)  # h-simfx: RC receiver, overrides, LOITER/ALT_HOLD sticks
 
     # ------------------------------------------------------------------ parameters and messages
     def _on_param(self, name, value):
@@ -468,11 +470,18 @@ class Autopilot(AutoMission, AttitudeControl):
                 self.text(SEV_INFO, "EKF3 IMU0 is using GPS")
                 if not self.home_set:
                     self._set_home_here()
+            elif self.ekf_ok and not sens.nav_position_ok(self.t):  # h-simfx: no GNSS, dead reckoning over
+                self.ekf_ok = False
+                self.text(SEV_WARNING, "EKF3 IMU0 stopped aiding")
         self.v_ratio = max(0.3, self.fm.battery.voltage / 16.8)
         self.failsafe.update()
         if not self.armed:
             self.land_rate = None
             return
+        if self.landed and self.mode in ("LOITER", "ALT_HOLD") and self.pilot.takeoff(self):  # h-simfx
+            self.landed = False  # pilot take-off: throttle above the dead zone
+            self.tgt_pos = list(self.pos)
+            self._reset_integrators()
         if self.landed:
             if self.t - self.armed_idle_t >= pv["DISARM_DELAY"] > 0 and self.mode != "AUTO":
                 self.disarm(reason="auto disarm")
@@ -489,6 +498,11 @@ class Autopilot(AutoMission, AttitudeControl):
             self._land_descent()
         elif mode == "GUIDED" and self.tgt_vel is not None and self.t - self.tgt_vel_t > pv["GUID_TIMEOUT"]:
             self.tgt_vel = [0.0, 0.0, 0.0]  # velocity commands time out after GUID_TIMEOUT, as ArduCopter's
+        pil = self.pilot.demand(self, dt) if mode in ("LOITER", "ALT_HOLD") else None  # h-simfx: sticks
+        if pil is not None:
+            self.yaw_rate_cmd = pil.yaw_rate
+            if pil.climb is not None and pil.climb < 0.0:  # pilot descent: the land detector may see touchdown
+                self.land_rate = -pil.climb
         self._land_detector()
         if self.landed:
             return
@@ -497,6 +511,9 @@ class Autopilot(AutoMission, AttitudeControl):
         tv = self.tgt_vel
         if mode in ("STABILIZE", "ALT_HOLD"):
             vdx = vdy = None
+        elif pil is not None and pil.vel_ne is not None:  # h-simfx: LOITER sticks → velocity
+            vdx, vdy = pil.vel_ne
+            self.tgt_pos = [pos[0], pos[1], self.tgt_pos[2]]
         elif tv is not None:
             vdx, vdy = tv[0], tv[1]
             self.tgt_pos = [pos[0], pos[1], self.tgt_pos[2] if self.tgt_pos else pos[2]]
@@ -551,6 +568,8 @@ class Autopilot(AutoMission, AttitudeControl):
         a_right = -ax * sy + ay * cy
         self.pitch_d = math.atan2(-a_fwd, G)
         self.roll_d = math.atan2(a_right * math.cos(self.pitch_d), G)
+        if pil is not None and pil.lean is not None:  # h-simfx: ALT_HOLD sticks → lean angles
+            self.roll_d, self.pitch_d = pil.lean
         if self.land_t:  # "land complete maybe": on the legs, level out and stop fighting the wind
             self.pitch_d = self.roll_d = 0.0
             self.iv = [0.0, 0.0]
@@ -558,6 +577,9 @@ class Autopilot(AutoMission, AttitudeControl):
         if self.land_rate is not None:
             vzd = self.land_rate
             self.tgt_pos = [self.tgt_pos[0], self.tgt_pos[1], pos[2]] if self.tgt_pos else list(pos)
+        elif pil is not None and pil.climb is not None:  # h-simfx: throttle stick → climb rate
+            vzd = -pil.climb
+            self.tgt_pos[2] = pos[2]
         elif tv is not None and mode == "GUIDED":
             vzd = tv[2]
         else:

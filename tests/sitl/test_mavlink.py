@@ -87,7 +87,12 @@ def test_parameter_protocol(client):
     for m in client.run(3.0):
         if m.get_type() == "PARAM_VALUE":
             got[m.param_id] = m
-    assert set(got) == set(PARAM_SPECS) and all(m.param_count == len(PARAM_SPECS) for m in got.values())
+    from sitl.pilot_input import PILOT_EXTRA_SPECS
+    from sitl.sim_params import SIM_PARAM_SPECS
+
+    # ArduCopter's table, then SITL's SIM_* and the pilot-input extras (as arducopter SITL lists SIM_* too)
+    every = {**PARAM_SPECS, **SIM_PARAM_SPECS, **PILOT_EXTRA_SPECS}
+    assert set(got) == set(every) and all(m.param_count == len(every) for m in got.values())
     assert got["WPNAV_SPEED"].param_value == 1000  # ArduCopter 4.6's default, cm/s
     assert got["WPNAV_SPEED"].param_type == M.MAV_PARAM_TYPE_REAL32
     assert got["RTL_ALT"].param_type == M.MAV_PARAM_TYPE_INT32

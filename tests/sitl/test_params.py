@@ -116,12 +116,17 @@ def test_every_parameter_read_back_over_mavlink_with_its_default_and_type():
         bc = v.flight_model.battery_config
         pack = {"BATT_CAPACITY": round(bc.capacity_mah), "BATT_ARM_VOLT": 3.55 * bc.cells,
                 "BATT_LOW_VOLT": 3.5 * bc.cells, "BATT_CRT_VOLT": 3.35 * bc.cells}
+        assert set(ROWS) <= set(got)  # ArduCopter's table first, then SITL's SIM_* and the pilot extras
         for name, m in got.items():
+            assert m.param_count == len(v.params.names) and v.params.names[m.param_index] == name
+            if name not in ROWS:
+                assert m.param_value == pytest.approx(v.params.specs[name].default, rel=1e-6) or name in (
+                    "SIM_BATT_VOLTAGE", "SIM_BATT_CAP_AH"), name  # those two follow the pack
+                continue
             r = ROWS[name]
             want = pack[name] if name in FROM_PACK else r.get("vehicle", r["default"])
             assert m.param_type == P.MAV_PARAM_TYPES[r["type"]], name
             assert m.param_value == pytest.approx(want, rel=1e-6), name
-            assert m.param_count == len(ROWS) and v.params.names[m.param_index] == name
     finally:
         conn.close()
         v.close()
