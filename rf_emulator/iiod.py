@@ -41,6 +41,11 @@ Several clients run at once, each on its own thread; clients that read the same 
 refill (iiod's rule). A client that sends binary garbage or over-long lines, keeps sending unparsable lines,
 stalls in the middle of a command or a buffer, or disconnects, is dropped; the server and the other clients
 carry on. The server binds 127.0.0.1 unless told otherwise, and logs a warning when it is exposed.
+
+A device that vanishes (a capture raising ``OSError(ENODEV)``: the virtual Pluto's USB link down, harness fault
+``usb_disconnect``) drops the connection of every client reading it, as a Pluto's USB network link goes with the
+device; a client that connects again (the onboard stack reconnecting) gets buffers once the device is back. In
+lockstep each failed refill still moves the world by one capture, so time passes while the device is gone.
 """
 
 from __future__ import annotations
@@ -80,6 +85,12 @@ _HELP = (
 
 class _Drop(Exception):
     """The client is to be dropped (garbage, stall, disconnect)."""
+
+
+def _device_gone(exc: BaseException) -> bool:
+    """Whether a capture failed because the device vanished (``OSError(ENODEV)``, e.g. the virtual Pluto's
+    ``UsbDisconnected``): the server then drops the clients reading it, as a Pluto's USB network link goes."""
+    return isinstance(exc, OSError) and exc.errno == errno.ENODEV
 
 
 def is_loopback(host: str) -> bool:
@@ -154,6 +165,7 @@ class _RxStream:
         self.stats = StreamStats()
         self.ended: str | None = None  # why the device stopped giving buffers, once it has
         self._end_final = False  # the world ended (not a device error): no new buffer either
+        self._end_code = errno.ESHUTDOWN  # what readers are told once it ended (ENODEV: the device vanished)
 
     # ---- membership ------------------------------------------------------------------------------------------
     def open(self, reader: _Reader) -> int:
@@ -283,6 +295,7 @@ class _RxStream:
                 with self.cond:
                     self.ended = f"{type(exc).__name__}: {exc}"
                     self._end_final = not isinstance(exc, Exception)
+                    self._end_code = errno.ENODEV if _device_gone(exc) else errno.ESHUTDOWN
                     self.cond.notify_all()
                 return
             behind = time.monotonic() - (next_due + period)
@@ -310,7 +323,7 @@ class _RxStream:
             while True:
                 if self.ended is not None:
                     self.waiting.discard(reader)
-                    raise IioError(errno.ESHUTDOWN, self.ended)
+                    raise IioError(self._end_code, self.ended)
                 if reader.error:
                     raise IioError(-reader.error)
                 if reader.pending is not None:
@@ -333,8 +346,12 @@ class _RxStream:
                         except IioError as exc:
                             buf, err = None, exc.code
                         except Exception as exc:  # noqa: BLE001
-                            log.error("iiod: capture on %s failed: %s", self.dev.name, exc)
-                            buf, err = None, errno.EIO
+                            if _device_gone(exc):  # the USB link went (harness fault): its readers are dropped
+                                log.warning("iiod: %s is gone: %s", self.dev.name, exc)
+                                buf, err = None, errno.ENODEV
+                            else:
+                                log.error("iiod: capture on %s failed: %s", self.dev.name, exc)
+                                buf, err = None, errno.EIO
                         except BaseException as exc:
                             if isinstance(exc, KeyboardInterrupt | SystemExit):
                                 raise
@@ -599,6 +616,8 @@ class _Client:
             try:
                 buf = stream.next_buffer(reader, timeout)
             except IioError as exc:
+                if exc.code == errno.ENODEV:  # the device vanished (USB): the network link goes with it
+                    raise _Drop(f"device gone ({exc})") from None
                 return self.reply(-exc.code)
             n = min(len(buf), remaining)
             head = b"%d\n" % n

@@ -27,7 +27,12 @@ Errors (what the device and pyadi-iio do):
 - ``sample_rate`` below 521e3: ``ValueError`` (pyadi-iio's own check);
 - a value the driver refuses (out of its range, unknown gain mode, unparsable string):
   ``OSError(errno.EINVAL, "Invalid argument")`` — what pylibiio raises when the attribute write returns −EINVAL;
-- bad ``rx_enabled_channels``: ``Exception`` with pyadi-iio's messages.
+- bad ``rx_enabled_channels``: ``Exception`` with pyadi-iio's messages;
+- the USB link gone (harness fault ``usb_disconnect``, :meth:`VirtualPluto.set_usb_connected`):
+  :class:`UsbDisconnected`, an ``OSError(ENODEV)`` as pylibiio raises when a refill finds the device gone.
+
+Harness faults: :meth:`VirtualPluto.overflow` loses the next n captures (``sdr_overflow``),
+:meth:`VirtualPluto.set_usb_connected` takes the USB link away for a time window (``usb_disconnect``).
 
 Attribute table for the iiod server (issue 5)
 ---------------------------------------------
@@ -100,9 +105,17 @@ def _einval(what: str) -> OSError:
 class Timeline(Protocol):
     """What ``VirtualPluto`` asks the harness: when a capture starts, and where the UAV is during it."""
 
-    def next_capture(self, duration_s: float) -> float: ...
+    def next_capture(self, duration_s: float) -> float: ...  # also takes lost=n: n buffers lost before it
 
     def pose(self, t: float) -> UavPose: ...
+
+
+class UsbDisconnected(OSError):
+    """``rx()`` while the Pluto's USB link is gone: ``OSError(ENODEV)``, what pylibiio raises when a buffer refill
+    fails because the device vanished (``Buffer.refill`` → ``_check_negative`` → ``OSError(-ret)``)."""
+
+    def __init__(self, detail: str = ""):
+        super().__init__(errno.ENODEV, "No such device" + (f" ({detail})" if detail else ""))
 
 
 class StandaloneTimeline:
@@ -122,8 +135,8 @@ class StandaloneTimeline:
         self._pose = pose if pose is not None else UavPose()
         self.t = float(t0_s)
 
-    def next_capture(self, duration_s: float) -> float:
-        start = self.t
+    def next_capture(self, duration_s: float, lost: int = 0) -> float:
+        start = self.t + lost * max(self.interval_s, duration_s)
         self.t = start + max(self.interval_s, duration_s)
         return start
 
@@ -260,6 +273,8 @@ class VirtualPluto:
         self.last_capture_start_s: float | None = None
         self.last_input_power_dbm = [float("nan"), float("nan")]
         self._sos_cache: dict[tuple, np.ndarray | None] = {}
+        self._overflow = 0  # buffers to lose before the next capture (sdr_overflow fault)
+        self._usb: list[tuple[float, bool]] = []  # (t, connected) switches (usb_disconnect fault)
         self.sample_rate = sample_rate
         self.rx_lo = rx_lo
         self.rx_rf_bandwidth = rx_rf_bandwidth
@@ -597,6 +612,42 @@ class VirtualPluto:
         """Drop the live buffer; the next rx() creates one with the current size and channels."""
         self._buffer = None
 
+    # ------------------------------------------------------------------ harness faults
+    def overflow(self, buffers: int) -> None:
+        """Lose the next ``buffers`` captures (a USB/DMA overflow burst, the ``sdr_overflow`` fault): the next rx()
+        returns the capture after them, the timeline told ``lost=n`` (it moves the world on, the onboard stack
+        sees the gap), as the scenario's random ``sdr_buffer_loss`` does."""
+        if int(buffers) < 0:
+            raise ValueError(f"VirtualPluto.overflow: buffers must be ≥ 0, got {buffers}")
+        self._overflow += int(buffers)
+
+    def set_usb_connected(self, connected: bool, t_s: float | None = None) -> None:
+        """The USB link goes (``connected`` False) or comes back from sim time ``t_s`` on (None: at every time).
+        Every rx()/capture() whose window overlaps a time without USB raises :class:`UsbDisconnected` — after
+        the timeline has moved over that window, so time passes while the device is gone — and drops the live
+        buffer (the next one is created afresh)."""
+        if t_s is None:
+            self._usb = [(-np.inf, bool(connected))]
+        else:
+            self._usb = [x for x in self._usb if x[0] < t_s] + [(float(t_s), bool(connected))]
+        if all(c for _, c in self._usb):
+            self._usb = []
+
+    def usb_connected(self, t_s: float) -> bool:
+        """Whether the USB link is up at sim time ``t_s``."""
+        state = True
+        for t0, c in self._usb:
+            if t0 <= t_s:
+                state = c
+        return state
+
+    def _usb_down_during(self, t0: float, t1: float) -> bool:
+        if not self._usb:
+            return False
+        if not self.usb_connected(t0):
+            return True
+        return any(not c and t0 <= ts < t1 for ts, c in self._usb)
+
     # ------------------------------------------------------------------ receive chain
     def _create_buffer(self) -> tuple[int, tuple[int, ...]]:
         n = self._rx_buffer_size
@@ -642,8 +693,12 @@ class VirtualPluto:
         k = 1.0 + self.model.lo_ppm * 1e-6
         fs = fs_nom * k
         duration = n / fs_nom
-        t0 = float(self.timeline.next_capture(duration))
+        lost, self._overflow = self._overflow, 0
+        t0 = float(self.timeline.next_capture(duration, lost=lost) if lost else self.timeline.next_capture(duration))
         self.last_capture_start_s = t0
+        if self._usb_down_during(t0, t0 + duration):
+            self._buffer = None
+            raise UsbDisconnected(f"the Pluto's USB link is down at sim time {t0:.3f} s")
         in_scene = getattr(self.scene, "supports_rx_filter", False)  # the scene applies the filter where it
         lead = 0 if in_scene else self._LEAD  # builds the signal (its frequency domain); otherwise we filter here
         if in_scene:

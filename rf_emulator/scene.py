@@ -300,10 +300,54 @@ class RfScene:
         for intf, r in zip(self.interferers, kids[1 + len(self.ues) :]):
             f = r.uniform(0.1, 1.0, (2, 3)) / intf.coherence_s
             self._intf_params.append((f, r.uniform(0, 2 * np.pi, (2, 3)), r.uniform(0, 2 * np.pi)))
+        self._mutes: dict[int, list[tuple[float, bool]]] = {}  # UE index → (t, transmitting) switches (faults)
         self._pool = None
         if noise == "pool":
             z = self._noise_rng.standard_normal((2, _NOISE_POOL + _NOISE_BLOCK), dtype=np.float32)
             self._pool = ((z[0] + 1j * z[1]) / np.sqrt(2)).astype(np.complex64)
+
+    # ------------------------------------------------------------------ a UE going silent (harness fault)
+    def set_ue_active(self, ue_id, active: bool, t_s: float | None = None) -> None:
+        """Let UE ``ue_id`` transmit (``active``) or fall silent — SRS and traffic alike — from sim time ``t_s``
+        on (None: at every time, forgetting earlier switches). Synthesis honours it slot by slot (a slot is silent
+        when its start lies where the UE is silent) and ``link_report`` reports it; nothing random is drawn, so the
+        other UEs' signals and every random stream are unchanged (a run without it keeps its bytes)."""
+        i = self._ue_index(ue_id)
+        if t_s is None:
+            sw = [(-math.inf, bool(active))]
+        else:  # a new list (the real-time clock's thread switches while synthesis reads)
+            sw = [x for x in self._mutes.get(i, ()) if x[0] < t_s] + [(float(t_s), bool(active))]
+        if all(a for _, a in sw):
+            self._mutes.pop(i, None)
+        else:
+            self._mutes[i] = sw
+
+    def ue_active(self, ue_id, t_s: float) -> bool:
+        """Whether UE ``ue_id`` transmits at sim time ``t_s`` (see :meth:`set_ue_active`)."""
+        return self._active_at(self._ue_index(ue_id), t_s)
+
+    def _ue_index(self, ue_id) -> int:
+        for i, st in enumerate(self._states):
+            if st.ue.ue_id == ue_id or str(st.ue.ue_id) == str(ue_id):
+                return i
+        raise KeyError(f"RfScene: no UE {ue_id!r} (UEs: {', '.join(str(st.ue.ue_id) for st in self._states)})")
+
+    def _active_at(self, i: int, t_s: float) -> bool:
+        state = True
+        for t0, a in self._mutes.get(i, ()):
+            if t0 <= t_s:
+                state = a
+        return state
+
+    def _active_mask(self, group: tuple[int, ...], t: np.ndarray) -> np.ndarray | None:
+        """(U, S) whether each UE of ``group`` transmits at the times ``t``, or None when all always do."""
+        if not any(i in self._mutes for i in group):
+            return None
+        out = np.ones((len(group), len(t)), bool)
+        for r, i in enumerate(group):
+            for t0, a in self._mutes.get(i, ()):
+                out[r, t >= t0] = a
+        return out
 
     # ------------------------------------------------------------------ large scale
     def _ue_positions(self, group: tuple[int, ...], t: np.ndarray) -> np.ndarray:
@@ -561,13 +605,16 @@ class RfScene:
             if rx_filter is not None:  # the receiver's analog response at each subcarrier's baseband frequency
                 h *= cst["rx_response"]
             scale = cst["scale"]
+            act = self._active_mask(group, ks * t_slot)  # a silent UE (fault): its slots carry nothing
+            if act is not None:
+                occ = occ & act
             tab = self._layout_table(nfft, mu)
             if cst["rows_srs"]:
                 self._srs_only(out, margin, cst["rows_srs"], sts, ks, occ, h, n_k, bins,
                                nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
             if cst["rows_traffic"]:
                 self._with_traffic(out, margin, cst["rows_traffic"], sts, ks, occ, h, n_k, bins,
-                                   nfft, spf, tab, d_off, scale, t0, fs)  # fmt: skip
+                                   nfft, spf, tab, d_off, scale, t0, fs, act)  # fmt: skip
 
     def _large_scale_grid(self, group, k_lo, k_hi, tp, pos, vel, t_lo, t_hi):
         """LOS state and amplitude (U, K) at the global large-scale grid points k·LARGE_SCALE_STEP_S, k_lo ≤ k ≤ k_hi.
@@ -741,8 +788,10 @@ class RfScene:
         _k.place_symbols(td, ru, rs, rsym, ks, spf, lay[0], lay[1], np.ascontiguousarray(n_k), d_off, scale,
                          float(t0), margin, float(fs), ramps, out)  # fmt: skip
 
-    def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs):
-        """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once."""
+    def _with_traffic(self, out, margin, rows_u, sts, ks, occ, h, n_k, bins, nfft, spf, tab, d_off, scale, t0, fs,
+                      active=None):
+        """UEs with traffic: whole slots (14 symbols) synthesised, runs of back-to-back slots added at once;
+        ``active`` (U, S) or None: slots where a UE is silent carry nothing."""
         n_b = h.shape[-1]
         s_n = len(ks)
         x = np.zeros((len(rows_u), s_n, SYMBOLS_PER_SLOT, n_b), np.complex64)
@@ -758,6 +807,8 @@ class RfScene:
                 for s in occ_s:
                     for sym, v in self._srs_contents(st, int(ks[s]), nfft, spf, n_b):
                         x[r, s, sym] = v
+            if active is not None:
+                x[r, ~active[u]] = 0
         ru = np.array(rows_u)
         spec = np.zeros((2, len(ru), s_n, SYMBOLS_PER_SLOT, nfft), np.complex64)
         # the power scale and each slot's CFO phase at its first sample go in with the channel
@@ -933,6 +984,7 @@ class RfScene:
         antennas and fading included), snr_db (rx_power over the noise k·T0·F in the SRS subband 12·m_SRS·Δf —
         the receiver's √M/(1−√M) convention), antenna_gain_db (the direct path's 20·log₁₀|F_t·F_r·(p_t·p_r)|: both
         dipole patterns and their polarisation match, 0 between isotropic ends; at most −300 dB at a null).
+        A UE silent at ``t_s`` (:meth:`set_ue_active`) has ``transmitting`` False and −inf received powers and SNR.
         """
         out = []
         h_all, ls, length_all, ue_all, ant_pos, g_dir = self._responses(t_s, pose)
@@ -960,4 +1012,7 @@ class RfScene:
                     "rx_power_dbm": float(p_rx), "snr_db": float(p_rx - noise_dbm),
                     "antenna_gain_db": 20 * math.log10(max(abs(float(g_dir[u, ant])), 1e-15)),
                 })  # fmt: skip
+                if not self._active_at(u, t_s):  # silent (a fault): nothing received from it
+                    out[-1].update(transmitting=False, rx_power_dbm=-math.inf, snr_db=-math.inf,
+                                   mean_rx_power_dbm=-math.inf)
         return out

@@ -11,6 +11,7 @@ import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("tools.runner:main", "fly a scenario end to end (lockstep or real time)"),
+    "inject": ("tools.cmd_inject:main", "start a fault in a running `hil run` (its control socket)"),
     "sitl": ("tools.cmd_sitl:main", "fly the SITL vehicle alone for any ground station"),
     "pluto-server": ("tools.cmd_pluto_server:main", "serve the virtual Pluto over libiio's iiod protocol"),
     "replay": ("tools.replay:main", "re-run onboard processing on a recorded flight.mcap and compare"),

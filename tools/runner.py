@@ -38,6 +38,7 @@ import numpy as np
 
 from onboard.log import json_default
 from tools import scenario as scenario_mod
+from tools.events import EventBus, TimelineCollector
 from tools.scenario import Scenario, ScenarioError
 
 #: Identification errors (summary.json): a measurement labelled with UE u is counted as misidentified when u's
@@ -142,7 +143,8 @@ def summarise(scenario: Scenario, result: dict, *,
               links: dict[str, dict[int, list[tuple[float, float, float]]]] | None = None,
               captures: list[tuple[float, float, float, float]] | None = None,
               measurements: list[dict] | None = None, sim_time_s: float, wall_time_s: float, clock: str,
-              onboard: str, completed: bool, out_dir: Path | None = None, note: str = "") -> dict[str, Any]:
+              onboard: str, completed: bool, out_dir: Path | None = None, note: str = "",
+              timeline: list[dict] | None = None) -> dict[str, Any]:
     """summary.json of a run.
 
     Parameters
@@ -152,6 +154,9 @@ def summarise(scenario: Scenario, result: dict, *,
         world's link reports (``World.link_tracks``), for identification errors (:data:`MISID_SNR_DB`)
     measurements : the flight log's measurement rows (t, ue_id, antenna, gamma_db, ...)
     captures : (t_start, east, north, up) of the UAV at every capture (truth, scenario ENU), for the oracle
+    timeline : the run's events in time order ({t, kind, name, source, detail}: the event stream's faults,
+        ground-station parameters, ..., merged with onboard's own timeline, ``tools.events.TimelineCollector``);
+        None: onboard's timeline alone (``result["timeline"]``)
 
     Each UE also gets an ``oracle``: the mean-shift of Algorithm 2 (the mission's h, γ_th) run on the *true*
     best-antenna received SRS power at every capture flown at mission altitude, at the true UAV positions — what a
@@ -273,10 +278,18 @@ def summarise(scenario: Scenario, result: dict, *,
         "buffers_lost": result.get("buffers_lost"),
         "measurements": result.get("measurements"),
         "ues": ues_out,
+        "timeline": timeline if timeline is not None else _onboard_timeline(result),
     }
     if out_dir is not None:
         summary["out_dir"] = str(out_dir)
     return summary
+
+
+def _onboard_timeline(result: dict) -> list[dict]:
+    from tools.events import onboard_entry
+
+    rows = [onboard_entry(e) for e in (result.get("timeline") or [])]
+    return sorted((r for r in rows if r is not None), key=lambda r: r["t"])
 
 
 def mean_budget(oracles: list[dict]) -> dict | None:
@@ -466,8 +479,14 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                             + scenario_mod.dump_toml(mission))
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
+    events = EventBus()
+    collector = TimelineCollector(events)
     world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
-                                  speedup=speedup, on_capture=lambda cap: prog.update(cap.t_start))
+                                  speedup=speedup, on_capture=lambda cap: prog.update(cap.t_start), events=events)
+    control = _control_server(out_dir, world, events)
+    if control is not None and progress:
+        print(f"control socket: {control.path} (hil inject {out_dir} FAULT ...; hil inject {out_dir} --list)",
+              file=sys.stderr)
     completed, note = False, ""
     flight_result: dict | None = None
     try:
@@ -487,8 +506,11 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         else:
             completed, note = _run_subprocess(world, mission_path, out_dir, prog)
     finally:
+        if control is not None:
+            control.stop()
         world.close()
         prog.close()
+        events.close()
     wall = time.perf_counter() - wall0
     rows, logged = _flight_rows(out_dir / "flight.mcap")
     if flight_result is None:
@@ -497,10 +519,22 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                         measurements=rows,
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
-                        out_dir=out_dir, note=note)
+                        out_dir=out_dir, note=note, timeline=collector.timeline(flight_result.get("timeline")))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default)
                                           + "\n")
     return RunResult(summary, out_dir, flight_result)
+
+
+def _control_server(out_dir: Path, world, events):
+    """The run's control socket (``hil inject``, tools.control), or None when this system cannot serve one."""
+    from tools.control import ControlServer
+
+    try:
+        return ControlServer(out_dir, world.faults, events).start()
+    except OSError as exc:
+        if world.log is not None:
+            world.log.log(f"no control socket in {out_dir}: {exc}", world.timeline.t, 3)
+        return None
 
 
 def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) -> tuple[bool, str]:
@@ -634,7 +668,14 @@ def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, An
     captures = [(m["t_start"], m["east"], m["north"], m["up"]) for _, _, m in iter_topic(run_dir / "world.mcap",
                                                                                            "/captures")]
     rows, result = _flight_rows(run_dir / "flight.mcap")
+    bus = EventBus()
+    collector = TimelineCollector(bus)
+    from tools.events import Event
+
+    for _, _, m in iter_topic(run_dir / "world.mcap", "/events"):
+        bus.publish(Event(m["t"], m["kind"], m["name"], m["source"], m.get("detail") or {}))
     return summarise(sc, result or {}, links=link_tracks(run_dir / "world.mcap"), captures=captures,
                      measurements=rows, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
                      clock=old["clock"], onboard=old["onboard"], completed=old["completed"],
-                     out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""))
+                     out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""),
+                     timeline=collector.timeline((result or {}).get("timeline")))

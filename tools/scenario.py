@@ -26,6 +26,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from tools.scenario_faults import Faults, parse_faults
+
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "helifly_6ue"
 
@@ -213,14 +215,6 @@ class Radio:
     capture_interval_s: float
     dc_offset: float | None
     full_scale_dbm: float | None
-
-
-@dataclass(frozen=True)
-class Faults:
-    """Injected faults: lost SDR buffers (fraction of rx() captures), MAVLink link outages (start, duration s)."""
-
-    sdr_buffer_loss: float = 0.0
-    mavlink_outages: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -664,7 +658,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
                   full_scale_dbm=full_scale)
     t.finish()
 
-    faults = _faults(top.table("faults"))
+    faults = parse_faults(top.table("faults"), tuple(u.id for u in ues))
 
     m = top.raw("mission", _REQUIRED)
     if not isinstance(m, Mapping):
@@ -785,23 +779,6 @@ def _interferer(t: _Table) -> Interferer:
                      coherence_s=t.number("coherence_s", 0.05, lo=0.0, lo_open=True, hi=100.0))
     t.finish()
     return out
-
-
-def _faults(t: _Table) -> Faults:
-    outages = []
-    raw = t.raw("mavlink_outages", [])
-    if not isinstance(raw, list):
-        raise t.error("mavlink_outages", "must be an array of [start_s, duration_s] pairs")
-    for i, pair in enumerate(raw):
-        start, dur = t._vector(f"mavlink_outages[{i}]", pair, 2)
-        if start < 0 or dur <= 0:
-            raise t.error(f"mavlink_outages[{i}]", "start must be ≥ 0 and duration > 0")
-        outages.append((start, dur))
-    faults = Faults(sdr_buffer_loss=t.number("sdr_buffer_loss", 0.0, lo=0.0, hi=0.9,
-                                             why="fraction of rx() buffers lost"),
-                    mavlink_outages=tuple(outages))
-    t.finish()
-    return faults
 
 
 def _validate_with_onboard(scenario: Scenario, where: _Where) -> None:

@@ -164,6 +164,8 @@ class LockstepTimeline:
     on_truth : called with each :class:`TruthSample` recorded (world log)
     on_capture : called with each :class:`Capture` once the world stands at its end (world log, progress)
     relay : the :class:`MavlinkRelay` between onboard and the vehicle, moved around each vehicle step, or None
+    faults : ``tools.fault_scheduler.FaultScheduler`` or None: its ``due(t)`` is applied before every step and
+        a step stops at its ``next_time()``, so a fault starts and ends at its exact sim time
 
     Captures start every ``radio.capture_interval_s`` (never sooner than the previous one ended: 0 means
     continuous). With ``faults.sdr_buffer_loss`` = p, each capture is lost with probability p: the world moves on
@@ -173,9 +175,10 @@ class LockstepTimeline:
     def __init__(self, scenario: Scenario, vehicle: Any, rng: np.random.Generator | None = None,
                  on_truth: Callable[[TruthSample], None] | None = None,
                  on_capture: Callable[[Capture], None] | None = None, truth_rate_hz: float = TRUTH_RATE_HZ,
-                 relay: MavlinkRelay | None = None):
+                 relay: MavlinkRelay | None = None, faults: Any = None):
         self.scenario = scenario
         self.relay = relay
+        self.faults = faults
         self.vehicle = vehicle
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.on_truth = on_truth
@@ -208,22 +211,31 @@ class LockstepTimeline:
             self.over = (f"sim time {t:.1f} s passed the scenario's time_limit_s {self.scenario.time_limit_s:g} s "
                          "before the mission ended")
             raise SimulationOver(self.over)
-        relay = self.relay
+        relay, faults = self.relay, self.faults
         while self.t < t - 1e-9:
             k = math.floor(self.t / self.truth_dt + 1e-9) + 1
             step = min(t, k * self.truth_dt)
+            cut = False
+            if faults is not None:  # faults due now are applied before the world moves; a step ends at the next
+                faults.due(self.t)
+                nxt = faults.next_time()
+                if self.t < nxt < step:
+                    step, cut = nxt, True
             if relay is not None:
                 relay.to_vehicle(self.t)
             self.vehicle.advance_to(step)
             self.t = step
             if relay is not None:
                 relay.from_vehicle(step)
-            self._record()
+            if not cut:
+                self._record()
+        if faults is not None:
+            faults.due(self.t)
 
-    def next_capture(self, duration_s: float) -> float:
-        """Advance the world over the next capture window and return its start (s)."""
-        start = max(self._next_start, self._last_end)
-        lost = 0
+    def next_capture(self, duration_s: float, lost: int = 0) -> float:
+        """Advance the world over the next capture window and return its start (s); ``lost`` captures are skipped
+        first (the virtual Pluto's overflow burst, ``sdr_overflow``), as the random ``sdr_buffer_loss`` does."""
+        start = max(self._next_start, self._last_end) + lost * max(self.interval, duration_s)
         while self.loss > 0 and self.rng.random() < self.loss:
             lost += 1
             start += max(self.interval, duration_s)
@@ -289,14 +301,15 @@ class RealtimeTimeline(LockstepTimeline):
                 raise SimulationOver(self.over or "the real-time clock stopped")
             time.sleep(min(0.01, max(0.0, (t - self.t) / self.speedup)))
 
-    def next_capture(self, duration_s: float) -> float:
-        start = max(self.sim_now(), self._next_start, self._last_end)
+    def next_capture(self, duration_s: float, lost: int = 0) -> float:
+        start = max(self.sim_now(), self._next_start, self._last_end) + lost * max(self.interval, duration_s)
         while self.loss > 0 and self.rng.random() < self.loss:
+            lost += 1
             start += max(self.interval, duration_s)
         self.advance_to(start + duration_s)
         self._last_end = start + duration_s
         self._next_start = start + max(self.interval, duration_s)
-        cap = Capture(len(self.captures), start, duration_s, 0)
+        cap = Capture(len(self.captures), start, duration_s, lost)
         self.captures.append(cap)
         if self.on_capture is not None:
             self.on_capture(cap)
@@ -559,10 +572,15 @@ class World:
         link reports (identification errors, the oracle and its error budget)
     capture_positions : (capture start s, east, north, up) of the UAV's true position at every capture
     realtime : whether the clock is paced to the wall clock
+    events : the run's event stream (``tools.events.EventBus``; given, or a new one), logged on ``/events``
+    faults : ``tools.fault_scheduler.FaultScheduler`` holding the scenario's fault timeline; live faults go to
+        ``faults.inject(name, params, duration_s)``
     """
 
     def __init__(self, scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
-                 on_capture: Callable[[Capture], None] | None = None):
+                 on_capture: Callable[[Capture], None] | None = None, events: Any = None):
+        from tools.events import EventBus, log_to_world
+        from tools.fault_scheduler import FaultScheduler, WorldSinks, watch_sim_params
         from tools.worldlog import WorldLog, map_scene
 
         self.scenario = scenario
@@ -584,6 +602,9 @@ class World:
             ues = [(u.id, u.position, u.placement) for u in scenario.ues]
             self.log.write("/map", map_scene(self.area_polygon(), scenario.environment.obstacles,
                                              scenario.gnb.position, ues), 0.0)
+        self.events = events if events is not None else EventBus()
+        if self.log is not None:
+            log_to_world(self.events, self.log)
         self.scene = build_rf_scene(scenario, self.streams["scene"])
         self.relay: MavlinkRelay | None = None
         self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0, on_mavlink=self._on_mavlink)
@@ -592,7 +613,14 @@ class World:
         if scenario.faults.mavlink_outages:
             self.relay = MavlinkRelay((host, port), scenario.faults.mavlink_outages)
             self.mavlink_url = self.relay.url
-        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture, "relay": self.relay}
+        self.fault_sinks = WorldSinks(self)
+        self.faults = FaultScheduler(self.events, self.fault_sinks, lambda: self.timeline.t,
+                                     tuple(u.id for u in scenario.ues))
+        for req in scenario.faults.events:
+            self.faults.schedule(req)
+        watch_sim_params(self.events, self.vehicle, self.fault_sinks)
+        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture, "relay": self.relay,
+              "faults": self.faults}
         if realtime:
             self.timeline: LockstepTimeline = RealtimeTimeline(scenario, self.vehicle, self.streams["faults"],
                                                                speedup=speedup, **kw)
@@ -698,6 +726,6 @@ class World:
 
 
 def build_world(scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
-                on_capture: Callable[[Capture], None] | None = None) -> World:
+                on_capture: Callable[[Capture], None] | None = None, events: Any = None) -> World:
     """Build the whole world of ``scenario`` (see :class:`World`)."""
-    return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture)
+    return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture, events=events)

@@ -18,7 +18,8 @@ topic               schema                  payload
 ``/captures``       ``lawnhil.Capture``       each rx() capture: start, duration, UAV pose at its start
 ``/mavlink/to_vehicle``    ``lawnhil.MavlinkRaw``  each MAVLink message onboard → vehicle: fields and raw bytes
 ``/mavlink/from_vehicle``  ``lawnhil.MavlinkRaw``  each MAVLink message vehicle → onboard
-``/log``            ``foxglove.Log``          harness events
+``/events``         ``lawnhil.Event``         the run's event stream (tools.events): faults, operator actions, ...
+``/log``            ``foxglove.Log``          harness events (each ``/events`` entry as a line too)
 ==================  ======================  ==================================================================
 
 Metadata record ``scenario``: name, seed, source, the scenario as JSON, lawn-hil version.
@@ -139,6 +140,22 @@ SCHEMAS: dict[str, dict] = {
             "lost": {"type": "boolean"},
         },
     },
+    "lawnhil.Event": {
+        "title": "lawnhil.Event",
+        "description": "One event of the run's event stream (tools.events.Event): a fault starting or ending, an "
+                       "operator action, a phase, a failsafe, a mode or parameter change",
+        "type": "object",
+        "properties": {
+            "index": {"type": "integer", "minimum": 0},
+            "t": {"type": "number", "description": "sim time, s"},
+            "kind": {"type": "string", "enum": ["fault_start", "fault_end", "operator", "phase", "failsafe",
+                                                "mode", "param", "statustext", "log"]},
+            "name": {"type": "string"},
+            "source": {"type": "string"},
+            "detail": {"type": "object"},
+        },
+        "required": ["t", "kind", "name", "source"],
+    },
     "lawnhil.MavlinkRaw": {
         "title": "lawnhil.MavlinkRaw",
         "description": "A MAVLink message between onboard and vehicle: pymavlink fields and the raw bytes (hex)",
@@ -161,6 +178,7 @@ TOPIC_SCHEMAS = {
     "/captures": "lawnhil.Capture",
     "/mavlink/to_vehicle": "lawnhil.MavlinkRaw",
     "/mavlink/from_vehicle": "lawnhil.MavlinkRaw",
+    "/events": "lawnhil.Event",
     "/log": "foxglove.Log",
 }
 
@@ -276,6 +294,14 @@ class WorldLog:
         """A ``foxglove.Log`` line (level 2 = info, 3 = warning, 4 = error)."""
         self.write("/log", {"timestamp": stamp(t), "level": level, "message": message, "name": "hil",
                             "file": "", "line": 0}, t)
+
+    def event(self, ev: Any) -> None:
+        """One ``tools.events.Event`` on ``/events``, and its line on ``/log`` (warning for a fault's start)."""
+        from tools.events import LOG_LEVEL
+
+        self.write("/events", {"index": ev.index, "t": ev.t_sim, "kind": ev.kind, "name": ev.name,
+                               "source": ev.source, "detail": _plain(dict(ev.detail))}, ev.t_sim)
+        self.log(ev.text(), ev.t_sim, LOG_LEVEL.get(ev.kind, 2))
 
     def mavlink(self, to_vehicle: bool, t: float, msg_type: str, fields: Mapping[str, Any], raw: bytes) -> None:
         """One MAVLink message with its decoded fields and its raw bytes."""
