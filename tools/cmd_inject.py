@@ -32,7 +32,8 @@ def _value(text: str):
         return text
 
 
-def _print_catalogue(faults: list[dict], out=sys.stdout) -> None:
+def _print_catalogue(faults: list[dict], out=None) -> None:
+    out = out or sys.stdout
     for f in faults:
         kind = "burst" if f["instant"] else "duration"
         sim = f" [{', '.join(f['sim_params'])}]" if f["sim_params"] else ""

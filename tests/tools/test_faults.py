@@ -234,3 +234,40 @@ def test_outages_of_the_scenario_still_go_through_the_relay_without_a_router(tmp
     assert "MavlinkRelay" in got[0].detail["via"]
     with pytest.raises(fl.FaultError, match="router"):  # a live one needs the router
         sched.inject("onboard_link_down", {}, 1.0)
+
+
+@pytest.mark.slow
+def test_ci_smoke_lockstep_with_rf_faults(tmp_path):
+    """ci_smoke with a silent UE, an overflow burst and a USB disconnect: each in its exact window, in the link
+    reports, captures and the onboard stack's measurements; the events in summary.json and world.mcap."""
+    from tools import runner, worldlog
+
+    p = _write(tmp_path, '[[faults.event]]\nfault = "ue_silent"\nstart_s = 60\nduration_s = 40\nue = "UE2"\n'
+                         '[[faults.event]]\nfault = "sdr_overflow"\nstart_s = 30\nbuffers = 3\n'
+                         '[[faults.event]]\nfault = "usb_disconnect"\nstart_s = 45.5\nduration_s = 3\n')
+    out = tmp_path / "run"
+    res = runner.run(sc.load(p), out, progress=False)
+    s = res.summary
+    tl = [(e["t"], e["kind"], e["name"]) for e in s["timeline"]]
+    assert tl == [(30.0, "fault_start", "sdr_overflow"), (45.5, "fault_start", "usb_disconnect"),
+                  (48.5, "fault_end", "usb_disconnect"), (60.0, "fault_start", "ue_silent"),
+                  (100.0, "fault_end", "ue_silent")]
+    assert all(e["detail"].get("applied", True) for e in s["timeline"])
+    logged = [(m["t"], m["kind"], m["name"]) for _, _, m in worldlog.iter_topic(out / "world.mcap", "/events")]
+    assert logged == tl
+    # UE2's link: silent in exactly the captures in [60, 100)
+    for _, _, m in worldlog.iter_topic(out / "world.mcap", "/links"):
+        ue2 = [lk for lk in m["links"] if lk["ue_id"] == "UE2"]
+        silent = 60.0 <= m["t"] < 100.0
+        assert all((lk.get("transmitting") is False and lk["rx_power_dbm"] is None) == silent for lk in ue2), m["t"]
+    # its measurements: none above the noise while silent (onboard stamps a buffer ~0.1 s before the capture)
+    rows, _ = runner._flight_rows(out / "flight.mcap")
+    strong = [r["t"] for r in rows if r["ue_id"] == "UE2" and r["snr_db"] > 10]
+    assert not [t for t in strong if 59.85 <= t < 99.85]
+    assert [t for t in strong if 40 < t < 59.85] and [t for t in strong if 99.85 <= t < 120]
+    assert [t for t in rows if t["ue_id"] == "UE1" and 61 < t["t"] < 99 and t["snr_db"] > 10]  # UE1 unaffected
+    # the burst: the capture after 30 s skipped three; the disconnect: rx() raised for the captures at 46-48 s
+    caps = [m for _, _, m in worldlog.iter_topic(out / "world.mcap", "/captures")]
+    lost = [(c["t_start"], c["lost_before"]) for c in caps if c["lost_before"]]
+    assert lost == [(34.0, 3)]
+    assert s["buffers_lost"] == 3
