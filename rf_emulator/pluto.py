@@ -68,6 +68,7 @@ I and Q planes for a raw buffer read.
 from __future__ import annotations
 
 import errno
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -274,6 +275,7 @@ class VirtualPluto:
         self.last_input_power_dbm = [float("nan"), float("nan")]
         self._sos_cache: dict[tuple, np.ndarray | None] = {}
         self._overflow = 0  # buffers to lose before the next capture (sdr_overflow fault)
+        self._fault_lock = threading.Lock()  # the real-time clock's thread sets faults while rx() runs
         self._usb: list[tuple[float, bool]] = []  # (t, connected) switches (usb_disconnect fault)
         self.sample_rate = sample_rate
         self.rx_lo = rx_lo
@@ -619,7 +621,8 @@ class VirtualPluto:
         sees the gap), as the scenario's random ``sdr_buffer_loss`` does."""
         if int(buffers) < 0:
             raise ValueError(f"VirtualPluto.overflow: buffers must be ≥ 0, got {buffers}")
-        self._overflow += int(buffers)
+        with self._fault_lock:
+            self._overflow += int(buffers)
 
     def set_usb_connected(self, connected: bool, t_s: float | None = None) -> None:
         """The USB link goes (``connected`` False) or comes back from sim time ``t_s`` on (None: at every time).
@@ -693,7 +696,8 @@ class VirtualPluto:
         k = 1.0 + self.model.lo_ppm * 1e-6
         fs = fs_nom * k
         duration = n / fs_nom
-        lost, self._overflow = self._overflow, 0
+        with self._fault_lock:
+            lost, self._overflow = self._overflow, 0
         t0 = float(self.timeline.next_capture(duration, lost=lost) if lost else self.timeline.next_capture(duration))
         self.last_capture_start_s = t0
         if self._usb_down_during(t0, t0 + duration):

@@ -233,21 +233,49 @@ class TimelineCollector:
 
 
 def onboard_entry(entry: Mapping[str, Any]) -> dict[str, Any] | None:
-    """One entry of onboard's timeline as a summary timeline row ({t, kind, name, source, detail}), or None when
-    it has no time. Keys other than t/kind/name go into ``detail``; an unknown kind becomes "log"."""
+    """One entry of onboard's own record as a summary timeline row ({t, kind, name, source "onboard", detail}), or
+    None when it has no time.
+
+    ``FlightResult.to_dict()`` has ``timeline`` entries ``{t, event, phase, detail}`` (event ``phase`` → kind
+    "phase" named after the phase; ``pause``, ``resume``, ``search_ended`` → kind "operator" named after the event)
+    and ``operator_actions`` ``{t, action, mode, by, detail}`` (kind "operator" named after the action). Entries
+    with their own ``kind`` keep it (an unknown kind becomes "log"); other keys go into ``detail``."""
     if not isinstance(entry, Mapping):
         return None
     t = entry.get("t", entry.get("t_sim"))
-    if not isinstance(t, int | float) or isinstance(t, bool):
+    if not isinstance(t, int | float) or isinstance(t, bool) or t != t:
         return None
-    kind = str(entry.get("kind", "log"))
-    name = str(entry.get("name", entry.get("phase", entry.get("action", kind))))
-    detail = dict(entry.get("detail") or {})
-    detail.update({k: v for k, v in entry.items() if k not in ("t", "t_sim", "kind", "name", "detail", "source")})
+    used = {"t", "t_sim", "kind", "name", "detail", "source"}
+    if "kind" in entry:
+        kind = str(entry["kind"])
+        name = entry.get("name", entry.get("action", entry.get("event", kind)))
+    elif "event" in entry and entry["event"] == "phase":
+        kind, name = "phase", entry.get("phase", "phase")
+        used |= {"event", "phase"}
+    elif "event" in entry:
+        kind, name = "operator", entry["event"]
+        used.add("event")
+    elif "action" in entry:
+        kind, name = "operator", entry["action"]
+        used.add("action")
+    else:
+        kind, name = "log", entry.get("name", "onboard")
+    raw = entry.get("detail")
+    detail: dict[str, Any] = (dict(raw) if isinstance(raw, Mapping) else
+                              {"detail": raw} if raw not in (None, "") else {})  # fmt: skip
+    detail.update({k: v for k, v in entry.items() if k not in used})
     if kind not in KINDS:
         detail.setdefault("onboard_kind", kind)
         kind = "log"
-    return {"t": float(t), "kind": kind, "name": name, "source": "onboard", "detail": detail}
+    return {"t": float(t), "kind": kind, "name": str(name), "source": "onboard", "detail": detail}
+
+
+def onboard_record(result: Mapping[str, Any] | None) -> list[Mapping[str, Any]]:
+    """Onboard's own timeline and operator actions from a ``FlightResult.to_dict()`` (what
+    :meth:`TimelineCollector.timeline` merges), in their order."""
+    if not result:
+        return []
+    return [*(result.get("timeline") or []), *(result.get("operator_actions") or [])]
 
 
 def log_to_world(bus: EventBus, worldlog) -> Subscription:

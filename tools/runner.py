@@ -38,7 +38,7 @@ import numpy as np
 
 from onboard.log import json_default
 from tools import scenario as scenario_mod
-from tools.events import EventBus, TimelineCollector
+from tools.events import EventBus, TimelineCollector, onboard_record
 from tools.scenario import Scenario, ScenarioError
 
 #: Identification errors (summary.json): a measurement labelled with UE u is counted as misidentified when u's
@@ -155,8 +155,8 @@ def summarise(scenario: Scenario, result: dict, *,
     measurements : the flight log's measurement rows (t, ue_id, antenna, gamma_db, ...)
     captures : (t_start, east, north, up) of the UAV at every capture (truth, scenario ENU), for the oracle
     timeline : the run's events in time order ({t, kind, name, source, detail}: the event stream's faults,
-        ground-station parameters, ..., merged with onboard's own timeline, ``tools.events.TimelineCollector``);
-        None: onboard's timeline alone (``result["timeline"]``)
+        ground-station parameters, ..., merged with onboard's own timeline and operator actions,
+        ``tools.events.TimelineCollector``); None: onboard's alone (``result["timeline"]``, ``["operator_actions"]``)
 
     Each UE also gets an ``oracle``: the mean-shift of Algorithm 2 (the mission's h, γ_th) run on the *true*
     best-antenna received SRS power at every capture flown at mission altitude, at the true UAV positions — what a
@@ -286,10 +286,7 @@ def summarise(scenario: Scenario, result: dict, *,
 
 
 def _onboard_timeline(result: dict) -> list[dict]:
-    from tools.events import onboard_entry
-
-    rows = [onboard_entry(e) for e in (result.get("timeline") or [])]
-    return sorted((r for r in rows if r is not None), key=lambda r: r["t"])
+    return TimelineCollector(EventBus()).timeline(onboard_record(result))
 
 
 def mean_budget(oracles: list[dict]) -> dict | None:
@@ -519,7 +516,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                         measurements=rows,
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
-                        out_dir=out_dir, note=note, timeline=collector.timeline(flight_result.get("timeline")))
+                        out_dir=out_dir, note=note, timeline=collector.timeline(onboard_record(flight_result)))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default)
                                           + "\n")
     return RunResult(summary, out_dir, flight_result)
@@ -678,4 +675,4 @@ def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, An
                      measurements=rows, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
                      clock=old["clock"], onboard=old["onboard"], completed=old["completed"],
                      out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""),
-                     timeline=collector.timeline((result or {}).get("timeline")))
+                     timeline=collector.timeline(onboard_record(result)))

@@ -139,3 +139,24 @@ def test_timeline_merges_onboard_in_time_order():
     assert tl[2]["detail"] == {"action": "pause", "mode": "LOITER"} and tl[2]["name"] == "pause"
     assert tl[4]["detail"]["onboard_kind"] == "resume_request"
     assert onboard_entry({"t": True}) is None
+
+
+def test_onboard_flight_result_timeline_and_operator_actions():
+    """The shapes of onboard's FlightResult.to_dict(): timeline {t, event, phase, detail} and operator_actions
+    {t, action, mode, by, detail}."""
+    from tools.events import onboard_record
+
+    result = {"timeline": [{"t": 3.0, "event": "phase", "phase": "TAKEOFF", "detail": ""},
+                           {"t": 40.0, "event": "pause", "phase": "SEARCH", "detail": "mode LOITER by sysid 255"},
+                           {"t": 90.0, "event": "phase", "phase": "DONE", "detail": "complete"}],
+              "operator_actions": [{"t": 39.9, "action": "mode", "mode": "LOITER", "by": 255, "detail": ""}]}
+    bus = EventBus()
+    col = TimelineCollector(bus)
+    bus.emit(20.0, "fault_start", "gnss_loss", "inject")
+    tl = col.timeline(onboard_record(result))
+    assert [(r["t"], r["kind"], r["name"]) for r in tl] == [
+        (3.0, "phase", "TAKEOFF"), (20.0, "fault_start", "gnss_loss"), (39.9, "operator", "mode"),
+        (40.0, "operator", "pause"), (90.0, "phase", "DONE")]
+    assert tl[2]["detail"] == {"mode": "LOITER", "by": 255}
+    assert tl[3]["detail"] == {"detail": "mode LOITER by sysid 255", "phase": "SEARCH"}
+    assert tl[4]["detail"] == {"detail": "complete"}
