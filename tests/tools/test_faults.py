@@ -271,3 +271,36 @@ def test_ci_smoke_lockstep_with_rf_faults(tmp_path):
     lost = [(c["t_start"], c["lost_before"]) for c in caps if c["lost_before"]]
     assert lost == [(34.0, 3)]
     assert s["buffers_lost"] == 3
+
+
+def _sitl_has_sim_params() -> bool:
+    from sitl.autopilot import PARAM_SPECS
+
+    return "SIM_GPS1_ENABLE" in PARAM_SPECS
+
+
+@pytest.mark.skipif(not _sitl_has_sim_params(), reason="the built-in sitl has no SIM_* parameters yet (their "
+                    "effects come with sitl's fault support)")
+def test_real_world_scenario_fault_and_gcs_param_set(tmp_path):
+    """The built-in vehicle: a scenario gnss_loss sets and restores SIM_GPS1_ENABLE; a PARAM_SET of SIM_WIND_SPD
+    from a pymavlink ground station on the vehicle's port becomes a `param` event from the gcs."""
+    from pymavlink import mavutil
+
+    s = sc.load(_write(tmp_path, '[[faults.event]]\nfault = "gnss_loss"\nstart_s = 1.0\nduration_s = 1.0\n'))
+    w = world.build_world(s)
+    try:
+        got = []
+        w.events.subscribe(got.append, inline=True, replay=True)
+        gcs = mavutil.mavlink_connection(w.mavlink_url, source_system=255, source_component=190)
+        w.timeline.advance_to(1.5)
+        assert w.vehicle.params["SIM_GPS1_ENABLE"] == 0.0
+        gcs.mav.param_set_send(1, 1, b"SIM_WIND_SPD", 6.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        w.timeline.advance_to(3.0)
+        assert w.vehicle.params["SIM_GPS1_ENABLE"] == 1.0 and w.vehicle.params["SIM_WIND_SPD"] == 6.0
+        kinds = [(e.kind, e.name, e.source) for e in got]
+        assert kinds == [("fault_start", "gnss_loss", "scenario"), ("param", "SIM_WIND_SPD", "gcs"),
+                         ("fault_end", "gnss_loss", "scenario")], kinds
+        assert got[0].t_sim == 1.0 and got[2].t_sim == 2.0 and 1.5 <= got[1].t_sim <= 3.0
+        gcs.close()
+    finally:
+        w.close()
