@@ -273,14 +273,6 @@ def test_ci_smoke_lockstep_with_rf_faults(tmp_path):
     assert s["buffers_lost"] == 3
 
 
-def _sitl_has_sim_params() -> bool:
-    from sitl.autopilot import PARAM_SPECS
-
-    return "SIM_GPS1_ENABLE" in PARAM_SPECS
-
-
-@pytest.mark.skipif(not _sitl_has_sim_params(), reason="the built-in sitl has no SIM_* parameters yet (their "
-                    "effects come with sitl's fault support)")
 def test_real_world_scenario_fault_and_gcs_param_set(tmp_path):
     """The built-in vehicle: a scenario gnss_loss sets and restores SIM_GPS1_ENABLE; a PARAM_SET of SIM_WIND_SPD
     from a pymavlink ground station on the vehicle's port becomes a `param` event from the gcs."""
