@@ -35,6 +35,7 @@ from .auto_mission import (
     AutoMission,
     MissionItem,
 )
+from .crash_check import CrashCheck
 from .failsafe import Failsafes
 from .flight_model import FT, FlightModel
 from .params import PARAM_SPECS, Params, ParamSpec
@@ -132,6 +133,7 @@ class Autopilot(AutoMission, AttitudeControl):
         self.mission_hold_until = None
         self.mission_reached_sent = -1
         self.failsafe = Failsafes(self, link_clock)
+        self.crash = CrashCheck(self)
         self.params.listeners.append(self._on_param)
         self._load_gains()
         self.boot_text_sent = False
@@ -475,6 +477,7 @@ class Autopilot(AutoMission, AttitudeControl):
                 self.text(SEV_WARNING, "EKF3 IMU0 stopped aiding")
         self.v_ratio = max(0.3, self.fm.battery.voltage / 16.8)
         self.failsafe.update()
+        self.crash.update(dt)
         if not self.armed:
             self.land_rate = None
             return

@@ -223,3 +223,37 @@ def _scripted(seed):
 @pytest.mark.slow
 def test_same_faults_at_the_same_times_give_the_same_flight():
     assert _scripted(3) == _scripted(3)
+
+
+def test_motor_failure_ends_in_the_crash_check_disarm(hover):
+    """A quad that lost a motor falls and tumbles; on the ground, upside down or on its side and at rest, ArduCopter's
+    crash check (crash_check.cpp: lean > 15°, attitude error > 30°, filtered acceleration < 3 m/s², speed < 10 m/s,
+    for 2 s) disarms it with "Crash: Disarming" at MAV_SEVERITY_EMERGENCY."""
+    v, c = hover
+    param_set(c, "SIM_ENGINE_MUL", 0)
+    param_set(c, "SIM_ENGINE_FAIL", 1)
+    texts = []
+    t_end = v.time + 30.0
+    while v.time < t_end and v.autopilot.armed:
+        texts += [m for m in c.run(0.5) if m.get_type() == "STATUSTEXT"]
+    crash = [m for m in texts if m.text.startswith("Crash: Disarming: AngErr=")]
+    assert not v.autopilot.armed and crash, [m.text for m in texts]
+    assert crash[0].severity == 0 and crash[0].text.endswith("<3.0")
+
+
+def test_crash_check_off_keeps_the_motors_armed(hover):
+    v, c = hover
+    param_set(c, "FS_CRASH_CHECK", 0)
+    param_set(c, "SIM_ENGINE_MUL", 0)
+    param_set(c, "SIM_ENGINE_FAIL", 1)
+    c.run(15.0)
+    assert v.autopilot.armed and not v.autopilot.crash.crashed
+
+
+def test_attitude_error_is_the_rotation_angle_between_attitudes():
+    from sitl.crash_check import attitude_error_deg
+
+    assert attitude_error_deg((0.0, 0.0, 0.0), (0.5, 0.0, 0.0)) == pytest.approx(math.degrees(0.5))
+    assert attitude_error_deg((0.0, 0.0, 3.0), (0.0, 0.0, -3.0)) == pytest.approx(math.degrees(2 * math.pi - 6.0))
+    # upside down about roll: 180° whatever the yaw target
+    assert attitude_error_deg((0.0, 0.0, 1.0), (math.pi, 0.0, 1.0)) == pytest.approx(180.0)
