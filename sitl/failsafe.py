@@ -202,7 +202,9 @@ class Failsafes:
                 self.radio = False
                 ap.text(SEV_WARNING, "Radio Failsafe Cleared")
             return
-        lost = self.rc_lost or self.rc_throttle_pwm < p["FS_THR_VALUE"]
+        # the receiver the pilot-input model has (sitl/pilot_input.py): no pulses after it was seen (SIM_RC_FAIL 1)
+        # or the throttle below FS_THR_VALUE; no receiver ever, no radio failsafe (as ArduCopter)
+        lost = self.rc_lost or ap.pilot.radio_failsafe(ap.t)
         if not lost and self.radio:
             self.radio = False
             ap.text(SEV_WARNING, "Radio Failsafe Cleared")
@@ -243,7 +245,7 @@ class Failsafes:
         ap = self.ap
         if self.gnss_ok():
             self.ekf_variance = 0.0
-        elif ap.ekf_ok:
+        else:  # dead reckoning, and on once the EKF stopped aiding (sensors' nav_position_ok): the variance grows
             self.ekf_variance = min(2.0, self.ekf_variance + 0.1 / EKF_DR_S)
         thresh = ap.params.values["FS_EKF_THRESH"]
         bad = thresh > 0 and self.ekf_variance >= thresh
@@ -354,7 +356,7 @@ class Failsafes:
         p = self.ap.params.values
         if self.gcs:
             return "GCS failsafe on"
-        if p["FS_THR_ENABLE"] and (self.radio or self.rc_lost or self.rc_throttle_pwm < p["FS_THR_VALUE"]):
+        if p["FS_THR_ENABLE"] and (self.radio or self.rc_lost or self.ap.pilot.radio_failsafe(self.ap.t)):
             return "Throttle below failsafe"
         if self.batt_low or self.batt_crit:
             return "Battery 1 low voltage failsafe"

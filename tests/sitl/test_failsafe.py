@@ -273,17 +273,19 @@ def test_rtl_climb_min_and_cone_slope():
 
 
 def test_radio_failsafe_rtl_and_arming_refusal():
+    """SIM_RC_FAIL 1 (the receiver sends no pulses): radio failsafe → RTL (FS_THR_ENABLE 1); cleared when the
+    pulses return; arming refused while it stands."""
     v = vehicle()
     ap = airborne(v)
-    ap.failsafe.rc_lost = True  # SIM_RC_FAIL 1: no pulses
+    assert v.set_param("SIM_RC_FAIL", 1)[0]
     v.advance_to(v.time + 0.5)
     assert ap.failsafe.radio and ap.mode == "RTL" and "Radio Failsafe" in texts(ap)
-    ap.failsafe.rc_lost = False
+    assert v.set_param("SIM_RC_FAIL", 0)[0]
     v.advance_to(v.time + 0.5)
     assert not ap.failsafe.radio and "Radio Failsafe Cleared" in texts(ap)
     v = vehicle()
     v.advance_to(3.0)
-    v.autopilot.failsafe.rc_throttle_pwm = 900  # receiver failsafe pulls the throttle below FS_THR_VALUE
+    v.set_param("SIM_RC_FAIL", 1)
     v.advance_to(3.5)
     assert v.autopilot.arm() == (FAILED, None)
     assert ("statustext", 2, "Arm: Throttle below failsafe") in v.autopilot.events
