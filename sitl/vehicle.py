@@ -69,7 +69,10 @@ class SitlVehicle:
         Addresses streamed to like ArduPilot's ``--out`` (pymavlink ``udpin:HOST:PORT``, MAVSDK
         ``udpin://HOST:PORT``).
     bind : str
-        Local address to bind, default 127.0.0.1.
+        Local address the ``tcp_port``/``udp_ports``/``udp_out`` sockets bind, default 127.0.0.1.
+    links : sequence of (url, role)
+        Further MAVLink links (``tcpin:HOST:PORT``, ``tcp:``, ``udpin:``, ``udp:``; role "onboard" or "gcs"), see
+        :class:`sitl.mavlink_endpoint.MavlinkEndpoint`; ``endpoint.link_addresses`` says where they are.
     on_mavlink : callable(t, "in"|"out", bytes), optional
         Raw MAVLink packets both ways, for the world log.
     epoch_unix_s : int
@@ -79,7 +82,7 @@ class SitlVehicle:
     def __init__(self, home, rng: np.random.Generator, *, wind: Wind | None = None,
                  battery: BatteryConfig | None = None, params: dict | None = None,
                  sensors: SensorConfig | None = None, tcp_port: int | None = 5760, udp_ports=(), udp_out=(),
-                 bind: str = "127.0.0.1", on_mavlink: Callable[[float, str, bytes], None] | None = None,
+                 bind: str = "127.0.0.1", links=(), on_mavlink: Callable[[float, str, bytes], None] | None = None,
                  epoch_unix_s: int = EPOCH_UNIX_S):
         rng_fm, rng_sens = rng.spawn(2)
         self.flight_model = FlightModel(home, rng_fm, wind=wind, battery=battery)
@@ -91,7 +94,7 @@ class SitlVehicle:
         self.params = Params({**defaults, **(params or {})})
         self.autopilot = Autopilot(self.flight_model, self.sensors, self.params)
         self.endpoint = MavlinkEndpoint(self.autopilot, tcp_port=tcp_port, udp_ports=udp_ports, udp_out=udp_out,
-                                        bind=bind, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)
+                                        bind=bind, links=links, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)
         self.home = self.flight_model.home
 
     @property

@@ -1,0 +1,484 @@
+"""MAVLink transports of the SITL vehicle: sockets only, never blocking, every read and write bounded.
+
+A transport owns sockets and turns them into *peers* (one TCP connection, one UDP address), each with a *role*
+(``"onboard"``: the companion computer's link, like ArduPilot's TELEM2; ``"gcs"``: a ground station's). The
+endpoint (:mod:`sitl.mavlink_endpoint`) polls every transport once per vehicle step and is told through its sink
+``peer_opened(peer)`` / ``peer_data(peer, bytes)`` / ``peer_closed(peer)``.
+
+Link URLs (``hil run --gcs``, ArduPilot SITL's names; not pymavlink's, where ``udp:`` listens):
+
+* ``tcpin:HOST:PORT`` — serve TCP (ArduPilot SITL's 5760); several clients, at most ``max_clients``;
+* ``tcp:HOST:PORT`` — connect out to a TCP server, reconnecting every second while it is not there;
+* ``udpin:HOST:PORT`` — listen on UDP, reply to every sender (each its own peer, at most ``max_peers``);
+* ``udp:HOST:PORT`` — send to HOST:PORT from a socket of our own (ArduPilot's ``--out``), accept its replies;
+* ``none`` — no link.
+
+Guarantees (the sim clock never waits on a peer):
+
+* reads: a :class:`ReadBudget` per peer (per socket for UDP) bounds the bytes taken per poll; a ``gcs`` link is
+  also rate-limited in wall time (:data:`GCS_READ_RATE` bytes/s): a TCP peer beyond it is left unread (TCP flow
+  control slows the sender), UDP datagrams beyond it are discarded unparsed (at most :data:`UDP_DISCARD_PER_POLL`
+  per poll, the rest the kernel drops);
+* writes: non-blocking; a TCP peer's queue holds at most :data:`MAX_OUT_BUFFER` bytes, whole messages beyond it are
+  dropped (counted); a UDP send that would block is dropped; a peer that vanished is closed on its first error.
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import select
+import socket
+import time
+from dataclasses import dataclass
+
+ROLES = ("onboard", "gcs")
+KINDS = ("tcpin", "tcp", "udpin", "udp")
+MAX_OUT_BUFFER = 1 << 20  # bytes queued per TCP peer
+MAX_UDP_PEERS = 16  # senders remembered per UDP listening socket (a fuzzer must not exhaust us)
+MAX_TCP_CLIENTS = 8  # clients per TCP server; more are accepted and closed at once
+ACCEPTS_PER_POLL = 4
+TRUSTED_BYTES_PER_POLL = 4 << 20  # a link without rate limit (onboard, tests): everything the kernel holds
+TRUSTED_DATAGRAMS_PER_POLL = 4096
+GCS_READ_RATE = 32 << 10  # bytes per wall second from one ground-station peer (~6 × a 57600-baud radio)
+GCS_READ_BURST = 32 << 10
+GCS_BYTES_PER_POLL = 8 << 10
+UDP_DISCARD_PER_POLL = 256
+RECONNECT_S = 1.0  # wall seconds between connection attempts of a ``tcp:`` link
+UDP_BUFFER = 1 << 22
+
+
+class LinkError(OSError):
+    """A link that cannot be opened (port in use, address not available); the message names the URL."""
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed link URL: ``kind`` (one of :data:`KINDS`), ``host``, ``port``."""
+
+    kind: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+    @property
+    def loopback(self) -> bool:
+        return is_loopback(self.host)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def parse_link_url(text: str) -> LinkUrl | None:
+    """``tcpin:HOST:PORT`` … ``udp:HOST:PORT`` → :class:`LinkUrl`; ``none`` → None; anything else ValueError.
+
+    Port 0 (a free port) is allowed for the listening kinds (``tcpin``, ``udpin``) only.
+    """
+    text = text.strip()
+    if text.lower() == "none":
+        return None
+    kind, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind not in KINDS or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"link {text!r}: expected tcpin:HOST:PORT, tcp:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT "
+                         "or none")
+    if int(port) == 0 and kind in ("tcp", "udp"):
+        raise ValueError(f"link {text!r}: {kind}: connects to HOST:PORT, port 0 names no peer")
+    return LinkUrl(kind, host, int(port))
+
+
+def exposure(url: LinkUrl) -> str | None:
+    """A warning when ``url`` reaches beyond this machine, naming what is exposed; None for loopback."""
+    if url.loopback:
+        return None
+    if url.kind in ("tcpin", "udpin"):
+        return (f"{url} binds {url.host}:{url.port}, not loopback: anyone who can reach this machine on port "
+                f"{url.port} can see the vehicle and command it (arm, modes, parameters)")
+    return (f"{url} talks to {url.host}:{url.port} beyond this machine: the vehicle's telemetry leaves it and that "
+            "host can command the vehicle")
+
+
+def _resolve(host: str, port: int) -> tuple[str, int]:
+    try:
+        return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][:2]
+    except OSError as exc:
+        raise LinkError(errno.EADDRNOTAVAIL, f"{host}:{port}: cannot resolve {host!r}: {exc}") from None
+
+
+def _bind(sock: socket.socket, url: LinkUrl, addr: tuple[str, int]) -> None:
+    try:
+        sock.bind(addr)
+    except OSError as exc:
+        sock.close()
+        why = ("is already in use (another SITL, MAVProxy or hil run?)" if exc.errno == errno.EADDRINUSE
+               else f"cannot be bound: {exc.strerror}")
+        raise LinkError(exc.errno, f"{url}: {addr[0]}:{addr[1]} {why}") from None
+
+
+class ReadBudget:
+    """Bytes a peer may deliver per poll: ``per_poll``, and with ``rate`` a token bucket in wall time (bytes/s)."""
+
+    def __init__(self, per_poll: int, rate: float | None = None, burst: int = 0):
+        self.per_poll = int(per_poll)
+        self.rate = rate
+        self.burst = float(burst)
+        self.tokens = float(burst)
+        self._t = time.monotonic()
+
+    def allowance(self) -> int:
+        if self.rate is None:
+            return self.per_poll
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self._t) * self.rate)
+        self._t = now
+        return int(min(self.tokens, self.per_poll))
+
+    def spend(self, n: int) -> None:
+        if self.rate is not None:
+            self.tokens -= n
+
+    @classmethod
+    def for_role(cls, role: str, limited: bool, datagrams: bool = False) -> ReadBudget:
+        if limited:
+            return cls(GCS_BYTES_PER_POLL, GCS_READ_RATE, GCS_READ_BURST)
+        return cls(TRUSTED_DATAGRAMS_PER_POLL * 2048 if datagrams else TRUSTED_BYTES_PER_POLL)
+
+
+class Peer:
+    """One MAVLink peer: ``name`` (``tcp:HOST:PORT`` of the far end …), ``role``; ``send(bytes) -> bool``."""
+
+    def __init__(self, name: str, role: str):
+        self.name = name
+        self.role = role
+        self.closed = False
+        self.link = None  # the endpoint's Link, set by it
+        self.stats = {"in_bytes": 0, "out_bytes": 0, "send_dropped": 0}
+
+    def send(self, buf: bytes) -> bool:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+class TcpPeer(Peer):
+    def __init__(self, sock: socket.socket, name: str, role: str, budget: ReadBudget):
+        super().__init__(name, role)
+        self.sock = sock
+        self.out = bytearray()
+        self.budget = budget
+
+    def send(self, buf: bytes) -> bool:
+        if self.closed or len(self.out) + len(buf) > MAX_OUT_BUFFER:  # a peer that does not read loses whole msgs
+            self.stats["send_dropped"] += 1
+            return False
+        self.out += buf
+        return True
+
+    def read(self) -> bytes | None:
+        """What the budget allows of what has arrived (b"" when nothing); None when the peer has gone."""
+        allow = self.budget.allowance()
+        chunks, got = [], 0
+        while got < allow:
+            try:
+                data = self.sock.recv(min(65536, allow - got))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                data = b""
+            if not data:
+                if chunks:
+                    break  # deliver what came before the end; the next poll sees the end
+                return None
+            chunks.append(data)
+            got += len(data)
+        self.budget.spend(got)
+        self.stats["in_bytes"] += got
+        return b"".join(chunks)
+
+    def flush(self) -> bool:
+        """Send what is queued (one non-blocking send); False when the peer has gone."""
+        if self.out and not self.closed:
+            try:
+                n = self.sock.send(self.out)
+                del self.out[:n]
+                self.stats["out_bytes"] += n
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                return False
+        return True
+
+    def close(self) -> None:
+        self.closed = True
+        self.sock.close()
+
+
+class UdpPeer(Peer):
+    def __init__(self, sock: socket.socket, addr: tuple[str, int], role: str):
+        super().__init__(f"udp:{addr[0]}:{addr[1]}", role)
+        self.sock = sock
+        self.addr = addr
+
+    def send(self, buf: bytes) -> bool:
+        if self.closed:
+            return False
+        try:
+            self.sock.sendto(buf, self.addr)
+        except OSError:  # would block, or the peer's port is closed: a datagram lost, as on a radio
+            self.stats["send_dropped"] += 1
+            return False
+        self.stats["out_bytes"] += len(buf)
+        return True
+
+
+class Transport:
+    """Base of the four transports: ``url``, ``role``, ``address`` (bound, or the far end for ``tcp``/``udp``)."""
+
+    def __init__(self, url: LinkUrl, role: str, limited: bool):
+        if role not in ROLES:
+            raise ValueError(f"link {url}: role must be one of {ROLES}, got {role!r}")
+        self.url = url
+        self.role = role
+        self.limited = limited
+        self.address: tuple[str, int] = (url.host, url.port)
+        self.stats = {"refused": 0, "discarded": 0}
+
+    def initial_peers(self) -> list[Peer]:
+        return []
+
+    def poll(self, sink) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def flush(self, sink) -> None:
+        return None
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _serve_tcp(self, peer: TcpPeer, sink) -> bool:
+        data = peer.read()
+        if data is None:
+            peer.close()
+            sink.peer_closed(peer)
+            return False
+        if data:
+            sink.peer_data(peer, data)
+        return not peer.closed
+
+    def _flush_tcp(self, peer: TcpPeer, sink) -> bool:
+        if not peer.flush():
+            peer.close()
+            sink.peer_closed(peer)
+            return False
+        return True
+
+
+def _tcp_options(sock: socket.socket) -> None:
+    sock.setblocking(False)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+class TcpServer(Transport):
+    """``tcpin:HOST:PORT``: serve TCP, at most ``max_clients`` at once (port 0: a free port)."""
+
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, max_clients: int = MAX_TCP_CLIENTS):
+        super().__init__(url, role, limited)
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        _bind(s, url, (url.host, url.port))
+        s.listen(8)
+        s.setblocking(False)
+        self.sock = s
+        self.address = s.getsockname()[:2]
+        self.max_clients = max_clients
+        self.clients: list[TcpPeer] = []
+
+    def poll(self, sink) -> None:
+        for _ in range(ACCEPTS_PER_POLL):
+            try:
+                conn, addr = self.sock.accept()
+            except OSError:  # BlockingIOError: nobody waiting
+                break
+            if len(self.clients) >= self.max_clients:
+                conn.close()
+                self.stats["refused"] += 1
+                continue
+            _tcp_options(conn)
+            peer = TcpPeer(conn, f"tcp:{addr[0]}:{addr[1]}", self.role, ReadBudget.for_role(self.role, self.limited))
+            self.clients.append(peer)
+            sink.peer_opened(peer)
+        for peer in list(self.clients):
+            if not self._serve_tcp(peer, sink):
+                self.clients.remove(peer)
+
+    def flush(self, sink) -> None:
+        for peer in list(self.clients):
+            if not self._flush_tcp(peer, sink):
+                self.clients.remove(peer)
+
+    def close(self) -> None:
+        for peer in self.clients:
+            peer.close()
+        self.sock.close()
+
+
+class TcpClient(Transport):
+    """``tcp:HOST:PORT``: connect out (non-blocking), and again :data:`RECONNECT_S` after every loss."""
+
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True):
+        super().__init__(url, role, limited)
+        self.target = _resolve(url.host, url.port)
+        self.sock: socket.socket | None = None
+        self.peer: TcpPeer | None = None
+        self.retry_at = 0.0
+        self.connects = 0
+
+    def _start(self) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setblocking(False)
+        err = s.connect_ex(self.target)
+        if err not in (0, errno.EINPROGRESS, errno.EWOULDBLOCK):
+            s.close()
+            self.retry_at = time.monotonic() + RECONNECT_S
+            return
+        self.sock = s
+
+    def poll(self, sink) -> None:
+        if self.peer is not None:
+            if not self._serve_tcp(self.peer, sink):
+                self._lost()
+            return
+        if self.sock is None:
+            if time.monotonic() >= self.retry_at:
+                self._start()
+            return
+        _, w, _ = select.select([], [self.sock], [], 0)
+        if not w:
+            return
+        if self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) != 0:
+            self.sock.close()
+            self.sock = None
+            self.retry_at = time.monotonic() + RECONNECT_S
+            return
+        _tcp_options(self.sock)
+        self.connects += 1
+        self.peer = TcpPeer(self.sock, f"tcp:{self.target[0]}:{self.target[1]}", self.role,
+                            ReadBudget.for_role(self.role, self.limited))
+        sink.peer_opened(self.peer)
+
+    def _lost(self) -> None:
+        self.peer = None
+        self.sock = None
+        self.retry_at = time.monotonic() + RECONNECT_S
+
+    def flush(self, sink) -> None:
+        if self.peer is not None and not self._flush_tcp(self.peer, sink):
+            self._lost()
+
+    def close(self) -> None:
+        if self.peer is not None:
+            self.peer.close()
+        elif self.sock is not None:
+            self.sock.close()
+
+
+class _UdpTransport(Transport):
+    def __init__(self, url: LinkUrl, role: str, limited: bool, bind_addr: tuple[str, int]):
+        super().__init__(url, role, limited)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_BUFFER)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, UDP_BUFFER)
+        _bind(s, url, bind_addr)
+        s.setblocking(False)
+        self.sock = s
+        self.peers: dict[tuple[str, int], UdpPeer] = {}
+        self.budget = ReadBudget.for_role(role, limited, datagrams=True)
+        self.max_datagrams = UDP_DISCARD_PER_POLL if limited else TRUSTED_DATAGRAMS_PER_POLL
+
+    def _peer_for(self, addr, sink) -> UdpPeer | None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def poll(self, sink) -> None:
+        allow = self.budget.allowance()
+        got = 0
+        for _ in range(self.max_datagrams + (UDP_DISCARD_PER_POLL if self.limited else 0)):
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except OSError:  # BlockingIOError: nothing more; ECONNREFUSED from an earlier send: ignore
+                break
+            if got + len(data) > allow:  # over budget: discarded unparsed
+                self.stats["discarded"] += 1
+                allow = got  # nothing more this poll
+                continue
+            peer = self._peer_for(addr[:2], sink)
+            if peer is None:
+                self.stats["refused"] += 1
+                continue
+            got += len(data)
+            peer.stats["in_bytes"] += len(data)
+            sink.peer_data(peer, data)
+        self.budget.spend(got)
+
+    def close(self) -> None:
+        for p in self.peers.values():
+            p.closed = True
+        self.sock.close()
+
+
+class UdpListener(_UdpTransport):
+    """``udpin:HOST:PORT``: listen; every sender is a peer the vehicle replies to (oldest forgotten past
+    ``max_peers``)."""
+
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, max_peers: int = MAX_UDP_PEERS):
+        super().__init__(url, role, limited, (url.host, url.port))
+        self.address = self.sock.getsockname()[:2]
+        self.max_peers = max_peers
+
+    def _peer_for(self, addr, sink) -> UdpPeer:
+        peer = self.peers.get(addr)
+        if peer is None:
+            if len(self.peers) >= self.max_peers:
+                gone = self.peers.pop(next(iter(self.peers)))
+                gone.closed = True
+                sink.peer_closed(gone)
+            peer = self.peers[addr] = UdpPeer(self.sock, addr, self.role)
+            sink.peer_opened(peer)
+        return peer
+
+
+class UdpOut(_UdpTransport):
+    """``udp:HOST:PORT``: send to HOST:PORT from our own socket (ArduPilot's ``--out``); replies are accepted
+    from that address only. The socket binds 127.0.0.1 for a loopback target, else every interface."""
+
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None):
+        target = _resolve(url.host, url.port)
+        local = bind if bind is not None else ("127.0.0.1" if is_loopback(target[0]) else "0.0.0.0")
+        super().__init__(url, role, limited, (local, 0))
+        self.target = target
+        self.address = target
+        self.local_address = self.sock.getsockname()[:2]
+        self.peers[target] = UdpPeer(self.sock, target, role)
+
+    def initial_peers(self) -> list[Peer]:
+        return [self.peers[self.target]]
+
+    def _peer_for(self, addr, sink) -> UdpPeer | None:
+        return self.peers.get(addr)
+
+
+def open_transport(url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None) -> Transport:
+    """The transport of ``url`` with ``role``; ``limited`` applies the ground-station read rate limit."""
+    if url.kind == "tcpin":
+        return TcpServer(url, role, limited=limited)
+    if url.kind == "tcp":
+        return TcpClient(url, role, limited=limited)
+    if url.kind == "udpin":
+        return UdpListener(url, role, limited=limited)
+    return UdpOut(url, role, limited=limited, bind=bind)
