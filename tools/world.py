@@ -17,7 +17,7 @@ import bisect
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -163,7 +163,6 @@ class LockstepTimeline:
     rng : generator for the buffer-loss fault (the ``faults`` stream)
     on_truth : called with each :class:`TruthSample` recorded (world log)
     on_capture : called with each :class:`Capture` once the world stands at its end (world log, progress)
-    relay : the :class:`MavlinkRelay` between onboard and the vehicle, moved around each vehicle step, or None
 
     Captures start every ``radio.capture_interval_s`` (never sooner than the previous one ended: 0 means
     continuous). With ``faults.sdr_buffer_loss`` = p, each capture is lost with probability p: the world moves on
@@ -172,10 +171,8 @@ class LockstepTimeline:
 
     def __init__(self, scenario: Scenario, vehicle: Any, rng: np.random.Generator | None = None,
                  on_truth: Callable[[TruthSample], None] | None = None,
-                 on_capture: Callable[[Capture], None] | None = None, truth_rate_hz: float = TRUTH_RATE_HZ,
-                 relay: MavlinkRelay | None = None):
+                 on_capture: Callable[[Capture], None] | None = None, truth_rate_hz: float = TRUTH_RATE_HZ):
         self.scenario = scenario
-        self.relay = relay
         self.vehicle = vehicle
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.on_truth = on_truth
@@ -208,16 +205,11 @@ class LockstepTimeline:
             self.over = (f"sim time {t:.1f} s passed the scenario's time_limit_s {self.scenario.time_limit_s:g} s "
                          "before the mission ended")
             raise SimulationOver(self.over)
-        relay = self.relay
         while self.t < t - 1e-9:
             k = math.floor(self.t / self.truth_dt + 1e-9) + 1
             step = min(t, k * self.truth_dt)
-            if relay is not None:
-                relay.to_vehicle(self.t)
             self.vehicle.advance_to(step)
             self.t = step
-            if relay is not None:
-                relay.from_vehicle(step)
             self._record()
 
     def next_capture(self, duration_s: float) -> float:
@@ -312,142 +304,6 @@ class RealtimeTimeline(LockstepTimeline):
 
 
 # ------------------------------------------------------------------------------------------------------------
-# the MAVLink link between onboard and the vehicle: lockstep delivery, outages
-
-
-class MavlinkRelay:
-    """The TCP path between the onboard stack and the vehicle's MAVLink port, moved by the lockstep clock.
-
-    Onboard connects to :attr:`url`; the relay connects on to the vehicle. It moves bytes only at the clock's
-    command: :meth:`to_vehicle` before the vehicle steps (what onboard has sent), :meth:`from_vehicle` after each
-    step — reading exactly the bytes the vehicle reported sending (:meth:`sent_by_vehicle`, fed from its
-    ``on_mavlink`` hook), so nothing the vehicle sent in a step is left behind for a later one. While sim time lies
-    in one of ``outages`` ((start s, duration s) pairs, ``faults.mavlink_outages``) the bytes are dropped instead:
-    the link is down both ways, as when a telemetry radio drops. The harness puts it in the path only when the
-    scenario has outages (loopback delivery is otherwise direct, design.md "Time").
-    """
-
-    SETTLE_TIMEOUT_S = 2.0  # longest wait for bytes the vehicle said it sent
-
-    def __init__(self, upstream: tuple[str, int], outages: tuple[tuple[float, float], ...] = ()):
-        import socket
-
-        self._socket = socket
-        self.upstream = upstream
-        self.outages = tuple(outages)
-        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.listener.bind(("127.0.0.1", 0))
-        self.listener.listen(1)
-        self.listener.setblocking(False)
-        self.url = f"tcp:127.0.0.1:{self.listener.getsockname()[1]}"
-        self.down = None  # onboard side
-        self.up = None  # vehicle side
-        self.dropped = {"to_vehicle": 0, "from_vehicle": 0}
-        self.forwarded = {"to_vehicle": 0, "from_vehicle": 0}
-        self.settle_timeouts = 0
-        self._vehicle_sent = 0
-        self._vehicle_received = 0
-
-    def sent_by_vehicle(self, n_bytes: int) -> None:
-        """Count bytes the vehicle has queued toward onboard (call from its ``on_mavlink`` "out" hook)."""
-        self._vehicle_sent += n_bytes
-
-    def in_outage(self, t: float) -> bool:
-        return any(start <= t < start + dur for start, dur in self.outages)
-
-    def _accept(self) -> None:
-        try:
-            conn, _ = self.listener.accept()
-        except (BlockingIOError, OSError):
-            return
-        up = self._socket.create_connection(self.upstream, timeout=5)
-        for s in (conn, up):
-            s.setblocking(False)
-            s.setsockopt(self._socket.IPPROTO_TCP, self._socket.TCP_NODELAY, 1)
-        if self.down is not None:  # onboard reconnected: the old pair is dead
-            self.down.close()
-            self.up.close()
-        self.down, self.up = conn, up
-        self._vehicle_received = self._vehicle_sent  # nothing was sent to a link that did not exist
-
-    def _read_available(self, sock) -> bytes:
-        chunks = []
-        while True:
-            try:
-                data = sock.recv(1 << 16)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                break
-            if not data:
-                break
-            chunks.append(data)
-        return b"".join(chunks)
-
-    def _send(self, sock, data: bytes) -> None:
-        sock.setblocking(True)
-        try:
-            sock.sendall(data)
-        except OSError:
-            return
-        finally:
-            sock.setblocking(False)
-
-    def to_vehicle(self, t: float) -> None:
-        """Deliver to the vehicle everything onboard has sent (dropped during an outage)."""
-        self._accept()
-        if self.down is None:
-            return
-        data = self._read_available(self.down)
-        if not data:
-            return
-        if self.in_outage(t):
-            self.dropped["to_vehicle"] += len(data)
-            return
-        self.forwarded["to_vehicle"] += len(data)
-        self._send(self.up, data)
-
-    def from_vehicle(self, t: float) -> None:
-        """Deliver to onboard everything the vehicle has sent so far (dropped during an outage)."""
-        if self.up is None:
-            return
-        import select
-
-        parts = []
-        deadline = time.monotonic() + self.SETTLE_TIMEOUT_S
-        while self._vehicle_received < self._vehicle_sent:
-            r, _, _ = select.select([self.up], [], [], max(0.0, deadline - time.monotonic()))
-            if not r:
-                self.settle_timeouts += 1
-                break
-            data = self._read_available(self.up)
-            if not data:
-                break
-            self._vehicle_received += len(data)
-            parts.append(data)
-        parts.append(self._read_available(self.up))
-        data = b"".join(parts)
-        if not data:
-            return
-        if self.in_outage(t):
-            self.dropped["from_vehicle"] += len(data)
-            return
-        self.forwarded["from_vehicle"] += len(data)
-        self._send(self.down, data)
-
-    def pump(self, t: float) -> None:
-        """Both directions (for callers outside the lockstep clock)."""
-        self.to_vehicle(t)
-        self.from_vehicle(t)
-
-    def close(self) -> None:
-        for s in (self.down, self.up, self.listener):
-            if s is not None:
-                s.close()
-
-
-# ------------------------------------------------------------------------------------------------------------
 # building the parts
 
 
@@ -500,12 +356,16 @@ def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
 
 
 def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int | None = 0,
-                  on_mavlink: Callable[[float, str, bytes], None] | None = None):
-    """The vehicle of a scenario: home, wind, battery; MAVLink TCP on 127.0.0.1.
+                  on_mavlink: Callable[[float, str, bytes], None] | None = None, gcs: Sequence[str] = ()):
+    """The vehicle of a scenario: home, wind, battery; its MAVLink links.
 
-    ``[uav] autopilot = "builtin"`` gives ``sitl.vehicle.SitlVehicle``; ``"ardupilot"`` a real arducopter flying
-    the same JSBSim F450 through the SIM_JSON bridge (``sitl.ardupilot.vehicle.ArduPilotVehicle``, same interface),
-    with the binary from ``[uav] arducopter`` or the ``ARDUCOPTER`` environment variable.
+    ``tcp_port`` is the onboard computer's own TCP port on 127.0.0.1 (role ``onboard``, like a companion computer
+    on TELEM2; 0 = a free port, None = none); ``gcs`` the ground-station link URLs (role ``gcs``: ``tcpin:``,
+    ``tcp:``, ``udpin:``, ``udp:``, see ``sitl.mavlink_transport``). ``[uav] autopilot = "builtin"`` gives
+    ``sitl.vehicle.SitlVehicle``; ``"ardupilot"`` a real arducopter flying the same JSBSim F450 through the
+    SIM_JSON bridge (``sitl.ardupilot.vehicle.ArduPilotVehicle``, same interface), with the binary from
+    ``[uav] arducopter`` or the ``ARDUCOPTER`` environment variable; it has no ground-station links of ours
+    (``gcs`` must be empty: a ground station talks to arducopter's own ports).
     """
     from sitl.flight_model import BatteryConfig, Wind
 
@@ -517,12 +377,17 @@ def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int
     if scenario.uav.autopilot == "ardupilot":
         from sitl.ardupilot.vehicle import ArduPilotVehicle
 
+        if gcs:
+            raise ValueError(f"ground-station links {list(gcs)} need [uav] autopilot = \"builtin\"; with arducopter "
+                             "connect the ground station to arducopter's own ports (docs/ardupilot.md)")
         return ArduPilotVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery,
                                 binary=scenario.uav.arducopter, on_mavlink=on_mavlink)
     from sitl.vehicle import SitlVehicle
 
-    return SitlVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery, tcp_port=tcp_port,
-                       bind="127.0.0.1", on_mavlink=on_mavlink)
+    links = [(f"tcpin:127.0.0.1:{int(tcp_port)}", "onboard")] if tcp_port is not None else []
+    links += [(url, "gcs") for url in gcs]
+    return SitlVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery, tcp_port=None, links=links,
+                       on_mavlink=on_mavlink)
 
 
 def build_pluto(scenario: Scenario, scene: Any, timeline: Any, rng: np.random.Generator):
@@ -552,8 +417,10 @@ class World:
     Attributes
     ----------
     scenario, streams, scene, vehicle, timeline, pluto, log (``tools.worldlog.WorldLog`` or None)
-    mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``: the vehicle, or the :class:`MavlinkRelay` in
-        front of it when the scenario has MAVLink outages)
+    mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``: the vehicle's own port for the onboard computer,
+        role ``onboard``)
+    gcs_addresses : (url, (host, port)) of every ground-station link (role ``gcs``): where it listens (``tcpin``,
+        ``udpin``, port 0 resolved) or what it talks to (``tcp``, ``udp``)
     link_tracks : per UE id, per antenna, (capture start s, SNR dB, received SRS power dBm, mean received power
         dBm (P_tx − PL − SF − O2I), path loss dB, direct-path antenna gain dB) of every capture, from the scene's
         link reports (identification errors, the oracle and its error budget)
@@ -562,7 +429,7 @@ class World:
     """
 
     def __init__(self, scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
-                 on_capture: Callable[[Capture], None] | None = None):
+                 on_capture: Callable[[Capture], None] | None = None, gcs: Sequence[str] = ()):
         from tools.worldlog import WorldLog, map_scene
 
         self.scenario = scenario
@@ -585,14 +452,28 @@ class World:
             self.log.write("/map", map_scene(self.area_polygon(), scenario.environment.obstacles,
                                              scenario.gnb.position, ues), 0.0)
         self.scene = build_rf_scene(scenario, self.streams["scene"])
-        self.relay: MavlinkRelay | None = None
-        self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0, on_mavlink=self._on_mavlink)
+        if scenario.faults.mavlink_outages and scenario.uav.autopilot != "builtin":
+            if self.log is not None:
+                self.log.close()
+            raise ValueError(f"{scenario.source}: faults.mavlink_outages need [uav] autopilot = \"builtin\" (the "
+                             "links are the built-in vehicle's)")
+        try:
+            self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0, on_mavlink=self._on_mavlink,
+                                         gcs=gcs)
+        except BaseException:  # a ground-station port in use, …: leave no half-written log behind
+            if self.log is not None:
+                self.log.close()
+            raise
         host, port = self.vehicle.addresses["tcp"]
         self.mavlink_url = f"tcp:{host}:{port}"
-        if scenario.faults.mavlink_outages:
-            self.relay = MavlinkRelay((host, port), scenario.faults.mavlink_outages)
-            self.mavlink_url = self.relay.url
-        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture, "relay": self.relay}
+        endpoint = getattr(self.vehicle, "endpoint", None)
+        self.gcs_addresses: list[tuple[str, tuple[str, int]]] = (
+            [(url, addr) for url, role, addr in endpoint.link_addresses if role == "gcs"] if endpoint else [])
+        if endpoint is not None:
+            endpoint.on_link_state = self._on_link_state
+            for start, duration in scenario.faults.mavlink_outages:  # the onboard computer's radio drops
+                endpoint.schedule_link_down("onboard", start, duration)
+        kw = {"on_truth": self._on_truth, "on_capture": self._on_capture}
         if realtime:
             self.timeline: LockstepTimeline = RealtimeTimeline(scenario, self.vehicle, self.streams["faults"],
                                                                speedup=speedup, **kw)
@@ -649,8 +530,6 @@ class World:
             self._user_on_capture(cap)
 
     def _on_mavlink(self, t: float, direction: str, raw: bytes) -> None:
-        if direction == "out" and self.relay is not None:
-            self.relay.sent_by_vehicle(len(raw))
         if self.log is None:
             return
         if self._parser is None:
@@ -682,15 +561,27 @@ class World:
             mtype = d.pop("mavpackettype", m.get_type())
             self.log.mavlink(to_vehicle, t, mtype, d, m.get_msgbuf() if len(msgs) > 1 else raw)
 
+    # -- links -------------------------------------------------------------------------------------------------
+    def set_link_down(self, role: str, down: bool) -> None:
+        """Take the vehicle's MAVLink links of ``role`` down or up: "onboard" (the onboard computer's link, as a
+        dropped TELEM2 radio) or "gcs" (every ground station). Every byte to and from them is dropped and counted
+        (``sitl.mavlink_endpoint.MavlinkEndpoint.set_link_down``); each change is written to the world log."""
+        endpoint = getattr(self.vehicle, "endpoint", None)
+        if endpoint is None:
+            raise ValueError("set_link_down needs [uav] autopilot = \"builtin\" (the links are the built-in vehicle's)")
+        endpoint.set_link_down(role, down)
+
+    def _on_link_state(self, t: float, role: str, down: bool) -> None:
+        if self.log is not None:
+            self.log.log(f"MAVLink {role} link {'down' if down else 'up'}", t)
+
     def close(self) -> None:
         if isinstance(self.timeline, RealtimeTimeline):
             self.timeline.stop()
-        if self.relay is not None:
-            if self.log is not None:
-                self.log.log(f"MAVLink relay: forwarded {self.relay.forwarded}, dropped in outages "
-                             f"{self.relay.dropped} (bytes), settle timeouts {self.relay.settle_timeouts}",
-                             self.timeline.t)
-            self.relay.close()
+        endpoint = getattr(self.vehicle, "endpoint", None)
+        if endpoint is not None and endpoint.link_events and self.log is not None:
+            self.log.log(f"MAVLink links: dropped while down {endpoint.dropped} (bytes), forwarded "
+                         f"{endpoint.stats['forwarded']} messages", self.timeline.t)
         self.vehicle.close()
         if self.log is not None:
             self.log.log(f"world closed at t = {self.timeline.t:.3f} s", self.timeline.t)
@@ -698,6 +589,6 @@ class World:
 
 
 def build_world(scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
-                on_capture: Callable[[Capture], None] | None = None) -> World:
-    """Build the whole world of ``scenario`` (see :class:`World`)."""
-    return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture)
+                on_capture: Callable[[Capture], None] | None = None, gcs: Sequence[str] = ()) -> World:
+    """Build the whole world of ``scenario`` (see :class:`World`); ``gcs``: ground-station link URLs."""
+    return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture, gcs=gcs)

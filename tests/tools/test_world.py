@@ -124,34 +124,40 @@ def test_rf_scene_from_scenario(smoke):
     assert [u.cfo_hz for u in other.ues] != [u.cfo_hz for u in scene.ues]
 
 
-def test_mavlink_relay_drops_the_link_during_outages(smoke):
+def test_mavlink_outages_take_the_onboard_link_down(smoke):
+    """faults.mavlink_outages: the vehicle's onboard link (role "onboard") drops every byte both ways over the
+    window, by sim time, while a ground-station link on the same vehicle carries on."""
     from pymavlink import mavutil
 
     s = dataclasses.replace(smoke, faults=sc.Faults(mavlink_outages=((2.0, 2.0),)))
-    streams = world.streams(s)
-    relay = None
-
-    def count(_t, direction, raw):
-        if direction == "out":
-            relay.sent_by_vehicle(len(raw))
-
-    vehicle = world.build_vehicle(s, streams["vehicle"], tcp_port=0, on_mavlink=count)
-    relay = world.MavlinkRelay(vehicle.addresses["tcp"], s.faults.mavlink_outages)
-    conn = mavutil.mavlink_connection(relay.url, source_system=1, source_component=191, autoreconnect=False)
+    w = world.World(s, None, gcs=["tcpin:127.0.0.1:0"])
+    (gcs_url, (host, gcs_port)), = w.gcs_addresses
+    assert gcs_url == f"tcpin:127.0.0.1:{gcs_port}"
+    conn = mavutil.mavlink_connection(w.mavlink_url, source_system=1, source_component=191, autoreconnect=False)
+    gcs = mavutil.mavlink_connection(f"tcp:{host}:{gcs_port}", source_system=255, source_component=190,
+                                     autoreconnect=False)
     try:
-        tl = world.LockstepTimeline(s, vehicle, streams["faults"], relay=relay)
-        heard = {}
+        heard, gcs_heard = {}, {}
         for k in range(6):
-            tl.next_capture(0.01)
-            msgs = []
-            while (m := conn.recv_msg()) is not None:
-                msgs.append(m)
-            heard[k] = sum(m.get_type() == "HEARTBEAT" for m in msgs)
-        assert heard[0] + heard[1] >= 1 and heard[5] >= 1
-        assert heard[2] == 0 and heard[3] == 0  # 2.0 ≤ t < 4.0: nothing gets through
-        assert relay.dropped["from_vehicle"] > 0 and relay.forwarded["from_vehicle"] > 0
-        assert relay.settle_timeouts == 0  # every hop was seen to land
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                    0, 0, 0)
+            w.timeline.next_capture(0.01)
+            for c, d in ((conn, heard), (gcs, gcs_heard)):
+                msgs = []
+                while (m := c.recv_msg()) is not None:
+                    msgs.append(m)
+                d[k] = [(m.get_srcComponent(), m.get_type()) for m in msgs if m.get_type() == "HEARTBEAT"]
+        assert heard[0] + heard[1] and heard[5]
+        assert heard[2] == [] and heard[3] == []  # 2.0 ≤ t < 4.0: nothing gets through
+        assert all((1, "HEARTBEAT") in gcs_heard[k] for k in range(1, 6))  # the ground station still hears it
+        # the onboard computer's heartbeats reach the ground station, but not while its link is down
+        via = [k for k in range(6) if (191, "HEARTBEAT") in gcs_heard[k]]
+        assert 1 in via and 5 in via and 3 not in via
+        ep = w.vehicle.endpoint
+        assert ep.dropped["onboard"]["out"] > 0 and ep.dropped["onboard"]["in"] > 0 and ep.dropped["gcs"]["out"] == 0
+        assert [(t, r, d) for t, r, d in ep.link_events] == [(pytest.approx(2.0, abs=0.03), "onboard", True),
+                                                              (pytest.approx(4.0, abs=0.03), "onboard", False)]
     finally:
         conn.close()
-        relay.close()
-        vehicle.close()
+        gcs.close()
+        w.close()
