@@ -1,10 +1,13 @@
 """`hil sitl`: fly the SITL F450 alone, paced to the wall clock, so that any ground station can connect.
 
     hil sitl --home 45.4642,9.19,120 [--speedup 1] [--port 5760] [--udp PORT ...] [--out HOST:PORT ...]
-             [--seed 0] [--duration S]
+             [--gcs URL ...] [--seed 0] [--duration S]
 
-Prints where it listens.  pymavlink: ``tcp:127.0.0.1:5760``; MAVSDK: ``tcpout://127.0.0.1:5760``; with
-``--out 127.0.0.1:14550``: ``udpin:127.0.0.1:14550`` (pymavlink) or ``udpin://127.0.0.1:14550`` (MAVSDK,
+``--gcs URL`` (repeatable) opens ground-station links as ``hil run --gcs`` does: ``tcpin:HOST:PORT``,
+``udp:HOST:PORT`` (send to, like --out), ``udpin:HOST:PORT``, ``tcp:HOST:PORT`` (connect out); with ``--gcs``
+and no ``--port`` the TCP port 5760 is not opened. Every link is a ground-station link (role ``gcs``, read at a
+bounded rate). Prints where it listens.  pymavlink: ``tcp:127.0.0.1:5760``; MAVSDK: ``tcpout://127.0.0.1:5760``;
+with ``--out 127.0.0.1:14550``: ``udpin:127.0.0.1:14550`` (pymavlink) or ``udpin://127.0.0.1:14550`` (MAVSDK,
 QGroundControl, MAVProxy ``--master=udpin:...``).
 """
 
@@ -32,6 +35,26 @@ def _hostport(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _gcs_url(text: str) -> str:
+    from sitl.mavlink_transport import parse_link_url
+
+    try:
+        url = parse_link_url(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return "none" if url is None else str(url)
+
+
+def _client_hint(url: str, where: tuple[str, int]) -> str:
+    """The line ``hil sitl`` prints for a link: where it is and how pymavlink / MAVSDK reach it."""
+    h, p = where
+    return {"tcpin": f"TCP  {h}:{p}   pymavlink tcp:{h}:{p}   MAVSDK tcpout://{h}:{p}",
+            "udpin": f"UDP  {h}:{p} (replies to senders)   pymavlink udpout:{h}:{p}",
+            "udp": f"UDP out {h}:{p}   pymavlink udpin:{h}:{p}   MAVSDK udpin://{h}:{p}",
+            "tcp": f"TCP out {h}:{p} (connecting, again every second)   the server there sees the vehicle"}[
+        url.split(":", 1)[0]]
+
+
 def main(argv: list[str]) -> int:
     # --autopilot ardupilot [--arducopter PATH]: a real arducopter flies the F450 (tools/cmd_sitl_ardupilot.py)
     from tools.cmd_sitl_ardupilot import main as ardupilot_main
@@ -44,35 +67,44 @@ def main(argv: list[str]) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--home", type=_home, required=True, help="LAT,LON,ALT of the take-off point (m AMSL)")
     parser.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
-    parser.add_argument("--port", type=int, default=5760, help="TCP port (default 5760)")
+    parser.add_argument("--port", type=int, default=None, help="TCP port (default 5760 unless --gcs is given)")
     parser.add_argument("--udp", type=int, action="append", default=[], help="UDP port to listen on (repeatable)")
     parser.add_argument("--out", type=_hostport, action="append", default=[],
                         help="HOST:PORT to stream to, like ArduPilot's --out (repeatable)")
     parser.add_argument("--bind", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
+    parser.add_argument("--gcs", action="append", type=_gcs_url, default=[], metavar="URL",
+                        help="ground-station link (repeatable): tcpin:HOST:PORT, udp:HOST:PORT, udpin:HOST:PORT, "
+                             "tcp:HOST:PORT, none")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     args = parser.parse_args(argv)
 
     from sitl.clock import SimClock
+    from sitl.mavlink_transport import LinkError, exposure, parse_link_url
     from sitl.vehicle import SitlVehicle
 
+    gcs = [u for u in args.gcs if u != "none"]
+    port = args.port if args.port is not None or args.gcs else 5760
+    urls = (([f"tcpin:{args.bind}:{port}"] if port is not None else []) + [f"udpin:{args.bind}:{p}" for p in args.udp]
+            + [f"udp:{h}:{p}" for h, p in args.out] + gcs)
     try:
+        for url in urls:
+            warning = exposure(parse_link_url(url))
+            if warning:
+                print(f"hil sitl: warning: {warning}", file=sys.stderr, flush=True)
         clock = SimClock(speedup=args.speedup)
-        vehicle = SitlVehicle(args.home, np.random.default_rng(args.seed), tcp_port=args.port, udp_ports=args.udp,
-                              udp_out=args.out, bind=args.bind)
+        vehicle = SitlVehicle(args.home, np.random.default_rng(args.seed), tcp_port=None,
+                              links=[(u, "gcs") for u in urls])
+    except LinkError as exc:
+        print(f"hil sitl: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
         print(f"hil sitl: {exc}", file=sys.stderr)
         return 2
-    addr = vehicle.addresses
     print(f"hil sitl: F450 at {args.home[0]:.7f},{args.home[1]:.7f},{args.home[2]:.1f} m, speed-up {args.speedup:g}",
           flush=True)
-    if addr["tcp"]:
-        print(f"  TCP  {addr['tcp'][0]}:{addr['tcp'][1]}   pymavlink tcp:{addr['tcp'][0]}:{addr['tcp'][1]}   "
-              f"MAVSDK tcpout://{addr['tcp'][0]}:{addr['tcp'][1]}", flush=True)
-    for host, port in addr["udp"]:
-        print(f"  UDP  {host}:{port} (replies to senders)   pymavlink udpout:{host}:{port}", flush=True)
-    for host, port in args.out:
-        print(f"  UDP out {host}:{port}   pymavlink udpin:{host}:{port}   MAVSDK udpin://{host}:{port}", flush=True)
+    for url, _role, (host, p) in vehicle.endpoint.link_addresses:
+        print("  " + _client_hint(url, (host, p)), flush=True)
     try:
         warned = False
         while args.duration is None or vehicle.time < args.duration:

@@ -53,6 +53,11 @@ MISID_MAX_FRACTION = 0.05
 #: Keys of summary.json that depend on the wall clock (left out when runs are compared for determinism).
 WALL_KEYS = ("wall_time_s", "realtime_factor", "out_dir")
 
+#: Ground-station links of ``hil run`` when ``--gcs`` is not given, per clock: in real time those of ArduPilot SITL
+#: (TCP 5760 served, UDP out to 14550 where QGroundControl listens); in lockstep none (a ground station's traffic
+#: would make the run depend on it).
+DEFAULT_GCS = {"realtime": ("tcpin:127.0.0.1:5760", "udp:127.0.0.1:14550"), "lockstep": ()}
+
 
 def version() -> str:
     try:
@@ -445,9 +450,41 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
     return rows, result
 
 
+def gcs_links(gcs, clock: str, autopilot: str = "builtin") -> list[str]:
+    """The ground-station link URLs of a run: ``gcs`` (URLs, ``none`` for no link) or :data:`DEFAULT_GCS`; the
+    arducopter autopilot gets none by default (a ground station talks to arducopter's own ports)."""
+    from sitl.mavlink_transport import parse_link_url
+
+    if gcs is None:
+        return list(DEFAULT_GCS[clock]) if autopilot == "builtin" else []
+    urls = [u for u in gcs if parse_link_url(u) is not None]  # ValueError on a malformed URL
+    if len(urls) != len(gcs) and urls:
+        raise ValueError(f"--gcs none cannot be combined with links ({', '.join(urls)})")
+    return urls
+
+
+def describe_gcs(url: str, addr: tuple[str, int]) -> str:
+    """One line saying where a ground-station link is and how a ground station reaches it."""
+    kind = url.split(":", 1)[0]
+    host, port = addr
+    how = {"tcpin": f"serving TCP on {host}:{port}: QGroundControl/MAVProxy/pymavlink tcp:{host}:{port}",
+           "udp": f"sending to UDP {host}:{port} (QGroundControl's default port when 14550), replies accepted: "
+                  f"MAVProxy --master udpin:{host}:{port}",
+           "udpin": f"listening on UDP {host}:{port}, replying to senders: pymavlink/MAVProxy udpout:{host}:{port}",
+           "tcp": f"connecting to TCP {host}:{port} (again every second until it answers)"}[kind]
+    return f"hil run: ground-station link {url} — {how}"
+
+
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
-        onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None) -> RunResult:
-    """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``."""
+        onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
+        gcs=None) -> RunResult:
+    """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``.
+
+    ``gcs``: ground-station link URLs (``tcpin:``, ``tcp:``, ``udpin:``, ``udp:HOST:PORT`` or ``none``); None gives
+    :data:`DEFAULT_GCS` of the clock. Their addresses are printed on stderr, one line each, and a warning for every
+    link beyond loopback. Raises ``sitl.mavlink_transport.LinkError`` when a link cannot be opened (port in use).
+    """
+    from sitl.mavlink_transport import exposure, parse_link_url
     from tools import world as world_mod
 
     if clock not in ("lockstep", "realtime"):
@@ -464,10 +501,21 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     mission_path = out_dir / "mission.toml"
     mission_path.write_text(f"# mission of scenario {scenario.name} (seed {scenario.seed}), written by hil run\n"
                             + scenario_mod.dump_toml(mission))
+    links = gcs_links(gcs, clock, scenario.uav.autopilot)
+    for url in links:
+        warning = exposure(parse_link_url(url))
+        if warning:
+            print(f"hil run: warning: {warning}", file=sys.stderr, flush=True)
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
-    world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
-                                  speedup=speedup, on_capture=lambda cap: prog.update(cap.t_start))
+    try:
+        world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
+                                      speedup=speedup, on_capture=lambda cap: prog.update(cap.t_start), gcs=links)
+    except BaseException:
+        prog.close()
+        raise
+    for url, addr in world.gcs_addresses:
+        print(describe_gcs(url, addr), file=sys.stderr, flush=True)
     completed, note = False, ""
     flight_result: dict | None = None
     try:
@@ -580,6 +628,16 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
         print(f"  note: {s['note']}", file=out)
 
 
+def _gcs_url(text: str) -> str:
+    from sitl.mavlink_transport import parse_link_url
+
+    try:
+        url = parse_link_url(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return "none" if url is None else str(url)
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil run", description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", nargs="?", default=scenario_mod.DEFAULT_SCENARIO,
@@ -589,6 +647,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--speedup", type=float, default=1.0, help="real-time clock: sim seconds per wall second")
     parser.add_argument("--onboard", choices=("inprocess", "subprocess"), default="inprocess")
+    parser.add_argument("--gcs", action="append", type=_gcs_url, default=None, metavar="URL",
+                        help="ground-station link (repeatable): tcpin:HOST:PORT (serve TCP), udp:HOST:PORT (send to, "
+                             "like ArduPilot's --out), udpin:HOST:PORT (listen), tcp:HOST:PORT (connect out), none; "
+                             "default with --clock realtime tcpin:127.0.0.1:5760 and udp:127.0.0.1:14550, in "
+                             "lockstep none")
     parser.add_argument("--autopilot", choices=scenario_mod.AUTOPILOTS, default=None,
                         help="override the scenario's [uav] autopilot (ardupilot: docs/ardupilot.md)")
     parser.add_argument("--arducopter", default=None,
@@ -611,8 +674,21 @@ def main(argv: list[str]) -> int:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / f"{sc.name}-seed{sc.seed}"
-    result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard, progress=not args.quiet,
-                 log_iq=False if args.no_iq else None)
+    try:
+        gcs = gcs_links(args.gcs, args.clock, sc.uav.autopilot)
+    except ValueError as exc:
+        parser.error(f"--gcs: {exc}")
+    if args.gcs and sc.uav.autopilot != "builtin" and gcs:
+        parser.error("--gcs needs the builtin autopilot; with arducopter connect the ground station to its own ports")
+    from sitl.mavlink_transport import LinkError
+
+    try:
+        result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard, progress=not args.quiet,
+                     log_iq=False if args.no_iq else None, gcs=gcs)
+    except LinkError as exc:
+        print(f"hil run: ground-station link: {exc.strerror or exc}; choose another with --gcs URL, or --gcs none",
+              file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(result.summary, indent=2))
     else:
