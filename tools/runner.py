@@ -468,7 +468,7 @@ def describe_gcs(url: str, addr: tuple[str, int]) -> str:
     kind = url.split(":", 1)[0]
     host, port = addr
     how = {"tcpin": f"serving TCP on {host}:{port}: QGroundControl/MAVProxy/pymavlink tcp:{host}:{port}",
-           "udp": f"sending to UDP {host}:{port} (QGroundControl's default port when 14550), replies accepted: "
+           "udp": f"sending to UDP {host}:{port} and accepting its replies (QGroundControl listens on 14550): "
                   f"MAVProxy --master udpin:{host}:{port}",
            "udpin": f"listening on UDP {host}:{port}, replying to senders: pymavlink/MAVProxy udpout:{host}:{port}",
            "tcp": f"connecting to TCP {host}:{port} (again every second until it answers)"}[kind]
