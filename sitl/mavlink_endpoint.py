@@ -45,6 +45,7 @@ from .mavlink_transport import (
     ROLES,
     LinkUrl,
     Peer,
+    ReadBudget,
     Transport,
     open_transport,
     parse_link_url,
@@ -90,7 +91,8 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
     links : sequence of (url, role) or (url, role, rate_limited)
         Further links: ``url`` a :class:`sitl.mavlink_transport.LinkUrl` or its text (``tcpin:127.0.0.1:0``, …),
         ``role`` "onboard" or "gcs"; ``rate_limited`` defaults to True for "gcs" (reads bounded in wall time,
-        :data:`sitl.mavlink_transport.GCS_READ_RATE`), False for "onboard" (drained whole: lockstep determinism).
+        :data:`sitl.mavlink_transport.GCS_READ_RATE` per peer, ``GCS_TOTAL_RATE`` together), False for "onboard"
+        (drained whole: lockstep determinism).
     on_mavlink : callable(t, "in"|"out", bytes), optional
         Called with every raw MAVLink packet the vehicle received or sent (not with those it only forwarded, nor
         those dropped by a link that is down).
@@ -138,9 +140,10 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
                 continue
             limited = spec[2] if len(spec) > 2 else role == "gcs"
             specs.append((url, role, limited, None))
+        self.gcs_budget = ReadBudget.shared_gcs()
         try:
             for url, role, limited, local in specs:
-                tr = open_transport(url, role, limited=limited, bind=local)
+                tr = open_transport(url, role, limited=limited, bind=local, shared=self.gcs_budget)
                 self.transports.append(tr)
                 for peer in tr.initial_peers():
                     self.peer_opened(peer)
@@ -167,6 +170,12 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
             else:
                 out.append((str(tr.url), tr.role, tr.address))
         return out
+
+    def link_stats(self) -> list[dict]:
+        """Per link: url, role, ``in_bytes`` taken in, ``discarded`` datagrams over the read budget, ``refused``
+        peers (client cap, or a sender the link does not talk to)."""
+        return [{"url": url, "role": role, **tr.stats} for (url, role, _), tr in zip(self.link_addresses,
+                                                                                     self.transports)]
 
     def _apply_group_params(self, link: Link):
         for name, (_sid, ids) in STREAM_GROUPS.items():

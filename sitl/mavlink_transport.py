@@ -16,9 +16,9 @@ Link URLs (``hil run --gcs``, ArduPilot SITL's names; not pymavlink's, where ``u
 Guarantees (the sim clock never waits on a peer):
 
 * reads: a :class:`ReadBudget` per peer (per socket for UDP) bounds the bytes taken per poll; a ``gcs`` link is
-  also rate-limited in wall time (:data:`GCS_READ_RATE` bytes/s): a TCP peer beyond it is left unread (TCP flow
-  control slows the sender), UDP datagrams beyond it are discarded unparsed (at most :data:`UDP_DISCARD_PER_POLL`
-  per poll, the rest the kernel drops);
+  also rate-limited in wall time (:data:`GCS_READ_RATE` bytes/s per peer, :data:`GCS_TOTAL_RATE` for all of them
+  together): a TCP peer beyond it is left unread (TCP flow control slows the sender), UDP datagrams beyond it are
+  discarded unparsed (at most :data:`UDP_DISCARD_PER_POLL` per poll, the rest the kernel drops);
 * writes: non-blocking; a TCP peer's queue holds at most :data:`MAX_OUT_BUFFER` bytes, whole messages beyond it are
   dropped (counted); a UDP send that would block is dropped; a peer that vanished is closed on its first error.
 """
@@ -40,9 +40,12 @@ MAX_TCP_CLIENTS = 8  # clients per TCP server; more are accepted and closed at o
 ACCEPTS_PER_POLL = 4
 TRUSTED_BYTES_PER_POLL = 4 << 20  # a link without rate limit (onboard, tests): everything the kernel holds
 TRUSTED_DATAGRAMS_PER_POLL = 4096
-GCS_READ_RATE = 32 << 10  # bytes per wall second from one ground-station peer (~6 × a 57600-baud radio)
-GCS_READ_BURST = 32 << 10
-GCS_BYTES_PER_POLL = 8 << 10
+# A ground station sends a heartbeat a second and now and then a command, a mission or parameters (~100 messages
+# a second at most, ~4 KiB/s); decoding, handling and forwarding one message costs ~0.1-0.2 ms on a busy machine.
+GCS_READ_RATE = 4 << 10  # bytes per wall second from one ground-station peer (~0.7 × a 57600-baud radio)
+GCS_READ_BURST = 16 << 10  # what a peer may send at once (a connecting ground station's requests)
+GCS_BYTES_PER_POLL = 4 << 10
+GCS_TOTAL_RATE = 8 << 10  # bytes per wall second from all ground-station peers of a vehicle together
 UDP_DISCARD_PER_POLL = 256
 RECONNECT_S = 1.0  # wall seconds between connection attempts of a ``tcp:`` link
 UDP_BUFFER = 1 << 22
@@ -125,32 +128,45 @@ def _bind(sock: socket.socket, url: LinkUrl, addr: tuple[str, int]) -> None:
 
 
 class ReadBudget:
-    """Bytes a peer may deliver per poll: ``per_poll``, and with ``rate`` a token bucket in wall time (bytes/s)."""
+    """Bytes a peer may deliver per poll: ``per_poll``, and with ``rate`` a token bucket in wall time (bytes/s);
+    with ``parent`` also no more than that (shared) budget allows."""
 
-    def __init__(self, per_poll: int, rate: float | None = None, burst: int = 0):
+    def __init__(self, per_poll: int, rate: float | None = None, burst: int = 0, parent: ReadBudget | None = None):
         self.per_poll = int(per_poll)
         self.rate = rate
         self.burst = float(burst)
         self.tokens = float(burst)
+        self.parent = parent
         self._t = time.monotonic()
 
     def allowance(self) -> int:
-        if self.rate is None:
-            return self.per_poll
-        now = time.monotonic()
-        self.tokens = min(self.burst, self.tokens + (now - self._t) * self.rate)
-        self._t = now
-        return int(min(self.tokens, self.per_poll))
+        allow = self.per_poll
+        if self.rate is not None:
+            now = time.monotonic()
+            self.tokens = min(self.burst, self.tokens + (now - self._t) * self.rate)
+            self._t = now
+            allow = int(min(self.tokens, allow))
+        if self.parent is not None:
+            allow = min(allow, self.parent.allowance())
+        return max(allow, 0)
 
     def spend(self, n: int) -> None:
         if self.rate is not None:
             self.tokens -= n
+        if self.parent is not None:
+            self.parent.spend(n)
 
     @classmethod
-    def for_role(cls, role: str, limited: bool, datagrams: bool = False) -> ReadBudget:
+    def for_role(cls, role: str, limited: bool, datagrams: bool = False,
+                 parent: ReadBudget | None = None) -> ReadBudget:
         if limited:
-            return cls(GCS_BYTES_PER_POLL, GCS_READ_RATE, GCS_READ_BURST)
+            return cls(GCS_BYTES_PER_POLL, GCS_READ_RATE, GCS_READ_BURST, parent)
         return cls(TRUSTED_DATAGRAMS_PER_POLL * 2048 if datagrams else TRUSTED_BYTES_PER_POLL)
+
+    @classmethod
+    def shared_gcs(cls) -> ReadBudget:
+        """The budget all ground-station peers of one vehicle share (:data:`GCS_TOTAL_RATE`)."""
+        return cls(1 << 30, GCS_TOTAL_RATE, GCS_READ_BURST)
 
 
 class Peer:
@@ -241,14 +257,15 @@ class UdpPeer(Peer):
 class Transport:
     """Base of the four transports: ``url``, ``role``, ``address`` (bound, or the far end for ``tcp``/``udp``)."""
 
-    def __init__(self, url: LinkUrl, role: str, limited: bool):
+    def __init__(self, url: LinkUrl, role: str, limited: bool, shared: ReadBudget | None = None):
         if role not in ROLES:
             raise ValueError(f"link {url}: role must be one of {ROLES}, got {role!r}")
         self.url = url
         self.role = role
         self.limited = limited
+        self.shared = shared if limited else None
         self.address: tuple[str, int] = (url.host, url.port)
-        self.stats = {"refused": 0, "discarded": 0}
+        self.stats = {"in_bytes": 0, "discarded": 0, "refused": 0}  # bytes taken; datagrams dropped unparsed; peers
 
     def initial_peers(self) -> list[Peer]:
         return []
@@ -269,6 +286,7 @@ class Transport:
             sink.peer_closed(peer)
             return False
         if data:
+            self.stats["in_bytes"] += len(data)
             sink.peer_data(peer, data)
         return not peer.closed
 
@@ -288,8 +306,9 @@ def _tcp_options(sock: socket.socket) -> None:
 class TcpServer(Transport):
     """``tcpin:HOST:PORT``: serve TCP, at most ``max_clients`` at once (port 0: a free port)."""
 
-    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, max_clients: int = MAX_TCP_CLIENTS):
-        super().__init__(url, role, limited)
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, max_clients: int = MAX_TCP_CLIENTS,
+                 shared: ReadBudget | None = None):
+        super().__init__(url, role, limited, shared)
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         _bind(s, url, (url.host, url.port))
@@ -311,7 +330,8 @@ class TcpServer(Transport):
                 self.stats["refused"] += 1
                 continue
             _tcp_options(conn)
-            peer = TcpPeer(conn, f"tcp:{addr[0]}:{addr[1]}", self.role, ReadBudget.for_role(self.role, self.limited))
+            peer = TcpPeer(conn, f"tcp:{addr[0]}:{addr[1]}", self.role,
+                           ReadBudget.for_role(self.role, self.limited, parent=self.shared))
             self.clients.append(peer)
             sink.peer_opened(peer)
         for peer in list(self.clients):
@@ -332,8 +352,8 @@ class TcpServer(Transport):
 class TcpClient(Transport):
     """``tcp:HOST:PORT``: connect out (non-blocking), and again :data:`RECONNECT_S` after every loss."""
 
-    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True):
-        super().__init__(url, role, limited)
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, shared: ReadBudget | None = None):
+        super().__init__(url, role, limited, shared)
         self.target = _resolve(url.host, url.port)
         self.sock: socket.socket | None = None
         self.peer: TcpPeer | None = None
@@ -370,7 +390,7 @@ class TcpClient(Transport):
         _tcp_options(self.sock)
         self.connects += 1
         self.peer = TcpPeer(self.sock, f"tcp:{self.target[0]}:{self.target[1]}", self.role,
-                            ReadBudget.for_role(self.role, self.limited))
+                            ReadBudget.for_role(self.role, self.limited, parent=self.shared))
         sink.peer_opened(self.peer)
 
     def _lost(self) -> None:
@@ -390,8 +410,9 @@ class TcpClient(Transport):
 
 
 class _UdpTransport(Transport):
-    def __init__(self, url: LinkUrl, role: str, limited: bool, bind_addr: tuple[str, int]):
-        super().__init__(url, role, limited)
+    def __init__(self, url: LinkUrl, role: str, limited: bool, bind_addr: tuple[str, int],
+                 shared: ReadBudget | None = None):
+        super().__init__(url, role, limited, shared)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_BUFFER)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, UDP_BUFFER)
@@ -399,7 +420,7 @@ class _UdpTransport(Transport):
         s.setblocking(False)
         self.sock = s
         self.peers: dict[tuple[str, int], UdpPeer] = {}
-        self.budget = ReadBudget.for_role(role, limited, datagrams=True)
+        self.budget = ReadBudget.for_role(role, limited, datagrams=True, parent=self.shared)
         self.max_datagrams = UDP_DISCARD_PER_POLL if limited else TRUSTED_DATAGRAMS_PER_POLL
 
     def _peer_for(self, addr, sink) -> UdpPeer | None:  # pragma: no cover - overridden
@@ -425,6 +446,7 @@ class _UdpTransport(Transport):
             peer.stats["in_bytes"] += len(data)
             sink.peer_data(peer, data)
         self.budget.spend(got)
+        self.stats["in_bytes"] += got
 
     def close(self) -> None:
         for p in self.peers.values():
@@ -436,8 +458,9 @@ class UdpListener(_UdpTransport):
     """``udpin:HOST:PORT``: listen; every sender is a peer the vehicle replies to (oldest forgotten past
     ``max_peers``)."""
 
-    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, max_peers: int = MAX_UDP_PEERS):
-        super().__init__(url, role, limited, (url.host, url.port))
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, max_peers: int = MAX_UDP_PEERS,
+                 shared: ReadBudget | None = None):
+        super().__init__(url, role, limited, (url.host, url.port), shared)
         self.address = self.sock.getsockname()[:2]
         self.max_peers = max_peers
 
@@ -457,10 +480,11 @@ class UdpOut(_UdpTransport):
     """``udp:HOST:PORT``: send to HOST:PORT from our own socket (ArduPilot's ``--out``); replies are accepted
     from that address only. The socket binds 127.0.0.1 for a loopback target, else every interface."""
 
-    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None):
+    def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None,
+                 shared: ReadBudget | None = None):
         target = _resolve(url.host, url.port)
         local = bind if bind is not None else ("127.0.0.1" if is_loopback(target[0]) else "0.0.0.0")
-        super().__init__(url, role, limited, (local, 0))
+        super().__init__(url, role, limited, (local, 0), shared)
         self.target = target
         self.address = target
         self.local_address = self.sock.getsockname()[:2]
@@ -473,12 +497,14 @@ class UdpOut(_UdpTransport):
         return self.peers.get(addr)
 
 
-def open_transport(url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None) -> Transport:
-    """The transport of ``url`` with ``role``; ``limited`` applies the ground-station read rate limit."""
+def open_transport(url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None,
+                   shared: ReadBudget | None = None) -> Transport:
+    """The transport of ``url`` with ``role``; ``limited`` applies the ground-station read rate limit (per peer,
+    and ``shared`` by every limited link of the vehicle)."""
     if url.kind == "tcpin":
-        return TcpServer(url, role, limited=limited)
+        return TcpServer(url, role, limited=limited, shared=shared)
     if url.kind == "tcp":
-        return TcpClient(url, role, limited=limited)
+        return TcpClient(url, role, limited=limited, shared=shared)
     if url.kind == "udpin":
-        return UdpListener(url, role, limited=limited)
-    return UdpOut(url, role, limited=limited, bind=bind)
+        return UdpListener(url, role, limited=limited, shared=shared)
+    return UdpOut(url, role, limited=limited, bind=bind, shared=shared)

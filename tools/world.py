@@ -582,6 +582,11 @@ class World:
         if endpoint is not None and endpoint.link_events and self.log is not None:
             self.log.log(f"MAVLink links: dropped while down {endpoint.dropped} (bytes), forwarded "
                          f"{endpoint.stats['forwarded']} messages", self.timeline.t)
+        if endpoint is not None and self.gcs_addresses and self.log is not None:
+            gcs = [s for s in endpoint.link_stats() if s["role"] == "gcs"]
+            self.log.log("MAVLink ground-station links: " + "; ".join(
+                f"{s['url']} in {s['in_bytes']} B, discarded {s['discarded']} datagrams, refused {s['refused']}"
+                for s in gcs) + f"; {endpoint.stats['forwarded']} messages forwarded", self.timeline.t)
         self.vehicle.close()
         if self.log is not None:
             self.log.log(f"world closed at t = {self.timeline.t:.3f} s", self.timeline.t)

@@ -155,7 +155,8 @@ def _pump(v, conns, seconds, dt=0.1, beats=()):
 @pytest.fixture
 def routed():
     v = SitlVehicle(HOME, np.random.default_rng(5), tcp_port=None,
-                    links=[("tcpin:127.0.0.1:0", "onboard"), ("tcpin:127.0.0.1:0", "gcs"), ("udpin:127.0.0.1:0", "gcs")])
+                    links=[("tcpin:127.0.0.1:0", "onboard"), ("tcpin:127.0.0.1:0", "gcs"),
+                           ("udpin:127.0.0.1:0", "gcs")])
     (_, r1, a1), (_, r2, a2), (_, r3, a3) = v.endpoint.link_addresses
     assert (r1, r2, r3) == ("onboard", "gcs", "gcs") and a1[1] != 0 and a2[1] != a1[1]
     onboard = _connect(f"tcp:127.0.0.1:{a1[1]}", 1, 191)
@@ -246,3 +247,39 @@ def test_a_port_in_use_is_a_clear_error():
             SitlVehicle(HOME, np.random.default_rng(5), tcp_port=None, links=[(f"tcpin:127.0.0.1:{port}", "gcs")])
     finally:
         s.close()
+
+
+def test_a_tcp_link_connects_out_and_again_after_its_server_went_away():
+    """``tcp:HOST:PORT``: the vehicle connects to a ground station's server (pymavlink ``tcpin:``), retrying in the
+    background while nobody listens, and again after the server went away; the clock never waits for it."""
+    free = socket.socket()
+    free.bind(("127.0.0.1", 0))
+    port = free.getsockname()[1]
+    free.close()
+    v = SitlVehicle(HOME, np.random.default_rng(5), tcp_port=None, links=[(f"tcp:127.0.0.1:{port}", "gcs")])
+    try:
+        w0 = time.monotonic()
+        t = 0.0
+        for _ in range(20):  # nobody listens: each step returns at once
+            t += 0.1
+            v.advance_to(t)
+        assert time.monotonic() - w0 < 2.0 and v.endpoint.links == []
+        for round_ in range(2):
+            server = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=255, source_component=190,
+                                                dialect="ardupilotmega")
+            hb = None
+            deadline = time.monotonic() + 10
+            while hb is None and time.monotonic() < deadline:
+                t += 0.1
+                v.advance_to(t)
+                time.sleep(0.05)
+                hb = server.recv_match(type="HEARTBEAT", blocking=False)
+            assert hb is not None and hb.get_srcSystem() == 1, f"round {round_}: no heartbeat over tcp:"
+            server.close()
+            for _ in range(10):  # the vehicle notices the loss on its next send or read
+                t += 0.1
+                v.advance_to(t)
+                time.sleep(0.02)
+        assert v.endpoint.transports[0].connects == 2
+    finally:
+        v.close()

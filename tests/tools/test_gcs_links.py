@@ -230,7 +230,7 @@ import socket, sys, time
 from pymavlink.dialects.v20 import ardupilotmega as M
 kind, port, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 mav = M.MAVLink(None, srcSystem=250, srcComponent=190)
-frames = [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav),
+frames = [mav.heartbeat_encode(0, 8, 0, 0, 0).pack(mav),  # MAV_TYPE_GENERIC: a GCS-typed one would arm the GCS failsafe
           mav.command_long_encode(1, 1, 512, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav),
           mav.statustext_encode(6, b"flood").pack(mav)]
 if kind == "udp":
@@ -242,6 +242,7 @@ else:
     for i in range(0, n, 100):
         s.sendall(b"".join(frames[j % 3] for j in range(i, i + 100)))
 print("sent", n, flush=True)
+time.sleep(3600)  # stay connected (killed by the test): a flooder that left would only be a vanished peer
 """
 
 
@@ -286,19 +287,29 @@ def _lockstep_run(tmp_path: Path, name: str, flood: str | None) -> tuple[dict, f
 
 @pytest.mark.slow
 def test_a_flooding_ground_station_does_not_slow_a_lockstep_run(tmp_path):
-    """Two flooders (10^5 frames each over UDP and TCP: HEARTBEAT, COMMAND_LONG, STATUSTEXT) at the ground-station
-    links while ci_smoke runs in lockstep: the run gives the same result, and its sim time per CPU second of this
-    process (the measure the shared machine does not blur) falls by at most FLOOD_MAX_SLOWDOWN; wall time is
-    printed. Measured on the shared 2-core machine: see docs/rehearsal.md, "Ground-station links"."""
-    calm, wall_calm, cpu_calm = _lockstep_run(tmp_path, "calm", None)
+    """Two flooders (10^5 frames each over UDP and TCP: HEARTBEAT of a generic component, COMMAND_LONG, STATUSTEXT;
+    a GCS-typed heartbeat would arm the GCS failsafe, which fires when the flood stops, as on ArduCopter) at the
+    ground-station links while ci_smoke runs in lockstep: the same mission, and sim time per CPU second of this
+    process (what the shared machine does not blur) falls by at most FLOOD_MAX_SLOWDOWN; wall figures printed.
+    Measured figures: docs/rehearsal.md, "Ground-station links"."""
+    from tools import worldlog
+
+    _lockstep_run(tmp_path, "warm-up", None)  # imports, numba's cache, first-run costs out of the comparison
     flooded, wall_flood, cpu_flood = _lockstep_run(tmp_path, "flood", "both")
-    print(json.dumps({"calm": {"wall_s": wall_calm, "cpu_s": cpu_calm}, "flood": {"wall_s": wall_flood,
-                                                                                   "cpu_s": cpu_flood}}))
-    assert calm["completed"] and flooded["completed"]
-    assert runner.comparable(flooded)["ues"] == runner.comparable(calm)["ues"]  # the flood changed nothing flown
+    calm, wall_calm, cpu_calm = _lockstep_run(tmp_path, "calm", None)
     sim = calm["sim_time_s"]
-    slowdown = 1.0 - (flooded["sim_time_s"] / cpu_flood) / (sim / cpu_calm)
-    assert slowdown <= FLOOD_MAX_SLOWDOWN, (slowdown, cpu_calm, cpu_flood)
+    slowdown_cpu = 1.0 - (flooded["sim_time_s"] / cpu_flood) / (sim / cpu_calm)
+    slowdown_wall = 1.0 - (flooded["sim_time_s"] / wall_flood) / (sim / wall_calm)
+    stats = [m["message"] for _, _, m in worldlog.iter_topic(tmp_path / "flood" / "world.mcap", "/log")
+             if m["message"].startswith("MAVLink ground-station links")]
+    print(json.dumps({"calm": {"wall_s": wall_calm, "cpu_s": cpu_calm}, "flood": {"wall_s": wall_flood,
+                      "cpu_s": cpu_flood}, "slowdown_cpu": slowdown_cpu, "slowdown_wall": slowdown_wall,
+                      "links": stats}))
+    assert calm["completed"] and flooded["completed"], flooded["note"]
+    assert flooded["n_found"] == calm["n_found"] == 2  # the same mission; its timing may move by a service step
+    assert abs(flooded["mission_time_s"] - calm["mission_time_s"]) <= 5.0  # (input wakes the stream scheduler)
+    assert stats and "discarded 0 datagrams" not in stats[0].split(";")[1]  # the UDP flood met the budget
+    assert slowdown_cpu <= FLOOD_MAX_SLOWDOWN, (slowdown_cpu, cpu_calm, cpu_flood)
 
 
 FLOOD_MAX_SLOWDOWN = 0.25
