@@ -16,6 +16,10 @@ In lockstep (the default) the world only moves when onboard asks for its next bu
 the same scenario and seed give the same summary (but for wall time and real-time factor) and the same message
 payloads in both logs, in-process or subprocess. ``--clock realtime`` paces the world to the wall clock (times
 ``--speedup``) for rehearsal.
+
+Ground stations attach through ``--gcs URL`` links (``tcpin:``, ``udp:``, ``udpin:``, ``tcp:HOST:PORT``, ``none``;
+default in real time ``tcpin:127.0.0.1:5760`` and ``udp:127.0.0.1:14550``, in lockstep none), printed at start; the
+vehicle routes between them and onboard's own link (docs/rehearsal.md, "Ground-station links").
 """
 
 from __future__ import annotations
