@@ -41,3 +41,23 @@ def test_hil_sitl_rejects_a_bad_home():
     r = subprocess.run([sys.executable, "-m", "tools.cli", "sitl", "--home", "45.4,nine"], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and "--home" in r.stderr and "LAT,LON,ALT" in r.stderr
+
+
+def test_hil_sitl_gcs_links_and_a_port_in_use():
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    port = s.getsockname()[1]
+    try:
+        r = subprocess.run([sys.executable, "-m", "tools.cli", "sitl", "--home", "45.4642,9.19,120", "--gcs",
+                            f"tcpin:127.0.0.1:{port}"], capture_output=True, text=True, timeout=60)
+    finally:
+        s.close()
+    assert r.returncode == 2 and "already in use" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "sitl", "--home", "45.4642,9.19,120", "--speedup", "10",
+                        "--gcs", "udpin:127.0.0.1:0", "--duration", "1"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 2 and lines[1].startswith("  UDP  127.0.0.1:") and "TCP" not in r.stdout  # no 5760
