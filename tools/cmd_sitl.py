@@ -18,6 +18,8 @@ import sys
 
 import numpy as np
 
+from tools.gcs_links import gcs_url_arg
+
 
 def _home(text: str) -> tuple[float, float, float]:
     try:
@@ -33,16 +35,6 @@ def _hostport(text: str) -> tuple[str, int]:
     if not host or not port.isdigit():
         raise argparse.ArgumentTypeError(f"--out {text!r}: expected HOST:PORT")
     return host, int(port)
-
-
-def _gcs_url(text: str) -> str:
-    from sitl.mavlink_transport import parse_link_url
-
-    try:
-        url = parse_link_url(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return "none" if url is None else str(url)
 
 
 def _client_hint(url: str, where: tuple[str, int]) -> str:
@@ -72,7 +64,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=_hostport, action="append", default=[],
                         help="HOST:PORT to stream to, like ArduPilot's --out (repeatable)")
     parser.add_argument("--bind", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
-    parser.add_argument("--gcs", action="append", type=_gcs_url, default=[], metavar="URL",
+    parser.add_argument("--gcs", action="append", type=gcs_url_arg, default=[], metavar="URL",
                         help="ground-station link (repeatable): tcpin:HOST:PORT, udp:HOST:PORT, udpin:HOST:PORT, "
                              "tcp:HOST:PORT, none")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

@@ -42,6 +42,7 @@ import numpy as np
 
 from onboard.log import json_default
 from tools import scenario as scenario_mod
+from tools.gcs_links import DEFAULT_GCS, describe_gcs, gcs_links, gcs_url_arg  # noqa: F401 - DEFAULT_GCS re-exported
 from tools.scenario import Scenario, ScenarioError
 
 #: Identification errors (summary.json): a measurement labelled with UE u is counted as misidentified when u's
@@ -57,10 +58,6 @@ MISID_MAX_FRACTION = 0.05
 #: Keys of summary.json that depend on the wall clock (left out when runs are compared for determinism).
 WALL_KEYS = ("wall_time_s", "realtime_factor", "out_dir")
 
-#: Ground-station links of ``hil run`` when ``--gcs`` is not given, per clock: in real time those of ArduPilot SITL
-#: (TCP 5760 served, UDP out to 14550 where QGroundControl listens); in lockstep none (a ground station's traffic
-#: would make the run depend on it).
-DEFAULT_GCS = {"realtime": ("tcpin:127.0.0.1:5760", "udp:127.0.0.1:14550"), "lockstep": ()}
 
 
 def version() -> str:
@@ -454,31 +451,6 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
     return rows, result
 
 
-def gcs_links(gcs, clock: str, autopilot: str = "builtin") -> list[str]:
-    """The ground-station link URLs of a run: ``gcs`` (URLs, ``none`` for no link) or :data:`DEFAULT_GCS`; the
-    arducopter autopilot gets none by default (a ground station talks to arducopter's own ports)."""
-    from sitl.mavlink_transport import parse_link_url
-
-    if gcs is None:
-        return list(DEFAULT_GCS[clock]) if autopilot == "builtin" else []
-    urls = [u for u in gcs if parse_link_url(u) is not None]  # ValueError on a malformed URL
-    if len(urls) != len(gcs) and urls:
-        raise ValueError(f"--gcs none cannot be combined with links ({', '.join(urls)})")
-    return urls
-
-
-def describe_gcs(url: str, addr: tuple[str, int]) -> str:
-    """One line saying where a ground-station link is and how a ground station reaches it."""
-    kind = url.split(":", 1)[0]
-    host, port = addr
-    how = {"tcpin": f"serving TCP on {host}:{port}: QGroundControl/MAVProxy/pymavlink tcp:{host}:{port}",
-           "udp": f"sending to UDP {host}:{port} and accepting its replies (QGroundControl listens on 14550): "
-                  f"MAVProxy --master udpin:{host}:{port}",
-           "udpin": f"listening on UDP {host}:{port}, replying to senders: pymavlink/MAVProxy udpout:{host}:{port}",
-           "tcp": f"connecting to TCP {host}:{port} (again every second until it answers)"}[kind]
-    return f"hil run: ground-station link {url} — {how}"
-
-
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
         onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
         gcs=None) -> RunResult:
@@ -632,16 +604,6 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
         print(f"  note: {s['note']}", file=out)
 
 
-def _gcs_url(text: str) -> str:
-    from sitl.mavlink_transport import parse_link_url
-
-    try:
-        url = parse_link_url(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return "none" if url is None else str(url)
-
-
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil run", description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", nargs="?", default=scenario_mod.DEFAULT_SCENARIO,
@@ -651,7 +613,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--speedup", type=float, default=1.0, help="real-time clock: sim seconds per wall second")
     parser.add_argument("--onboard", choices=("inprocess", "subprocess"), default="inprocess")
-    parser.add_argument("--gcs", action="append", type=_gcs_url, default=None, metavar="URL",
+    parser.add_argument("--gcs", action="append", type=gcs_url_arg, default=None, metavar="URL",
                         help="ground-station link (repeatable): tcpin:HOST:PORT (serve TCP), udp:HOST:PORT (send to, "
                              "like ArduPilot's --out), udpin:HOST:PORT (listen), tcp:HOST:PORT (connect out), none; "
                              "default with --clock realtime tcpin:127.0.0.1:5760 and udp:127.0.0.1:14550, in "
