@@ -11,8 +11,8 @@ is published on the event stream (``fault_start`` / ``fault_end``, tools.events)
 - ``sitl``: ``vehicle.set_param(name, value)`` (the vehicle's ArduPilot ``SIM_*`` parameters; before it exists,
   ``vehicle.params.set``), the values before the fault read back (``vehicle.get_param`` / ``vehicle.params``,
   else ArduPilot's defaults, :data:`SIM_DEFAULTS`) and restored at its end;
-- ``router``: ``vehicle.endpoint.set_link_down(role, down)`` (role "onboard" or "gcs"); the scenario's older
-  ``mavlink_outages`` are still enforced by ``tools.world.MavlinkRelay`` where the endpoint has no such call;
+- ``router``: ``vehicle.endpoint.set_link_down(role, down)`` (role "onboard" or "gcs"); the scenario's
+  ``mavlink_outages`` are ``onboard_link_down`` events like any other;
 - ``rf``: ``scene.set_ue_active(ue, active, t)``, ``pluto.overflow(n)``, ``pluto.set_usb_connected(up, t)``.
 
 A fault the world cannot apply (a vehicle without that ``SIM_*`` parameter, no router) is refused when injected
@@ -46,8 +46,8 @@ class FaultUnsupported(FaultError):
 
 
 class WorldSinks:
-    """Where faults land in a ``tools.world.World`` (or any object with ``vehicle``, ``scene``, ``pluto``,
-    ``relay`` and ``scenario`` attributes; missing ones make the faults that need them unsupported)."""
+    """Where faults land in a ``tools.world.World`` (or any object with ``vehicle``, ``scene``, ``pluto`` and
+    ``scenario`` attributes; missing ones make the faults that need them unsupported)."""
 
     def __init__(self, world: Any):
         self.world = world
@@ -61,7 +61,7 @@ class WorldSinks:
             for name in spec.sim_params(req.params, self._ctx()):
                 self._param_setter(name)
         elif spec.sink == "router":
-            if self._link_switch() is None and not self._relay_enforces(req):
+            if self._link_switch() is None:
                 raise FaultUnsupported("fault", f"{req.fault} needs the MAVLink router "
                                                 "(vehicle.endpoint.set_link_down), which this vehicle lacks")
         elif req.fault == "ue_silent":
@@ -122,10 +122,6 @@ class WorldSinks:
     def _link_switch(self) -> Callable[[str, bool], Any] | None:
         return getattr(getattr(getattr(self.world, "vehicle", None), "endpoint", None), "set_link_down", None)
 
-    def _relay_enforces(self, req: FaultRequest) -> bool:
-        return (req.fault == "onboard_link_down" and req.note.startswith("mavlink_outages")
-                and getattr(self.world, "relay", None) is not None)
-
     # -- applying -----------------------------------------------------------------------------------------------
     def start(self, req: FaultRequest) -> dict[str, Any]:
         """Apply ``req`` at its start; returns what was done (for the event's detail and :meth:`end`)."""
@@ -142,8 +138,6 @@ class WorldSinks:
             if switch is not None:
                 switch(role, True)
                 return {"link": role, "via": "router"}
-            if self._relay_enforces(req):
-                return {"link": role, "via": "MavlinkRelay (scenario mavlink_outages)"}
             self.check(req)
         if req.fault == "ue_silent":
             self.world.scene.set_ue_active(req.params["ue"], False, req.start_s)

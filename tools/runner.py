@@ -16,6 +16,10 @@ In lockstep (the default) the world only moves when onboard asks for its next bu
 the same scenario and seed give the same summary (but for wall time and real-time factor) and the same message
 payloads in both logs, in-process or subprocess. ``--clock realtime`` paces the world to the wall clock (times
 ``--speedup``) for rehearsal.
+
+Ground stations attach through ``--gcs URL`` links (``tcpin:``, ``udp:``, ``udpin:``, ``tcp:HOST:PORT``, ``none``;
+default in real time ``tcpin:127.0.0.1:5760`` and ``udp:127.0.0.1:14550``, in lockstep none), printed at start; the
+vehicle routes between them and onboard's own link (docs/rehearsal.md, "Ground-station links").
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import numpy as np
 from onboard.log import json_default
 from tools import scenario as scenario_mod
 from tools.events import EventBus, TimelineCollector, onboard_record
+from tools.gcs_links import DEFAULT_GCS, describe_gcs, gcs_links, gcs_url_arg  # noqa: F401 - DEFAULT_GCS re-exported
 from tools.scenario import Scenario, ScenarioError
 
 #: Identification errors (summary.json): a measurement labelled with UE u is counted as misidentified when u's
@@ -55,6 +60,7 @@ MISID_MAX_FRACTION = 0.05
 
 #: Keys of summary.json that depend on the wall clock (left out when runs are compared for determinism).
 WALL_KEYS = ("wall_time_s", "realtime_factor", "out_dir")
+
 
 
 def version() -> str:
@@ -520,8 +526,15 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
 
 
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
-        onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None) -> RunResult:
-    """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``."""
+        onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
+        gcs=None) -> RunResult:
+    """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``.
+
+    ``gcs``: ground-station link URLs (``tcpin:``, ``tcp:``, ``udpin:``, ``udp:HOST:PORT`` or ``none``); None gives
+    :data:`DEFAULT_GCS` of the clock. Their addresses are printed on stderr, one line each, and a warning for every
+    link beyond loopback. Raises ``sitl.mavlink_transport.LinkError`` when a link cannot be opened (port in use).
+    """
+    from sitl.mavlink_transport import exposure, parse_link_url
     from tools import world as world_mod
 
     if clock not in ("lockstep", "realtime"):
@@ -538,6 +551,11 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     mission_path = out_dir / "mission.toml"
     mission_path.write_text(f"# mission of scenario {scenario.name} (seed {scenario.seed}), written by hil run\n"
                             + scenario_mod.dump_toml(mission))
+    links = gcs_links(gcs, clock, scenario.uav.autopilot)
+    for url in links:
+        warning = exposure(parse_link_url(url))
+        if warning:
+            print(f"hil run: warning: {warning}", file=sys.stderr, flush=True)
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
     def on_capture(cap) -> None:
@@ -546,8 +564,14 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
 
     events = EventBus()
     collector = TimelineCollector(events)
-    world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
-                                  speedup=speedup, on_capture=on_capture, events=events)
+    try:
+        world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
+                                      speedup=speedup, on_capture=on_capture, events=events, gcs=links)
+    except BaseException:
+        prog.close()
+        raise
+    for url, addr in world.gcs_addresses:
+        print(describe_gcs(url, addr), file=sys.stderr, flush=True)
     control = _control_server(out_dir, world, events)
     if control is not None and progress:
         print(f"control socket: {control.path} (hil inject {out_dir} FAULT ...; hil inject {out_dir} --list)",
@@ -706,6 +730,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--speedup", type=float, default=1.0, help="real-time clock: sim seconds per wall second")
     parser.add_argument("--onboard", choices=("inprocess", "subprocess"), default="inprocess")
+    parser.add_argument("--gcs", action="append", type=gcs_url_arg, default=None, metavar="URL",
+                        help="ground-station link (repeatable): tcpin:HOST:PORT (serve TCP), udp:HOST:PORT (send to, "
+                             "like ArduPilot's --out), udpin:HOST:PORT (listen), tcp:HOST:PORT (connect out), none; "
+                             "default with --clock realtime tcpin:127.0.0.1:5760 and udp:127.0.0.1:14550, in "
+                             "lockstep none")
     parser.add_argument("--autopilot", choices=scenario_mod.AUTOPILOTS, default=None,
                         help="override the scenario's [uav] autopilot (ardupilot: docs/ardupilot.md)")
     parser.add_argument("--arducopter", default=None,
@@ -729,12 +758,24 @@ def main(argv: list[str]) -> int:
         return 2
     out = args.out or Path("runs") / f"{sc.name}-seed{sc.seed}"
     try:
+        gcs = gcs_links(args.gcs, args.clock, sc.uav.autopilot)
+    except ValueError as exc:
+        parser.error(f"--gcs: {exc}")
+    if args.gcs and sc.uav.autopilot != "builtin" and gcs:
+        parser.error("--gcs needs the builtin autopilot; with arducopter connect the ground station to its own ports")
+    from sitl.mavlink_transport import LinkError
+
+    try:
         with interruptible():
             result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard,
-                         progress=not args.quiet, log_iq=False if args.no_iq else None)
+                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs)
     except Interrupted as exc:  # a signal outside run()'s own handling (while building the world)
         print(f"hil run: {exc}; nothing recorded yet in {out}", file=sys.stderr)
         return exc.exit_code
+    except LinkError as exc:
+        print(f"hil run: ground-station link: {exc.strerror or exc}; choose another with --gcs URL, or --gcs none",
+              file=sys.stderr)
+        return 2
     if result.summary.get("interrupted"):
         code = 128 + int(signal.Signals[result.summary["interrupted"]])
         print(f"hil run: {result.summary['note']} at sim time {result.summary['sim_time_s']:.1f} s; logs and "
