@@ -113,6 +113,8 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
         self.epoch_unix_s = int(epoch_unix_s)
         self.on_mavlink = on_mavlink
         self.on_link_state: Callable[[float, str, bool], None] | None = None
+        # every message a ground-station link sent: (t, link name, msg), e.g. sitl.operator_actions.OperatorTap
+        self.on_operator: Callable[[float, str, object], None] | None = None
         self.links: list[Link] = []
         self.t = 0.0
         self.sysid = vehicle_sysid(autopilot.params)
@@ -293,6 +295,8 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
             raw = bytes(msg.get_msgbuf())
             if self.on_mavlink:
                 self.on_mavlink(self.t, "in", raw)
+            if link.role == "gcs" and self.on_operator is not None:
+                self.on_operator(self.t, link.name, msg)
             forward, local = self.router.route(link, msg, self.links)
             for other in forward:
                 self._forward(other, raw)

@@ -561,6 +561,11 @@ class World:
             [(url, addr) for url, role, addr in endpoint.link_addresses if role == "gcs"] if endpoint else [])
         if endpoint is not None:
             endpoint.on_link_state = self._on_link_state
+            from sitl.operator_actions import OperatorTap
+            from tools.events import Event
+
+            endpoint.on_operator = OperatorTap(
+                lambda t, action, detail: self.events.publish(Event(t, "operator", action, "gcs", detail)))
         # one fault mechanism: the scenario's mavlink_outages are onboard_link_down events (tools.scenario_faults),
         # applied by the scheduler through the router (endpoint.set_link_down) at their exact sim times
         self.fault_sinks = WorldSinks(self)
