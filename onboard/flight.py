@@ -24,69 +24,23 @@ index i has time ``t_k + i/f_s`` and is tagged with the UAV position interpolate
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
 from math import isfinite
 
 import numpy as np
 
 from onboard.gcs import GcsSender, status_message
+from onboard.gcs_mavlink import MavlinkReporter
 from onboard.localise import Localiser, UeEstimate
 from onboard.log import FlightLog
 from onboard.mission import Mission
 from onboard.mission_config import MissionConfig, make_srs_config
+from onboard.result import FlightResult
+from onboard.sdr_link import SdrLink
 from onboard.vehicle import Vehicle
 
 __all__ = ["CONTIGUOUS_TOLERANCE_S", "Flight", "FlightResult"]
 
 CONTIGUOUS_TOLERANCE_S = 2e-3  # time_boot_ms is whole ms: a start this close to the previous end is contiguous
-
-
-@dataclass
-class FlightResult:
-    """What a flight produced (also logged as ``/result`` in flight.mcap, see :meth:`to_dict`).
-
-    ``estimates``: ue_id → :class:`onboard.localise.UeEstimate` (mean-shift and path-loss estimates in local
-    east/north m about the mission origin and lat/lon, fit covariance 2×2 m², found, n_measurements).
-    ``mission_time_s``: vehicle time from arming to landed-and-disarmed (or to the end of the run).
-    """
-
-    estimates: dict[str, UeEstimate]
-    phase: str
-    mission_time_s: float | None
-    reason: str = ""
-    missing: list[str] = field(default_factory=list)
-    turns: int = 0
-    buffers: int = 0
-    buffers_lost: int = 0
-    measurements: int = 0
-    measurements_untagged: int = 0
-    t_end: float | None = None
-    refine_log: list = field(default_factory=list)
-
-    @property
-    def found(self) -> list[str]:
-        return [u for u, e in self.estimates.items() if e.found]
-
-    def to_dict(self) -> dict:
-        return {
-            "phase": self.phase, "mission_time_s": self.mission_time_s, "reason": self.reason,
-            "missing": self.missing, "turns": self.turns, "buffers": self.buffers,
-            "buffers_lost": self.buffers_lost, "measurements": self.measurements,
-            "measurements_untagged": self.measurements_untagged, "t_end": self.t_end,
-            "refine": [{"ue_id": u, "t_start": a, "t_end": b} for u, a, b in self.refine_log],
-            "estimates": {u: e.to_dict() for u, e in self.estimates.items()},
-        }  # fmt: skip
-
-    @classmethod
-    def from_dict(cls, d: dict) -> FlightResult:
-        return cls(
-            estimates={u: UeEstimate.from_dict(e) for u, e in d["estimates"].items()}, phase=d["phase"],
-            mission_time_s=d["mission_time_s"], reason=d.get("reason", ""), missing=list(d.get("missing", [])),
-            turns=d.get("turns", 0), buffers=d.get("buffers", 0), buffers_lost=d.get("buffers_lost", 0),
-            measurements=d.get("measurements", 0), measurements_untagged=d.get("measurements_untagged", 0),
-            t_end=d.get("t_end"),
-            refine_log=[(r["ue_id"], r["t_start"], r["t_end"]) for r in d.get("refine", [])],
-        )  # fmt: skip
 
 
 class _Clock:
@@ -134,16 +88,22 @@ class Flight:
                  configure_sdr: bool = True):  # fmt: skip
         self.cfg = mission
         self.log = FlightLog(log_path) if log_path else None
+        self.sdr_source = sdr if isinstance(sdr, str) else None
         if isinstance(sdr, str):
             from onboard.sdr import open_sdr
 
             sdr = open_sdr(sdr)
         self.sdr = sdr
+        self.configure_sdr = configure_sdr
         self.radio = self._configure_sdr() if configure_sdr else self._read_radio()
         self.receiver = receiver if receiver is not None else self._build_receiver()
         self.vehicle = Vehicle(mavlink_url, mission, on_receive=self._on_rx, on_send=self._on_tx)
         self.localiser = Localiser(mission)
-        self.mission = Mission(mission, self.vehicle, self.localiser, on_phase=self._on_phase, on_event=self._event)
+        self.mission = Mission(mission, self.vehicle, self.localiser, on_phase=self._on_phase, on_event=self._event,
+                               on_text=self._text, on_operator=self._on_operator)  # fmt: skip
+        self.reporter = MavlinkReporter(self.vehicle, self.mission, self.localiser, mission, mission.gcs.period_s)
+        self.sdr_link = SdrLink(self.sdr, self._reopen_sdr if self.sdr_source else None, mission.safety.sdr_lost_s,
+                                on_event=self._event, on_text=self._text)  # fmt: skip
         self.gcs = GcsSender(gcs) if isinstance(gcs, str | tuple) else gcs
         self.clock = _Clock()
         self.turn = 0
@@ -201,6 +161,16 @@ class Flight:
                                float(get("rx_hardwaregain_chan1", r.gains_db[1]))],
         }  # fmt: skip
 
+    def _reopen_sdr(self):
+        """Open the SDR again from its URI (after a USB disconnect) and write the mission's radio settings."""
+        from onboard.sdr import close_sdr, open_sdr
+
+        close_sdr(self.sdr)
+        self.sdr = open_sdr(self.sdr_source)
+        if self.configure_sdr:
+            self._configure_sdr()
+        return self.sdr
+
     def _build_receiver(self):
         from onboard.dsp.receiver import SrsReceiver, UeSrs
 
@@ -226,6 +196,13 @@ class Flight:
         if self.log is not None:
             self.log.log(msg, level)
 
+    def _text(self, severity: int, text: str) -> None:
+        self.reporter.text(severity, text)
+
+    def _on_operator(self, action: dict) -> None:
+        if self.log is not None:
+            self.log.write("/operator", action, t=action["t"])
+
     def _on_phase(self, prev: str, phase: str, now: float) -> None:
         if self.log is not None:
             self.log.write("/mission/state", {"t": now, "phase": phase, "previous": prev}, t=now)
@@ -241,15 +218,13 @@ class Flight:
         if self.mission.done or self.ended:
             return False
         try:
-            bufs = self.sdr.rx()
+            bufs = self.sdr_link.rx(self.clock.now if self.clock.now is not None else float(self.turn))
         except (StopIteration, EOFError):
             self.ended = True
             self._event("SDR stream ended")
             return False
-        except (OSError, TimeoutError, RuntimeError, ValueError) as e:
-            bufs = None
+        if bufs is None:
             self.buffers_lost += 1
-            self._event(f"SDR buffer lost: {type(e).__name__}: {e}", "warning")
         self.turn += 1
         self.vehicle.poll()
         now = self.clock.update(self.turn, self.vehicle.time_s)
@@ -259,8 +234,11 @@ class Flight:
         if bufs is not None and len(bufs) > 0:
             self.buffers += 1
             self._process(bufs)
+        if self.sdr_link.lost and now is not None:
+            self.mission.sdr_lost(now, "SDR lost")
         self.mission.step(now, link_ok)
         self.vehicle.service(now)
+        self.reporter.service(now)
         if now is not None:
             if self.mission.collecting and (
                 self._last_est_log is None or now - self._last_est_log >= self.cfg.localise.update_period_s
@@ -367,6 +345,8 @@ class Flight:
             missing=[u for u, e in ests.items() if not e.found], turns=self.turn, buffers=self.buffers,
             buffers_lost=self.buffers_lost, measurements=self.n_measurements,
             measurements_untagged=self.n_untagged, t_end=now, refine_log=list(m.refine_log),
+            operator_actions=list(m.auth.actions), timeline=list(m.timeline), sdr_errors=self.sdr_link.errors,
+            sdr_reopens=self.sdr_link.reopens,
         )  # fmt: skip
 
     def run(self, max_turns: int | None = None) -> FlightResult:

@@ -6,8 +6,17 @@ and checks on later turns what the vehicle answered (COMMAND_ACK, HEARTBEAT mode
 the command timed out (retried by ``Vehicle.service``). Robustness (issue #6): a UE never heard is reported
 missing and skipped; lost SDR buffers only mean fewer measurements; over a MAVLink outage the mission holds
 (the autopilot keeps its last GUIDED target) and resumes when telemetry returns; low battery, the mission time
-limit, or the autopilot switching to RTL/LAND on its own end the search with the estimates collected so far.
-A pilot switching to another mode (LOITER, …) pauses the mission until GUIDED returns.
+limit or a lost SDR end the search with the estimates collected so far.
+
+Operator authority (issue #13, :mod:`onboard.operator`): a mode the mission did not command pauses it, at any
+phase (before arming it then neither arms nor takes off); an RTL or LAND it did not command (the operator's or
+an autopilot failsafe's) ends the search (reason ``operator RTL`` / ``operator LAND``); nothing is re-commanded
+while paused; MAV_CMD_DO_PAUSE_CONTINUE addressed to us pauses (param1 0: one position target where the vehicle
+is, then nothing) and resumes (param1 1: the mission sets GUIDED itself and goes on where it was, also after an
+operator RTL while still airborne with the battery above ``safety.battery_rtl_percent``). Every timer counts the
+mission clock (``Authority.active_s``), frozen while paused. After a disarm the mission never loops re-arming: at
+most :data:`onboard.operator.MAX_REARM` re-arms after an autopilot disarm on the ground before take-off, none
+after an operator's or a failsafe's.
 """
 
 from __future__ import annotations
@@ -17,13 +26,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["FLIGHT_PHASES", "PHASES", "Mission", "hexagon"]
+from onboard.operator import MAX_REARM, SEVERITY, Authority, OperatorAuthority
+
+__all__ = ["FLIGHT_PHASES", "PHASES", "PREFLIGHT_PHASES", "Mission", "hexagon"]
 
 PHASES = (
     "INIT", "WAIT_GNSS", "GUIDED", "ARM", "TAKEOFF", "CENTRE", "PERIMETER", "INITIAL", "REFINE", "REPORT", "RTL",
     "DONE", "ABORTED",
 )  # fmt: skip
 FLIGHT_PHASES = ("TAKEOFF", "CENTRE", "PERIMETER", "INITIAL", "REFINE")
+PREFLIGHT_PHASES = ("INIT", "WAIT_GNSS", "GUIDED", "ARM")
 COLLECT_PHASES = ("CENTRE", "PERIMETER", "INITIAL", "REFINE")
 RETRY_S = 2.0
 
@@ -34,7 +46,7 @@ def hexagon(centre, radius: float, theta0: float, k: int) -> tuple[float, float]
     return (centre[0] + radius * math.cos(a), centre[1] + radius * math.sin(a))
 
 
-class Mission:
+class Mission(OperatorAuthority):
     """The §IV-E workflow over a :class:`onboard.vehicle.Vehicle` and a :class:`onboard.localise.Localiser`.
 
     Attributes
@@ -42,28 +54,41 @@ class Mission:
     phase : one of :data:`PHASES`
     estimates : dict ue_id → UeEstimate (the latest computed); ``final`` once REPORT has run
     missing : UE ids never heard (reported missing)
-    reason : why the search ended (``complete``, ``low battery``, ``time limit``, ``autopilot RTL`` …)
+    reason : why the search ended (``complete``, ``low battery``, ``time limit``, ``operator RTL``, ``SDR lost`` …)
+    auth : :class:`onboard.operator.Authority` (pause state, the mission clock, the operator actions)
+    timeline : ``{t, event, phase, detail}`` per phase change, pause, resume and end of the search (vehicle time)
+    mt : the mission clock (s of unpaused vehicle time): what every timer counts
+
+    Callbacks: ``on_phase(prev, phase, t)``, ``on_event(message, level)`` (the log), ``on_text(severity, text)``
+    (STATUSTEXT for the ground station, ≤ 50 characters), ``on_operator(action dict)``.
     """
 
-    def __init__(self, config, vehicle, localiser, on_phase: Callable | None = None, on_event: Callable | None = None):
+    def __init__(self, config, vehicle, localiser, on_phase: Callable | None = None, on_event: Callable | None = None,
+                 on_text: Callable | None = None, on_operator: Callable | None = None):  # fmt: skip
         self.cfg = config
         self.v = vehicle
         self.loc = localiser
         self.on_phase = on_phase
         self.on_event = on_event
+        self.on_text = on_text
+        self.auth = Authority(on_action=on_operator)
         self.phase = "INIT"
         self.phase_t: float | None = None
+        self.phase_mt = 0.0
+        self.mt = 0.0
         self.t_start: float | None = None
         self.t_armed: float | None = None
+        self.armed_mt: float | None = None
         self.t_done: float | None = None
         self.estimates: dict = {}
         self.final = False
         self.missing: list[str] = []
         self.reason = ""
-        self.paused = False
+        self.timeline: list[dict] = []
         self.target: tuple[float, float] | None = None
         self._target_sent: tuple[float, float, float] | None = None  # (e, n, t)
         self._waypoints: list[tuple[float, float]] = []
+        self._n_waypoints = 0
         self._queue: list[str] = []
         self._refined: list[str] = []
         self._hex_centres: dict[str, tuple[float, float]] = {}  # refined UE → its hexagon's last centre (m)
@@ -75,6 +100,11 @@ class Mission:
         self._last_update: float | None = None
         self._sent: dict[str, float] = {}
         self.refine_log: list[tuple[str, float, float]] = []  # (ue, t_start, t_end)
+        self._airborne = False  # armed and above 1 m at some point
+        self._rearms = 0
+        self._resume_phase: str | None = None  # the phase an operator RTL/LAND cut short (resumable)
+        self._cut: str | None = None  # the UE whose refinement it cut short
+        self._climb_by_goto = False  # resumed during take-off: climb with a position target
 
     # ---------------------------------------------------------------------------------------------------------
     @property
@@ -86,12 +116,54 @@ class Mission:
     def done(self) -> bool:
         return self.phase in ("DONE", "ABORTED")
 
+    @property
+    def paused(self) -> bool:
+        return self.auth.paused
+
+    def progress(self) -> float:
+        """Rough mission progress, %: 0–5 before take-off and climbing, 5–10 to the centre, 10–40 the perimeter
+        (vertices reached), 40–95 the refinement (UEs done plus the current hexagon's vertices), 95 on the way home,
+        100 done."""
+        p = self.phase
+        if p in ("DONE", "ABORTED"):
+            return 100.0
+        if p in ("REPORT", "RTL"):
+            return 95.0
+        if p == "REFINE":
+            total = max(1, len(self._refined) + len(self._queue) + (self.refining is not None))
+            part = self._k / max(1, 6 * self.cfg.refine.laps) if self.refining is not None else 0.0
+            return 40.0 + 55.0 * min(1.0, (len(self._refined) + part) / total)
+        if p == "PERIMETER":
+            n = max(1, self._n_waypoints)
+            return 10.0 + 30.0 * (n - len(self._waypoints)) / n
+        if p in ("CENTRE", "INITIAL"):
+            return 5.0 if p == "CENTRE" else 40.0
+        return 5.0 * PHASES.index(p) / PHASES.index("CENTRE")
+
     def _event(self, msg: str, level: str = "info") -> None:
         if self.on_event is not None:
             self.on_event(msg, level)
 
+    def _text(self, severity: str, text: str) -> None:
+        """A STATUSTEXT for the ground station (``SRS: `` + text, cut to 50 characters)."""
+        if self.on_text is not None:
+            self.on_text(SEVERITY[severity], ("SRS: " + text)[:50])
+
+    def _mark(self, now: float, event: str, detail: str = "") -> None:
+        self.timeline.append({"t": now, "event": event, "phase": self.phase, "detail": detail})
+
     def _go(self, phase: str, now: float) -> None:
-        prev, self.phase, self.phase_t = self.phase, phase, now
+        prev, self.phase, self.phase_t, self.phase_mt = self.phase, phase, now, self.mt
+        self._mark(now, "phase", self.reason if phase in ("RTL", "DONE", "ABORTED") else "")
+        if phase == "RTL":
+            self._text("info" if self.reason == "complete" else "warning", f"RTL ({self.reason})")
+        elif phase == "ABORTED":
+            self._text("error", f"ABORTED: {self.reason}")
+        elif phase == "DONE":
+            n = sum(1 for e in self.estimates.values() if e.found)
+            self._text("info", f"DONE, {n}/{len(self.cfg.ues)} found ({self.reason})")
+        elif phase != "REPORT":
+            self._text("info", phase)
         if self.on_phase is not None:
             self.on_phase(prev, phase, now)
 
@@ -101,6 +173,10 @@ class Mission:
             self._sent[key] = now
             return True
         return False
+
+    def _set_mode(self, mode: str, now: float) -> None:
+        self.auth.commanded(mode)
+        self.v.set_mode(mode, now)
 
     def _goto(self, e: float, n: float, now: float) -> None:
         self.target = (e, n)
@@ -126,21 +202,28 @@ class Mission:
         if self.t_start is None:
             self.t_start = now
             self.phase_t = now
-        if not link_ok:
-            return  # hold: nothing we could send would arrive, telemetry is stale
+        self.mt = self.auth.tick(now)
+        if self.v.armed and self.v.rel_alt > 1.0:
+            self._airborne = True
+        self._operator(now)
+        if self.done or not link_ok:
+            return  # over; or hold: nothing we could send would arrive, telemetry is stale
+        if self.paused:
+            self._while_paused(now)
+            return
         getattr(self, "_" + self.phase.lower())(now)
         if self.phase in FLIGHT_PHASES:
             self._safety(now)
 
     def _safety(self, now: float) -> None:
         v, s = self.v, self.cfg.safety
-        mode = v.mode
-        if mode in ("RTL", "LAND") and self.phase != "TAKEOFF":
-            self._event(f"autopilot switched to {mode}: ending the search")
-            self._finish(now, f"autopilot {mode}", rtl=False)
+        if self._airborne and not v.armed:
+            self._event("disarmed in flight (operator or failsafe)", "error")
+            self._finish(now, "disarmed by operator or failsafe", rtl=False)
+            self._landed(now)
             return
-        if self.phase != "TAKEOFF":
-            self.paused = mode != "GUIDED"
+        if v.mode != "GUIDED" and v.mode is not None and self._due("mode", now, 5.0):
+            self._set_mode("GUIDED", now)  # after a resume, until the autopilot has taken it
         low = (v.battery_pct is not None and v.battery_pct <= s.battery_rtl_percent) or (
             s.battery_rtl_voltage_v > 0 and v.voltage_v is not None and v.voltage_v <= s.battery_rtl_voltage_v
         )
@@ -148,16 +231,28 @@ class Mission:
             self._event(f"low battery ({v.battery_pct} %, {v.voltage_v} V): returning home", "warning")
             self._finish(now, "low battery")
             return
-        if self.t_armed is not None and now - self.t_armed > self.cfg.flight.max_mission_s:
+        if self.armed_mt is not None and self.mt - self.armed_mt > self.cfg.flight.max_mission_s:
             self._event("mission time limit reached: returning home", "warning")
             self._finish(now, "time limit")
 
+    def sdr_lost(self, now: float, why: str = "SDR lost") -> None:
+        """The SDR has not worked for ``safety.sdr_lost_s``: end the search (RTL), or abort before take-off."""
+        if self.done or self.phase in ("REPORT", "RTL") or self.paused:
+            return  # over, already going home, or the operator's (acted on when resumed)
+        if self.phase in PREFLIGHT_PHASES:
+            self._abort(now, why)
+        else:
+            self._event(f"{why}: returning home", "error")
+            self._finish(now, why)
+
     def _finish(self, now: float, reason: str, rtl: bool = True) -> None:
         self.reason = reason
-        self._report(now)
-        if not rtl:
-            self._go("RTL", now)
-            self._sent["rtl"] = now  # the autopilot is already coming home
+        self._report(now, rtl)
+
+    def _landed(self, now: float) -> None:
+        self.t_done = now
+        self._event("landed and disarmed")
+        self._go("DONE", now)
 
     # --- phases -----------------------------------------------------------------------------------------------
     def _init(self, now):
@@ -168,30 +263,30 @@ class Mission:
         if self.v.position_ready:
             self._event(f"position ready (fix {self.v.fix_type}, {self.v.satellites} satellites)")
             self._go("GUIDED", now)
-        elif now - self.phase_t > self.cfg.flight.arm_timeout_s:
+        elif self.mt - self.phase_mt > self.cfg.flight.arm_timeout_s:
             self._abort(now, "no GNSS position")
 
     def _guided(self, now):
         if self.v.mode == "GUIDED" or ("mode" in self._sent and self.v.command_status(176) == "accepted"):
             self._go("ARM", now)
-        elif now - self.phase_t > self.cfg.flight.arm_timeout_s:
+        elif self.mt - self.phase_mt > self.cfg.flight.arm_timeout_s:
             self._abort(now, "autopilot refused GUIDED")
         elif self._due("mode", now):
-            self.v.set_mode("GUIDED", now)
+            self._set_mode("GUIDED", now)
 
     def _arm(self, now):
         v = self.v
-        if v.mode != "GUIDED" and v.mode is not None and now - self.phase_t > 2.5:
+        if v.mode != "GUIDED" and v.mode is not None and self.mt - self.phase_mt > 2.5:
             self._sent.pop("mode", None)
             self._go("GUIDED", now)
             return
         if v.armed or v.command_status(400) == "accepted":
-            self.t_armed = now
+            self.t_armed, self.armed_mt = now, self.mt
             self._go("TAKEOFF", now)
             v.takeoff(self.cfg.flight.altitude_m, now)
             self._sent["takeoff"] = now
             return
-        if now - self.phase_t > self.cfg.flight.arm_timeout_s:
+        if self.mt - self.phase_mt > self.cfg.flight.arm_timeout_s:
             self._abort(now, "arming refused: " + (v.statustext[-1] if v.statustext else "no reason given"))
             return
         st = v.command_status(400)
@@ -200,31 +295,41 @@ class Mission:
 
     def _takeoff(self, now):
         v, f = self.v, self.cfg.flight
-        if not v.armed and v.command_status(22) != "pending" and now - self.phase_t > 3.0:
-            self._event("disarmed before take-off: arming again", "warning")
+        if not v.armed and v.command_status(22) != "pending" and self.mt - self.phase_mt > 3.0:
+            if self._airborne:
+                return  # disarmed after leaving the ground: _safety ends the mission
+            if self._rearms >= MAX_REARM:
+                self._abort(now, f"disarmed before take-off ({self._rearms + 1} times)")
+                return
+            self._rearms += 1
+            self._event(f"disarmed before take-off: arming again ({self._rearms}/{MAX_REARM})", "warning")
             self._go("ARM", now)
             return
         if v.rel_alt >= f.altitude_m - max(1.0, 0.05 * f.altitude_m):
+            self._climb_by_goto = False
             v.change_speed(f.speed_m_s, now)
             self._go("CENTRE", now)
             self._goto(0.0, 0.0, now)
             return
-        if now - self.phase_t > f.takeoff_timeout_s:
+        if self.mt - self.phase_mt > f.takeoff_timeout_s:
             self._event("take-off timed out", "error")
             self._finish(now, "take-off timeout")
+            return
+        if self._climb_by_goto and v.enu is not None:  # resumed in the air: NAV_TAKEOFF needs the ground
+            if self._due("climb", now):
+                v.goto(v.enu[0], v.enu[1], f.altitude_m)
             return
         failed = v.command_status(22) in ("denied", "temporarily_rejected", "failed", "timeout")
         if failed and self._due("takeoff", now):
             v.takeoff(f.altitude_m, now)
 
     def _centre(self, now):
-        if self.paused:
-            return
         if self._reached(0.0, 0.0):
             poly = self.cfg.area.polygon_enu
             e, n = self.v.enu[:2]
             i0 = int(np.argmin([math.hypot(p[0] - e, p[1] - n) for p in poly]))
             self._waypoints = [poly[(i0 + k) % len(poly)] for k in range(len(poly) + 1)]
+            self._n_waypoints = len(self._waypoints)
             self._event(f"perimeter scan: {len(poly)} vertices")
             self._go("PERIMETER", now)
             self._goto(*self._waypoints[0], now)
@@ -232,8 +337,6 @@ class Mission:
             self._goto(0.0, 0.0, now)
 
     def _perimeter(self, now):
-        if self.paused:
-            return
         while self._waypoints and self._reached(*self._waypoints[0]):
             self._waypoints.pop(0)
         if self._waypoints:
@@ -285,11 +388,11 @@ class Mission:
             self._next_ue(now)
             return
         self.refining = u
-        self._refine_t0 = now
+        self._refine_t0, self._refine_mt0 = now, self.mt
         self._hex_centre = self.loc.estimate(u, now, fit=steer_fit).position
         self._theta0 = math.atan2(n - self._hex_centre[1], e - self._hex_centre[0])
         self._k = 0
-        self._last_update = now
+        self._last_update = self.mt
         self._event(f"refining {u} around ({self._hex_centre[0]:.1f}, {self._hex_centre[1]:.1f}) m")
         if self.phase != "REFINE":
             self._go("REFINE", now)
@@ -307,29 +410,27 @@ class Mission:
         return min(near, key=lambda vd: vd[1]) if near else None
 
     def _refine(self, now):
-        if self.paused:
-            return
         r = self.cfg.refine
         u = self.refining
         wp = hexagon(self._hex_centre, r.radius_m, self._theta0, self._k)
         reached = self._reached(*wp)
-        if reached or now - self._last_update >= r.update_period_s:
+        if reached or self.mt - self._last_update >= r.update_period_s:
             est = self.loc.estimate(u, now, fit=self.cfg.localise.steer == "path_loss")
             if est.position is not None:
                 self._hex_centre = est.position  # the pattern follows the estimate
-            self._last_update = now
+            self._last_update = self.mt
         if reached:
             self._k += 1
             if self._k > 6 * r.laps:
                 self._next_ue(now)
                 return
-        if now - self._refine_t0 > r.timeout_s:
+        if self.mt - self._refine_mt0 > r.timeout_s:
             self._event(f"refinement of {u} timed out", "warning")
             self._next_ue(now)
             return
         self._goto(*hexagon(self._hex_centre, r.radius_m, self._theta0, self._k), now)
 
-    def _report(self, now):
+    def _report(self, now, rtl: bool = True):
         self.estimates = self.loc.estimates(now, final=True)
         self.missing = [u for u, e in self.estimates.items() if not e.found]
         self.final = True
@@ -338,18 +439,17 @@ class Mission:
             self.refining = None
         self._go("REPORT", now)
         self._go("RTL", now)
-        self.v.set_mode("RTL", now)
-        self._sent["rtl"] = now
+        if rtl:
+            self._set_mode("RTL", now)
+        self._sent["rtl"] = now  # sent, or the autopilot is already coming home
 
     def _rtl(self, now):
         v = self.v
         if not v.armed and (v.mode in ("RTL", "LAND") or v.rel_alt < 1.0 or now - self.phase_t > 5.0):
-            self.t_done = now
-            self._event("landed and disarmed")
-            self._go("DONE", now)
+            self._landed(now)
             return
         if v.mode not in ("RTL", "LAND") and v.armed and self._due("rtl", now):
-            v.set_mode("RTL", now)
+            self._set_mode("RTL", now)  # not acknowledged yet (a mode someone else set pauses the mission)
 
     def _abort(self, now, why: str):
         self.reason = why

@@ -270,6 +270,7 @@ class SafetyConfig:
     battery_rtl_percent: float = 25.0
     battery_rtl_voltage_v: float = 0.0
     link_lost_s: float = 3.0
+    sdr_lost_s: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -570,6 +571,7 @@ def _safety(t: _Table) -> SafetyConfig:
         battery_rtl_percent=t.number("battery_rtl_percent", 25.0, lo=0.0, hi=100.0),
         battery_rtl_voltage_v=t.number("battery_rtl_voltage_v", 0.0, lo=0.0, hi=60.0),
         link_lost_s=t.number("link_lost_s", 3.0, lo=0.1),
+        sdr_lost_s=t.number("sdr_lost_s", 30.0, lo=1.0, why=" (s without a working SDR before the search ends)"),
     )
     t.finish()
     return c

@@ -45,6 +45,9 @@ class CommandState:
     result: int | None = None
 
 
+# commands by which an operator takes the vehicle from the mission (seen when the router forwards them to us)
+_OPERATOR_COMMANDS = {mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                      mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_PAUSE_CONTINUE}
 _RESULTS = {0: "accepted", 1: "temporarily_rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in_progress",
             6: "cancelled"}  # fmt: skip
 
@@ -137,6 +140,7 @@ class Vehicle:
         self.home: tuple[float, float, float] | None = None
         self.landed_state = 0
         self.statustext: deque[str] = deque(maxlen=20)
+        self.statustext_t: float | None = None  # vehicle time of the newest STATUSTEXT
         self.n_received = 0
         self.n_received_turn = 0
         self.last_position_t: float | None = None
@@ -149,6 +153,12 @@ class Vehicle:
         self._last_hb_out: float | None = None
         self._heartbeats_since_request = 0
         self._pre_turns = 0
+        # what others did (onboard.operator reads and clears these each turn)
+        self.mode_changes: list[tuple[float | None, str | None, str]] = []  # (vehicle t, old, new), HEARTBEAT
+        self.arm_changes: list[tuple[float | None, bool]] = []  # (vehicle t, armed), HEARTBEAT
+        self.gcs_commands: list = []  # COMMAND_LONG / COMMAND_INT addressed to us (our sysid and compid)
+        self.gcs_seen: deque[tuple[float | None, int, int, str, int | None]] = deque(maxlen=20)
+        # ↑ (t, sysid, compid, message type, command or mode) of operator messages to the autopilot
 
     # ---------------------------------------------------------------------------------------------------------
     @property
@@ -172,7 +182,9 @@ class Vehicle:
                 if t != "HEARTBEAT" or m.autopilot == mav.MAV_AUTOPILOT_INVALID or m.type == mav.MAV_TYPE_GCS:
                     continue
                 self.target_system, self.target_component = m.get_srcSystem(), m.get_srcComponent()
-            if m.get_srcSystem() != self.target_system:
+            if m.get_srcSystem() != self.target_system or m.get_srcComponent() == self.mission.mavlink.source_component:
+                if self._from_other(t, m) and self.on_receive is not None:
+                    self.on_receive(m)
                 continue
             if t == "HEARTBEAT" and m.get_srcComponent() != self.target_component:
                 continue  # another component of the vehicle (gimbal, camera, us)
@@ -235,9 +247,15 @@ class Vehicle:
             if self.time_s is None or ts > self.time_s:
                 self.time_s = ts
         if t == "HEARTBEAT":
+            mode, armed = int(m.custom_mode), bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            if self.heartbeat_seen:  # the first HEARTBEAT is the baseline, not a change
+                if mode != self.custom_mode:
+                    self.mode_changes.append((self.time_s, self.mode, MODE_NAMES.get(mode, str(mode))))
+                if armed != self.armed:
+                    self.arm_changes.append((self.time_s, armed))
             self.heartbeat_seen = True
-            self.custom_mode = int(m.custom_mode)
-            self.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.custom_mode = mode
+            self.armed = armed
             self.system_status = int(m.system_status)
             self._heartbeats_since_request += 1
         elif t == "GLOBAL_POSITION_INT":
@@ -269,11 +287,39 @@ class Vehicle:
             self.landed_state = int(m.landed_state)
         elif t == "STATUSTEXT":
             self.statustext.append(str(m.text).rstrip("\x00"))
+            self.statustext_t = self.time_s
         elif t == "COMMAND_ACK":
+            if not self._for_us(m):
+                return  # a router shows us the autopilot's answers to ground stations too
             c = self.commands.get(int(m.command))
             if c is not None and c.status in ("pending", "in_progress"):
                 c.result = int(m.result)
                 c.status = _RESULTS.get(c.result, f"result_{c.result}")
+
+    def _for_us(self, m) -> bool:
+        """A message whose target (if it has one; 0 = broadcast) is our system and component."""
+        mc = self.mission.mavlink
+        return getattr(m, "target_system", 0) in (0, mc.source_system) and getattr(m, "target_component", 0) in (
+            0, mc.source_component)  # fmt: skip
+
+    def _from_other(self, t: str, m) -> bool:
+        """A message from someone other than the autopilot (a ground station, through the router): commands
+        addressed to our component are queued in :attr:`gcs_commands`; operator commands to the autopilot (mode,
+        reposition, arm, RTL, land) are remembered in :attr:`gcs_seen` to tell who changed the mode."""
+        mc = self.mission.mavlink
+        if m.get_srcSystem() == mc.source_system and m.get_srcComponent() == mc.source_component:
+            return False  # our own message echoed back
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            if m.target_system == mc.source_system and m.target_component == mc.source_component:
+                self.gcs_commands.append(m)
+                return True
+            if m.target_component in (0, 1) and int(m.command) in _OPERATOR_COMMANDS:
+                self.gcs_seen.append((self.time_s, m.get_srcSystem(), m.get_srcComponent(), t, int(m.command)))
+                return True
+        elif t == "SET_MODE":
+            self.gcs_seen.append((self.time_s, m.get_srcSystem(), m.get_srcComponent(), t, int(m.custom_mode)))
+            return True
+        return False
 
     def _on_attitude(self, ts: float, roll: float, pitch: float, yaw: float) -> None:
         self.attitude = (roll, pitch, yaw)
@@ -348,6 +394,15 @@ class Vehicle:
             return  # the link is down: retries and the mission's timeouts take care of it
         if self.on_send is not None:
             self.on_send(msg)
+
+    def send(self, msg) -> None:
+        """Send any MAVLink message on our link (the router shows it to every ground station)."""
+        self._send(msg)
+
+    def ack(self, cmd, result: int) -> None:
+        """COMMAND_ACK for a ground station's command ``cmd`` (a pymavlink COMMAND_LONG/INT) addressed to us."""
+        self._send(mav.MAVLink_command_ack_message(int(cmd.command), result, 0, 0, cmd.get_srcSystem(),
+                                                   cmd.get_srcComponent()))  # fmt: skip
 
     def command(self, command: int, *params: float, now: float | None) -> CommandState:
         """Send COMMAND_LONG (up to 7 params); its ACK is matched by command id in :meth:`poll`."""
