@@ -303,6 +303,9 @@ class Mission(OperatorAuthority):
                 return
             self._rearms += 1
             self._event(f"disarmed before take-off: arming again ({self._rearms}/{MAX_REARM})", "warning")
+            for cmd in (400, 22):  # the old ACKs do not count for the new attempt
+                v.commands.pop(cmd, None)
+            self._sent.pop("arm", None)
             self._go("ARM", now)
             return
         if v.rel_alt >= f.altitude_m - max(1.0, 0.05 * f.altitude_m):

@@ -198,7 +198,7 @@ class OperatorAuthority:
         a.paused, a.pause_reason = True, reason
         self._mark(t, "pause", reason)
         self._event(f"mission paused: {reason}", "warning")
-        self._text(severity, f"paused: {reason}")
+        self._text(severity, reason if reason.startswith("paused") else f"paused: {reason}")
         v = self.v
         if hold and self.phase in FLIGHT + ("REPORT", "RTL") and v.armed and v.enu is not None:
             self.v.goto(v.enu[0], v.enu[1], max(v.enu[2], 1.0))  # GUIDED hold where it is, as ArduCopter pauses

@@ -90,6 +90,29 @@ class ScriptedCopter:
                 self.received.append((self.t, m))
                 self.handle(m)
 
+    def gcs_send(self, msg, sysid=255, compid=190):
+        """Route a ground station's message to onboard, as the router does (packed with the GCS's ids)."""
+        if self.peer is not None:
+            gcs = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            self.sock.sendto(msg.pack(gcs), self.peer)
+
+    def pause_continue(self, continue_: int, sysid=255, compid=190):
+        """MAV_CMD_DO_PAUSE_CONTINUE from a ground station to the onboard computer (1/191)."""
+        self.gcs_send(mav.MAVLink_command_long_message(1, 191, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0, continue_,
+                                                       0, 0, 0, 0, 0, 0), sysid, compid)  # fmt: skip
+
+    def reposition(self, e, n, alt):
+        """A ground station's "fly here" (DO_REPOSITION with the change-mode flag) as ArduCopter applies it."""
+        self.set_mode(GUIDED)
+        self.target = np.array([e, n, alt])
+
+    def text(self, severity, text):
+        self.send(mav.MAVLink_statustext_message(severity, text.encode()))
+
+    def from_onboard(self, mtype):
+        """Messages of ``mtype`` onboard sent on its link."""
+        return [(t, m) for t, m in self.received if m.get_type() == mtype]
+
     def ack(self, cmd, result):
         self.send(mav.MAVLink_command_ack_message(cmd, result))
 

@@ -42,6 +42,7 @@ def fly(mission=None, copter=None, sdr_kw=None, rx_kw=None, ues=SIX_UES, max_tur
             if not alive:
                 break
         res = f.close()
+        copter.drain_input()  # what onboard sent on its last turn
     finally:
         copter.close()
     return res, phases, copter, f
@@ -130,24 +131,27 @@ def test_low_battery_returns_home_with_what_it_has():
     assert any(e.found for e in res.estimates.values())  # the estimates collected so far are reported
 
 
-def test_pilot_takeover_pauses_and_autopilot_rtl_ends_the_search():
+def test_pilot_takeover_pauses_a_guided_switch_does_not_resume_and_autopilot_rtl_ends_the_search():
+    """Operator authority (issue #13; more in test_operator.py): LOITER pauses; switching back to GUIDED does not
+    resume (only MAV_CMD_DO_PAUSE_CONTINUE does); an RTL the mission did not command ends the search."""
     c = ScriptedCopter()
-    state = {"paused_seen": False}
+    state = {}
 
     def hook(f, copter):
         if f.mission.phase == "PERIMETER" and copter.t > 50 and copter.mode == GUIDED and "loiter" not in state:
             state["loiter"] = copter.t
             copter.set_mode(LOITER)
-        if "loiter" in state and copter.mode == LOITER and copter.t > state["loiter"] + 5:
-            state["paused_seen"] |= f.mission.paused
+        if "loiter" in state and "guided" not in state and copter.t > state["loiter"] + 5:
+            state["guided"] = copter.t
             copter.set_mode(GUIDED)
-        if f.mission.phase == "REFINE" and "rtl" not in state:
-            state["rtl"] = copter.t
+        if "guided" in state and "rtl" not in state and copter.t > state["guided"] + 5:
+            state["rtl"] = (copter.t, f.mission.paused, f.mission.phase)
             copter.set_mode(RTL)  # e.g. the autopilot's own failsafe
 
     res, phases, copter, _ = fly(copter=c, hook=hook)
-    assert state["paused_seen"]
-    assert res.reason == "autopilot RTL" and res.phase == "DONE"
+    assert state["rtl"][1:] == (True, "PERIMETER")
+    assert res.reason == "operator RTL" and res.phase == "DONE"
+    assert "REFINE" not in [p for _, p in phases]
 
 
 def test_path_loss_estimate_can_steer_and_refinement_can_be_skipped():
