@@ -17,13 +17,14 @@ topic              encoding / schema      payload
                                           zstd level 1 (lossless; ~3x cheaper than the chunk's level-3 zstd on
                                           12-bit samples, ~5 % larger); no ``packing``: the plain bytes
 ``/mavlink/in``    json ``lawnhil.Mavlink``  every MAVLink message as received (pymavlink ``to_dict()``)
-``/mavlink/out``   json ``lawnhil.Mavlink``  every MAVLink message sent
+``/mavlink/out``   json ``lawnhil.Mavlink``  every MAVLink message sent (also the ground-station reports)
 ``/uav/fix``       json ``foxglove.LocationFix``  the UAV (GLOBAL_POSITION_INT)
 ``/measurements``  json ``lawnhil.Measurements``  per turn: the receiver's measurements with the UAV position
 ``/sync``          json ``lawnhil.SyncEvent``  receiver sync events (when the receiver reports them)
 ``/estimates``     json ``lawnhil.Estimates``  per UE both estimates (``UeEstimate.to_dict``)
 ``/ue/estimate``   json ``foxglove.LocationFix``  the steering estimate of each UE (frame_id = UE id)
 ``/mission/state`` json ``lawnhil.MissionState``  phase changes
+``/operator``      json ``lawnhil.OperatorAction``  every operator action ``{t, action, mode, by, detail}``
 ``/log``           json ``foxglove.Log``      human-readable events
 ``/result``        json ``lawnhil.Result``    the final ``FlightResult.to_dict()``
 =================  =====================  ===================================================================
@@ -131,6 +132,18 @@ SCHEMAS: dict[str, dict] = {
         "type": "object",
         "properties": {"t": {"type": "number"}, "phase": {"type": "string"}, "previous": {"type": "string"}},
     },
+    "lawnhil.OperatorAction": {
+        "title": "lawnhil.OperatorAction",
+        "description": "An operator action seen by onboard (onboard.operator): mode change, arm/disarm, pause/resume",
+        "type": "object",
+        "properties": {
+            "t": {"type": ["number", "null"]},
+            "action": {"type": "string"},
+            "mode": {"type": ["string", "null"]},
+            "by": {"type": "string"},
+            "detail": {"type": "string"},
+        },
+    },
     "lawnhil.Result": {
         "title": "lawnhil.Result",
         "description": "FlightResult.to_dict(): phase, mission time and per-UE estimates",
@@ -147,6 +160,7 @@ TOPIC_SCHEMAS = {
     "/estimates": "lawnhil.Estimates",
     "/ue/estimate": "foxglove.LocationFix",
     "/mission/state": "lawnhil.MissionState",
+    "/operator": "lawnhil.OperatorAction",
     "/log": "foxglove.Log",
     "/result": "lawnhil.Result",
 }

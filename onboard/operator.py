@@ -106,7 +106,7 @@ class Authority:
         return a
 
 
-def last_text(vehicle, t: float | None = None, within_s: float = 30.0) -> str:
+def last_text(vehicle, t: float | None = None, within_s: float = WHO_WINDOW_S) -> str:
     """The autopilot's newest STATUSTEXT if it came within ``within_s`` of vehicle time ``t`` (else "")."""
     if not vehicle.statustext:
         return ""

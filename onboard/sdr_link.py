@@ -76,8 +76,9 @@ class SdrLink:
             return None
         if self.consecutive:
             if self.down:
-                self._say(f"SDR back after {self.down_for(t):.1f} s ({self.consecutive} failed rx, "
-                          f"{self.reopens} re-opens so far)", "info", 6, f"SDR: back after {self.down_for(t):.0f} s")
+                d = self.down_for(t)
+                self._say(f"SDR back after {d:.1f} s ({self.consecutive} failed rx, {self.reopens} re-opens so far)",
+                          "info", 6, f"SRS: SDR back after {d:.0f} s")  # fmt: skip
             self.consecutive, self.down_since, self._next_reopen, self.lost = 0, None, None, False
         return bufs
 
@@ -92,12 +93,12 @@ class SdrLink:
         if self.consecutive == 2:
             self.outages += 1
             self._next_reopen = self.down_since + REOPEN_AFTER_S
-            self._say(f"SDR down ({self.last_error}): reconnecting", "warning", 4, "SDR: lost, reconnecting")
+            self._say(f"SDR down ({self.last_error}): reconnecting", "warning", 4, "SRS: SDR lost, reconnecting")
         down = self.down_for(t)
         if not self.lost and down >= self.lost_s:
             self.lost = True
             self._say(f"SDR lost for {down:.1f} s ({self.errors} errors): giving up", "error", 3,
-                      f"SDR: lost for {down:.0f} s")  # fmt: skip
+                      f"SRS: SDR lost for {down:.0f} s")  # fmt: skip
         if self.reopen_fn is not None and self._next_reopen is not None and t >= self._next_reopen:
             self._next_reopen = t + REOPEN_EVERY_S
             self.reopens += 1

@@ -25,12 +25,12 @@ from tests.onboard.test_flight_peer import (
 )
 
 
-def fly(mission=None, copter=None, sdr_kw=None, rx_kw=None, ues=SIX_UES, max_turns=1500, hook=None):
+def fly(mission=None, copter=None, sdr_kw=None, rx_kw=None, ues=SIX_UES, max_turns=1500, hook=None, log_path=None):
     copter = copter or ScriptedCopter()
     sdr = LockstepSdr(copter, **(sdr_kw or {}))
     rx = SyntheticReceiver(sdr, ues, **(rx_kw or {}))
     cfg = MissionConfig.from_dict(mission or mission_dict(ues))
-    f = Flight(sdr, copter.url, cfg, receiver=rx)
+    f = Flight(sdr, copter.url, cfg, receiver=rx, log_path=log_path)
     phases = []
     try:
         while f.turn < max_turns:

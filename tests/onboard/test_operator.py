@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from onboard.log import iter_topic
 from onboard.mission import PHASES
 from tests.onboard.test_flight_peer import GUIDED, LAND, LOITER, RTL, ScriptedCopter
 from tests.onboard.test_mission import fly
@@ -285,3 +286,32 @@ def test_error_ellipse_axes_and_orientation():
     _, _, ori = error_ellipse([[2.0, 1.9], [1.9, 2.0]])  # along north-east
     assert ori == pytest.approx(45.0)
     assert error_ellipse(None) is None and error_ellipse([[np.nan, 0], [0, 1]]) is None
+
+
+def test_operator_actions_and_the_timeline_are_in_flight_mcap(tmp_path):
+    s = {}
+
+    def hook(f, c):
+        if "loiter" not in s and f.mission.phase == "CENTRE":
+            s["loiter"] = c.t
+            c.set_mode(LOITER)
+        elif "loiter" in s and "resume" not in s and c.t > s["loiter"] + 8:
+            s["resume"] = c.t
+            c.pause_continue(1)
+
+    res, _, c, _ = fly(hook=hook, log_path=tmp_path / "flight.mcap")
+    logged = [m for _, m in iter_topic(tmp_path / "flight.mcap", "/operator")]
+    assert logged == res.operator_actions and [a["action"] for a in logged] == ["mode", "resume"]
+    assert logged[0]["mode"] == "LOITER" and logged[0]["by"] == "unknown"  # an RC switch: no GCS command seen
+    (_, result), = list(iter_topic(tmp_path / "flight.mcap", "/result"))
+    tl = result["timeline"]
+    assert tl == res.timeline and result["operator_actions"] == res.operator_actions
+    pause = next(e for e in tl if e["event"] == "pause")
+    resume = next(e for e in tl if e["event"] == "resume")
+    assert pause["phase"] == resume["phase"] == "CENTRE" and resume["t"] - pause["t"] == pytest.approx(8.0, abs=1.5)
+    assert [e["phase"] for e in tl if e["event"] == "phase"][-1] == "DONE"
+    # the ground-station reports are in /mavlink/out with everything else onboard sent
+    out = {m["mavpackettype"] for _, m in iter_topic(tmp_path / "flight.mcap", "/mavlink/out")}
+    assert {"STATUSTEXT", "NAMED_VALUE_INT", "NAMED_VALUE_FLOAT", "COMMAND_ACK"} <= out
+    ins = [m for _, m in iter_topic(tmp_path / "flight.mcap", "/mavlink/in") if m["mavpackettype"] == "COMMAND_LONG"]
+    assert [(m["srcSystem"], m["command"]) for m in ins] == [(255, mav.MAV_CMD_DO_PAUSE_CONTINUE)]
