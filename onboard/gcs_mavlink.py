@@ -76,6 +76,7 @@ class MavlinkReporter:
         self._found: set[str] = set()
         self._texted: dict[str, tuple[float, tuple[float, float]]] = {}
         self._final_sent = False
+        self._cache: dict[str, tuple] = {}
         self.n_sent = 0
 
     def _tb(self) -> int:
@@ -114,17 +115,20 @@ class MavlinkReporter:
             self._ue(found[self._rr], ests[found[self._rr]])
             self._rr += 1
 
-    def _latlon(self, e) -> tuple[float, float]:
-        lat, lon = self.cfg.area.to_geodetic(*e.position)
-        return float(lat), float(lon)
+    def _derived(self, uid: str, e) -> tuple[float, float, tuple | None]:
+        """lat, lon and the 95 % ellipse of an estimate, cached until the estimate changes (pymap3d is slow)."""
+        c = self._cache.get(uid)
+        if c is None or c[0] is not e:
+            lat, lon = self.cfg.area.to_geodetic(*e.position)
+            c = self._cache[uid] = (e, float(lat), float(lon), error_ellipse(e.cov))
+        return c[1], c[2], c[3]
 
     def _ue(self, uid: str, e) -> None:
         k = self.index[uid]
-        lat, lon = self._latlon(e)
+        lat, lon, ell = self._derived(uid, e)
         self._int(f"U{k}_LAT", round(lat * 1e7))
         self._int(f"U{k}_LON", round(lon * 1e7))
         self._int(f"U{k}_N", e.n_measurements)
-        ell = error_ellipse(e.cov)
         if ell is not None:
             self._float(f"U{k}_A95", ell[0])
             self._float(f"U{k}_B95", ell[1])
@@ -147,8 +151,7 @@ class MavlinkReporter:
                 due = now - last[0] >= ESTIMATE_TEXT_S and moved >= ESTIMATE_TEXT_MOVE_M
             if final or due:
                 self._texted[uid] = (now, tuple(e.position))
-                lat, lon = self._latlon(e)
-                ell = error_ellipse(e.cov)
+                lat, lon, ell = self._derived(uid, e)
                 size = f" {ell[0]:.1f}m" if ell is not None else ""
                 word = "final " if final else ""
                 self.text(6, f"SRS: U{self.index[uid]} {word}{lat:.6f},{lon:.6f}{size}")
