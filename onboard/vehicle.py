@@ -304,19 +304,23 @@ class Vehicle:
 
     def _from_other(self, t: str, m) -> bool:
         """A message from someone other than the autopilot (a ground station, through the router): commands
-        addressed to our component are queued in :attr:`gcs_commands`; operator commands to the autopilot (mode,
+        addressed to our component (and MAV_CMD_DO_PAUSE_CONTINUE broadcast to the vehicle's components, as
+        MAVProxy's ``long`` sends it) are queued in :attr:`gcs_commands`; operator commands to the autopilot (mode,
         reposition, arm, RTL, land) are remembered in :attr:`gcs_seen` to tell who changed the mode."""
         mc = self.mission.mavlink
         if m.get_srcSystem() == mc.source_system and m.get_srcComponent() == mc.source_component:
             return False  # our own message echoed back
         if t in ("COMMAND_LONG", "COMMAND_INT"):
-            if m.target_system == mc.source_system and m.target_component == mc.source_component:
+            to_us = m.target_component == mc.source_component or (
+                m.target_component == 0 and int(m.command) == mav.MAV_CMD_DO_PAUSE_CONTINUE)  # fmt: skip
+            if m.target_system == mc.source_system and to_us:  # component 0: every component of the vehicle
                 self.gcs_commands.append(m)
                 return True
-            if m.target_component in (0, 1) and int(m.command) in _OPERATOR_COMMANDS:
+            to_autopilot = m.target_system in (0, self.target_system) and m.target_component in (0, 1)
+            if to_autopilot and int(m.command) in _OPERATOR_COMMANDS:
                 self.gcs_seen.append((self.time_s, m.get_srcSystem(), m.get_srcComponent(), t, int(m.command)))
                 return True
-        elif t == "SET_MODE":
+        elif t == "SET_MODE" and m.target_system in (0, self.target_system):
             self.gcs_seen.append((self.time_s, m.get_srcSystem(), m.get_srcComponent(), t, int(m.custom_mode)))
             return True
         return False

@@ -96,10 +96,10 @@ class ScriptedCopter:
             gcs = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
             self.sock.sendto(msg.pack(gcs), self.peer)
 
-    def pause_continue(self, continue_: int, sysid=255, compid=190):
-        """MAV_CMD_DO_PAUSE_CONTINUE from a ground station to the onboard computer (1/191)."""
-        self.gcs_send(mav.MAVLink_command_long_message(1, 191, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0, continue_,
-                                                       0, 0, 0, 0, 0, 0), sysid, compid)  # fmt: skip
+    def pause_continue(self, continue_: int, sysid=255, compid=190, target_component=191):
+        """MAV_CMD_DO_PAUSE_CONTINUE from a ground station to the onboard computer (1/191; 0: every component)."""
+        self.gcs_send(mav.MAVLink_command_long_message(1, target_component, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0,
+                                                       continue_, 0, 0, 0, 0, 0, 0), sysid, compid)  # fmt: skip
 
     def reposition(self, e, n, alt):
         """A ground station's "fly here" (DO_REPOSITION with the change-mode flag) as ArduCopter applies it."""

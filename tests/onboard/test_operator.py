@@ -203,7 +203,7 @@ def test_pause_command_holds_where_it_is_and_reports_it():
             c.pause_continue(0)
         elif "pause" in s and "resume" not in s and c.t > s["pause"] + 30:
             s.update(resume=c.t, paused=f.mission.paused, pos=c.pos.copy())
-            c.pause_continue(1)
+            c.pause_continue(1, target_component=0)  # broadcast to the vehicle, as MAVProxy's `long` sends it
 
     res, _, c, _ = fly(hook=hook)
     assert s["paused"] and [r for _, r, *_ in acks(c)] == [0, 0]
