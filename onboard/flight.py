@@ -112,6 +112,7 @@ class Flight:
         self.n_measurements = 0
         self.n_untagged = 0
         self.ended = False
+        self.end_reason = "sdr stream ended"
         self._prev_capture_end: float | None = None
         self._last_gcs: float | None = None
         self._last_est_log: float | None = None
@@ -236,6 +237,10 @@ class Flight:
             self._process(bufs)
         if self.sdr_link.lost and now is not None:
             self.mission.sdr_lost(now, "SDR lost")
+            if self.clock.since_fresh() > self.cfg.safety.sdr_lost_s:  # and no vehicle time either: nothing moves
+                self.ended, self.end_reason = True, "SDR and MAVLink lost"
+                self._event("SDR and MAVLink lost: the flight software stops", "error")
+                return False
         self.mission.step(now, link_ok)
         self.vehicle.service(now)
         self.reporter.service(now)
@@ -341,7 +346,7 @@ class Flight:
         return FlightResult(
             estimates=ests, phase=m.phase,
             mission_time_s=None if m.t_armed is None or end is None else end - m.t_armed,
-            reason=m.reason or ("sdr stream ended" if self.ended else ""),
+            reason=m.reason or (self.end_reason if self.ended else ""),
             missing=[u for u, e in ests.items() if not e.found], turns=self.turn, buffers=self.buffers,
             buffers_lost=self.buffers_lost, measurements=self.n_measurements,
             measurements_untagged=self.n_untagged, t_end=now, refine_log=list(m.refine_log),

@@ -115,3 +115,19 @@ def test_sdr_link_counts_isolated_losses_without_an_outage():
     got = [link.rx(float(t)) for t in range(30)]
     assert sum(g is None for g in got) == 10 and link.errors == 10
     assert link.outages == 0 and not link.lost
+
+
+def test_an_sdr_that_raises_without_the_world_moving_does_not_hang_the_flight():
+    """Nothing advances (in lockstep the world moves only in rx()): the onboard clock extrapolates, the search ends,
+    and with neither SDR nor vehicle time for safety.sdr_lost_s the flight software stops instead of spinning."""
+    c = ScriptedCopter()
+
+    class Frozen(DyingSdr):
+        def rx(self):
+            if self.copter.t >= 60.0:
+                raise OSError(errno.EPIPE, "Broken pipe")  # and the world stands still
+            return super().rx()
+
+    res, f = run(Frozen(c), c, max_turns=5000, safety={"sdr_lost_s": 10.0})
+    assert f.ended and f.turn < 200
+    assert res.reason == "SDR lost" and res.phase == "RTL"  # it asked for RTL; nothing could answer
