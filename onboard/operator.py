@@ -5,7 +5,7 @@ record of it:
 
 * **Which modes onboard commanded.** :meth:`Authority.commanded` is called with every mode the mission sends
   (DO_SET_MODE); a mode change seen in the autopilot's HEARTBEAT (``Vehicle.mode_changes``) is the mission's own
-  only when it is the mode commanded last and not yet left — anything else was set by someone else: a ground
+  only when it is a mode commanded since the last change seen — anything else was set by someone else: a ground
   station, the RC transmitter, or an autopilot failsafe (ArduCopter's GCS/battery/EKF/fence failsafes switch to
   RTL or LAND themselves). Which of them cannot always be told; :meth:`Authority.who` says ``gcs SYS/COMP`` when
   a ground station's mode/reposition/RTL/LAND/arm command was seen within :data:`WHO_WINDOW_S` (the router
@@ -52,7 +52,7 @@ class Authority:
     """
 
     def __init__(self, on_action: Callable[[dict], None] | None = None):
-        self.expect: str | None = None  # the mode commanded last, until another one is seen
+        self.expect: list[str] = []  # modes commanded since the last mode change seen, oldest first
         self.paused = False
         self.pause_reason = ""
         self.active_s = 0.0
@@ -72,13 +72,16 @@ class Authority:
 
     def commanded(self, mode: str) -> None:
         """Onboard has just commanded ``mode``."""
-        self.expect = mode
+        if not self.expect or self.expect[-1] != mode:
+            self.expect.append(mode)
 
     def ours(self, new_mode: str) -> bool:
-        """Whether a mode change to ``new_mode`` seen in HEARTBEAT is the one onboard commanded."""
-        if new_mode == self.expect:
+        """Whether a mode change to ``new_mode`` seen in HEARTBEAT is one onboard commanded (since the last change
+        seen; two commands may land between two HEARTBEATs)."""
+        if new_mode in self.expect:
+            del self.expect[: self.expect.index(new_mode)]  # it and what was commanded after it may still come
             return True
-        self.expect = None  # someone else has the vehicle: a later switch back is not ours either
+        self.expect = []  # someone else has the vehicle: a later switch back is not ours either
         return False
 
     @staticmethod

@@ -315,3 +315,19 @@ def test_operator_actions_and_the_timeline_are_in_flight_mcap(tmp_path):
     assert {"STATUSTEXT", "NAMED_VALUE_INT", "NAMED_VALUE_FLOAT", "COMMAND_ACK"} <= out
     ins = [m for _, m in iter_topic(tmp_path / "flight.mcap", "/mavlink/in") if m["mavpackettype"] == "COMMAND_LONG"]
     assert [(m["srcSystem"], m["command"]) for m in ins] == [(255, mav.MAV_CMD_DO_PAUSE_CONTINUE)]
+
+
+def test_authority_tells_its_own_modes_from_others_and_freezes_its_clock():
+    from onboard.operator import Authority
+
+    a = Authority()
+    assert not a.ours("LOITER")  # nothing commanded: someone else's
+    a.commanded("GUIDED")
+    a.commanded("RTL")  # two commands between two HEARTBEATs
+    assert a.ours("GUIDED") and a.ours("RTL")
+    assert not a.ours("LOITER") and not a.ours("RTL")  # after a take-over even a mode once commanded is not ours
+    assert a.tick(10.0) == 0.0 and a.tick(12.5) == 2.5
+    a.paused = True
+    assert a.tick(100.0) == 2.5  # paused: the mission clock stands still
+    a.paused = False
+    assert a.tick(101.0) == 3.5 and a.tick(100.5) == 3.5  # never backwards
