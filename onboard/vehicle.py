@@ -21,6 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
+from onboard.history import TimeHistory  # noqa: E402
+
 __all__ = ["COPTER_MODES", "CommandState", "Vehicle"]
 
 # ArduCopter custom_mode numbers
@@ -50,41 +52,6 @@ _OPERATOR_COMMANDS = {mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_DO_REPOSITION, mav.MA
                       mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_PAUSE_CONTINUE}
 _RESULTS = {0: "accepted", 1: "temporarily_rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in_progress",
             6: "cancelled"}  # fmt: skip
-
-
-class _TimeHistory:
-    """The newest ``size`` rows (t, …) of a telemetry stream in time order, appended in amortised O(1).
-
-    A row not newer than the last is dropped, unless it is more than 5 s older: the autopilot rebooted (its
-    ``time_boot_ms`` restarted), and the history starts again.
-    """
-
-    def __init__(self, size: int, width: int):
-        self._size = size
-        self._buf = np.empty((2 * size, width))  # live rows [_i0, _i1)
-        self._i0 = self._i1 = 0
-
-    @property
-    def rows(self) -> np.ndarray:
-        return self._buf[self._i0 : self._i1]
-
-    def last(self) -> np.ndarray | None:
-        return self._buf[self._i1 - 1] if self._i1 > self._i0 else None
-
-    def append(self, row) -> bool:
-        """Add a row (its first value the time, s); False when it was dropped as not newer."""
-        last = self.last()
-        if last is not None and row[0] <= last[0]:
-            if row[0] >= last[0] - 5.0:
-                return False
-            self._i0 = self._i1 = 0
-        if self._i1 == self._buf.shape[0]:  # keep the newest `size` rows
-            self._buf[: self._size] = self._buf[self._i1 - self._size : self._i1].copy()
-            self._i0, self._i1 = 0, self._size
-        self._buf[self._i1] = row
-        self._i1 += 1
-        self._i0 = max(self._i0, self._i1 - self._size)
-        return True
 
 
 class Vehicle:
@@ -144,8 +111,8 @@ class Vehicle:
         self.n_received = 0
         self.n_received_turn = 0
         self.last_position_t: float | None = None
-        self._pos = _TimeHistory(history, 7)  # rows (t, e, n, u, ve, vn, vu)
-        self._att = _TimeHistory(history, 4)  # rows (t, roll, pitch, unwrapped yaw)
+        self._pos = TimeHistory(history, 7)  # rows (t, e, n, u, ve, vn, vu)
+        self._att = TimeHistory(history, 4)  # rows (t, roll, pitch, unwrapped yaw)
         self.attitude: tuple[float, float, float] | None = None  # latest (roll, pitch, yaw) rad
         self.commands: dict[int, CommandState] = {}
         self._streams_requested_t: float | None = None
