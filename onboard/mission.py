@@ -258,6 +258,8 @@ class Mission(OperatorAuthority):
     def _init(self, now):
         if self.v.heartbeat_seen:
             self._go("WAIT_GNSS", now)
+            if self.v.armed:  # started beside a vehicle already armed (flying?): it is the pilot's until resumed
+                self._pause(now, f"vehicle armed in {self.v.mode} at start", "warning")
 
     def _wait_gnss(self, now):
         if self.v.position_ready:
@@ -283,7 +285,9 @@ class Mission(OperatorAuthority):
         if v.armed or v.command_status(400) == "accepted":
             self.t_armed, self.armed_mt = now, self.mt
             self._go("TAKEOFF", now)
-            v.takeoff(self.cfg.flight.altitude_m, now)
+            self._climb_by_goto = v.rel_alt > 1.0  # already in the air: NAV_TAKEOFF would be refused
+            if not self._climb_by_goto:
+                v.takeoff(self.cfg.flight.altitude_m, now)
             self._sent["takeoff"] = now
             return
         if self.mt - self.phase_mt > self.cfg.flight.arm_timeout_s:

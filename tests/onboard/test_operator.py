@@ -331,3 +331,22 @@ def test_authority_tells_its_own_modes_from_others_and_freezes_its_clock():
     assert a.tick(100.0) == 2.5  # paused: the mission clock stands still
     a.paused = False
     assert a.tick(101.0) == 3.5 and a.tick(100.5) == 3.5  # never backwards
+
+
+def test_started_beside_a_flying_vehicle_it_waits_for_the_operator_then_climbs_by_position_target():
+    c = ScriptedCopter()
+    c.armed, c.t_armed, c.mode = True, 0.0, LOITER  # the pilot is flying it in LOITER when onboard starts
+    c.pos[2] = 10.0
+    s = {}
+
+    def hook(f, c):
+        if "resume" not in s and c.t > 30:
+            s.update(resume=c.t, paused=f.mission.paused, sent=onboard_modes(c))
+            c.pause_continue(1)
+
+    res, phases, c, f = fly(copter=c, hook=hook)
+    assert s["paused"] and s["sent"] == []  # nothing commanded to a vehicle the pilot flies
+    assert onboard_commands(c, mav.MAV_CMD_COMPONENT_ARM_DISARM) == []  # already armed
+    assert onboard_commands(c, mav.MAV_CMD_NAV_TAKEOFF) == []  # in the air: climbs with a position target
+    assert res.phase == "DONE" and res.reason == "complete" and res.missing == []
+    assert res.timeline[1]["event"] == "pause" and "armed in LOITER at start" in res.timeline[1]["detail"]
