@@ -170,6 +170,8 @@ class ScriptedCopter:
         self.mode = mode
         if mode == RTL:
             self.rtl_stage = "climb"
+        elif mode == LAND:
+            self.rtl_stage = None  # lands where it is, then disarms
 
     # --- physics and streams -------------------------------------------------------------------------------------
     def advance(self, dt_total, dt=0.05):

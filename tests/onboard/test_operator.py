@@ -350,3 +350,21 @@ def test_started_beside_a_flying_vehicle_it_waits_for_the_operator_then_climbs_b
     assert onboard_commands(c, mav.MAV_CMD_NAV_TAKEOFF) == []  # in the air: climbs with a position target
     assert res.phase == "DONE" and res.reason == "complete" and res.missing == []
     assert res.timeline[1]["event"] == "pause" and "armed in LOITER at start" in res.timeline[1]["detail"]
+
+
+def test_loiter_during_the_missions_own_rtl_is_never_overridden():
+    c = ScriptedCopter(battery_drain_pct_s=0.35)  # low battery: the mission itself commands RTL
+    s = {}
+
+    def hook(f, c):
+        if "loiter" not in s and f.mission.phase == "RTL" and c.mode == RTL and c.pos[2] > 5:
+            s["loiter"] = c.t
+            c.set_mode(LOITER)  # the operator takes the return home over
+        elif "loiter" in s and "land" not in s and c.t > s["loiter"] + 20:
+            s.update(land=c.t, paused=f.mission.paused)
+            c.set_mode(LAND)
+
+    res, _, c, _ = fly(copter=c, hook=hook)
+    assert s["paused"] and res.reason == "low battery" and res.phase == "DONE"
+    assert [m for t, m in onboard_modes(c) if t > s["loiter"]] == []  # RTL never re-sent over the operator
+    assert [(a["action"], a["mode"]) for a in res.operator_actions] == [("mode", "LOITER"), ("mode", "LAND")]
