@@ -4,7 +4,7 @@
   255) at speed-ups 1, 4 and 10 with the GCS failsafe on (FS_GCS_ENABLE 1, FS_GCS_TIMEOUT 5 s as ArduCopter's
   default): the link timeout counts wall seconds in real time, so no GCS failsafe at any speed-up.
 - The same ground station going silent: "GCS Failsafe" → RTL within the timeout, and the mission ends its search.
-- MAVSDK as the operator's ground station: it takes over (Hold → LOITER) mid-mission, the mission pauses and
+- MAVSDK as the operator's ground station: it takes over (Hold → BRAKE) mid-mission, the mission pauses and
   sends nothing; an explicit MAV_CMD_DO_PAUSE_CONTINUE to the onboard computer hands back; the mission completes.
 """
 
@@ -176,17 +176,21 @@ def test_mavsdk_takes_over_and_an_explicit_resume_hands_back(tmp_path):
         system = drone.first_autopilot(30.0)
         assert system is not None and mavsdk is not None
         tel, act = Telemetry(system), Action(system)
+        # ArduCopter streams nothing to a port until asked (every SRn_/MAVn_ rate defaults to 0): MAVSDK's user asks
+        # for what it reads, as with a real ArduCopter (MAV_CMD_SET_MESSAGE_INTERVAL)
+        tel.set_rate_position(4.0)
+        tel.set_rate_in_air(2.0)
         end = time.monotonic() + 120
         while time.monotonic() < end and not (tel.armed() and tel.position().relative_altitude_m > 20.0):
             time.sleep(0.2)
         assert tel.in_air()
-        act.hold()  # ArduCopter: LOITER
+        act.hold()  # MAVSDK on ArduCopter: BRAKE (custom mode 17), which it shows as HOLD
         end = time.monotonic() + 10
-        while time.monotonic() < end and str(tel.flight_mode()).split(".")[-1].upper() != "HOLD":
+        while time.monotonic() < end and tel.flight_mode().name != "HOLD":
             time.sleep(0.1)
-        assert str(tel.flight_mode()).split(".")[-1].upper() == "HOLD", tel.flight_mode()
+        assert tel.flight_mode().name == "HOLD", tel.flight_mode()
         time.sleep(5.0)  # 20 s of sim: the mission is paused and must not take the vehicle back
-        assert str(tel.flight_mode()).split(".")[-1].upper() == "HOLD"
+        assert tel.flight_mode().name == "HOLD"
         # the explicit hand-back: MAV_CMD_DO_PAUSE_CONTINUE(1) to the onboard computer, from another ground station
         # (MAVSDK's own API has no command for a companion computer)
         gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp_port}", source_system=254, source_component=190)
@@ -204,7 +208,7 @@ def test_mavsdk_takes_over_and_an_explicit_resume_hands_back(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert rc == 0 and s["completed"] and s["reason"] == "complete", (rc, s["phase"], s["reason"], s["note"])
     ops = [e for e in s["timeline"] if e["kind"] == "operator" and e["source"] == "gcs"]
-    assert any(e["name"] == "set_mode" and e["detail"].get("mode") == "LOITER" for e in ops), ops
+    assert any(e["name"] == "set_mode" and e["detail"].get("mode") == "BRAKE" for e in ops), ops
     onboard = [e for e in s["timeline"] if e["source"] == "onboard"]
     kinds = [(e["kind"], e["name"]) for e in onboard]
     assert any("pause" in str(k) for k in kinds) and any("resume" in str(k) for k in kinds), kinds
