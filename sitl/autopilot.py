@@ -45,12 +45,14 @@ __all__ = ["ACCEPTED", "DENIED", "FAILED", "MODES", "MODE_NAMES", "PARAM_SPECS",
            "UNSUPPORTED", "Autopilot", "MissionItem", "ParamSpec", "Params"]
 
 G = 9.80665
+RTL_ALT_MIN_M = 0.3  # ArduCopter config.h RTL_ALT_MIN 30 cm
 
 MODES: dict[str, int] = {
     "STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17,
 }
 MODE_NAMES = {v: k for k, v in MODES.items()}
-ARMABLE = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "AUTO"}
+# Mode::allows_arming(): GUIDED from a ground station; AUTO only with AUTO_OPTIONS bit 0 (default 0), not modelled
+ARMABLE = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER"}
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 # MAV_SEVERITY
@@ -217,24 +219,27 @@ class Autopilot(AutoMission, AttitudeControl):
 
     # ------------------------------------------------------------------ commands (return MAV_RESULT, text)
     def prearm_failures(self) -> list[str]:
-        """AP_Arming_Copter's failing checks for the current mode (without the "PreArm: "/"Arm: " prefix)."""
+        """AP_Arming_Copter's failing checks for the current mode (without the "PreArm: "/"Arm: " prefix).
+
+        With ``ARMING_CHECK`` 0 only the mandatory checks run (AP_Arming_Copter::mandatory_checks: the position
+        estimate a mode or a fence needs); the failsafe, GNSS-fix, HDOP and battery checks are skipped.
+        """
         why = []
-        fs = self.failsafe.prearm_failure()
+        checks = self.params["ARMING_CHECK"] != 0
+        fs = self.failsafe.prearm_failure() if checks else None
         if fs:
             why.append(fs)
-        if self.params["ARMING_CHECK"] == 0:
-            return why
-        fence_gps = bool(self.params["FENCE_ENABLE"]) and self.failsafe.fence_present
+        fence_gps = bool(self.params["FENCE_ENABLE"]) and bool(int(self.params["FENCE_TYPE"]) & 2)  # circle fence
         if self.mode in POSITION_MODES or fence_gps:
             fix = self.sensors.last_fix
-            if fix is None or fix.fix_type < 3:
+            if checks and (fix is None or fix.fix_type < 3):
                 why.append("GPS 1: Bad fix")
             elif not self.position_ok():
                 why.append("Need Position Estimate" if self.mode in POSITION_MODES else
                            "Fence enabled, need position estimate")
-            elif fix.hdop > 2.0:
+            elif checks and fix is not None and fix.hdop > 2.0:
                 why.append("High GPS HDOP")
-        if self.fm.battery.voltage < self.params["BATT_ARM_VOLT"]:
+        if checks and self.fm.battery.voltage < self.params["BATT_ARM_VOLT"]:
             why.append("Battery 1 below minimum arming voltage")
         return why
 
@@ -244,18 +249,26 @@ class Autopilot(AutoMission, AttitudeControl):
         return f"PreArm: {why[0]}" if why else None
 
     def arm(self, force: bool = False) -> tuple[int, str | None]:
-        """Arm; refusals are sent as AP_Arming does on an arm attempt: "Arm: ..." at MAV_SEVERITY_CRITICAL."""
+        """Arm; refusals are sent as AP_Arming does on an arm attempt: "Arm: ..." at MAV_SEVERITY_CRITICAL.
+
+        AP_Arming::arm: the pre-arm checks first (every failing one reported), then arm_checks, which refuses a
+        mode that does not allow arming ("Arm: RTL mode not armable"); a forced arm runs only the mandatory
+        checks and no mode check.
+        """
         if self.armed:
             return ACCEPTED, None
-        if self.mode not in ARMABLE:
-            self.text(SEV_CRITICAL, "Arm: Mode not armable")
-            return FAILED, None
-        if not force:
+        if force:
+            why = [w for w in self.prearm_failures() if w.startswith(("Need Position", "Fence enabled"))]
+        else:
             why = self.prearm_failures()
-            if why:
-                for w in why:
-                    self.text(SEV_CRITICAL, f"Arm: {w}")
-                return FAILED, None
+            if not why and self.mode not in ARMABLE:
+                why = [f"{self.mode} mode not armable"]
+        if why:
+            for w in why:
+                self.text(SEV_CRITICAL, f"Arm: {w}")
+            return FAILED, None
+        if not force and self.params["ARMING_CHECK"] == 0:
+            self.text(SEV_WARNING, "Warning: Arming Checks Disabled")
         self.armed = True
         self.landed = True
         self.armed_idle_t = self.t
@@ -410,18 +423,18 @@ class Autopilot(AutoMission, AttitudeControl):
     def _rtl_return_alt(self) -> float:
         """ModeRTL::compute_return_target: the altitude above home (m) RTL returns at.
 
-        RTL_ALT (at least 2 m; 0: the current altitude), lowered near home by RTL_CONE_SLOPE (not below 2.5 m
-        above the current altitude), at least RTL_CLIMB_MIN above the current altitude, capped at FENCE_ALT_MAX
-        less FENCE_MARGIN when the altitude fence is enabled, and never below the current altitude.
+        The floor is the current altitude plus RTL_CLIMB_MIN, at least RTL_ALT_MIN (0.3 m); the target is RTL_ALT,
+        at least that floor; RTL_CONE_SLOPE (from 0.5, RTL_MIN_CONE_SLOPE) lowers it near home to the distance
+        from home times the slope, not below the floor; the altitude fence (FENCE_ENABLE and FENCE_TYPE bit 1)
+        caps it at FENCE_ALT_MAX less FENCE_MARGIN; it is never below the current altitude.
         """
         p = self.params
         cur = self.rel_alt()
-        target = max(p["RTL_ALT"] / 100.0, 2.0) if p["RTL_ALT"] > 0 else cur
-        target = max(target, cur)
+        floor = max(RTL_ALT_MIN_M, cur + max(0.0, p["RTL_CLIMB_MIN"] / 100.0))
+        target = max(p["RTL_ALT"] / 100.0, floor)
         slope = p["RTL_CONE_SLOPE"]
         if slope >= 0.5:
-            target = min(target, max(math.hypot(self.pos[0], self.pos[1]) * slope, cur + 2.5))
-        target = max(target, cur + p["RTL_CLIMB_MIN"] / 100.0)
+            target = min(target, max(math.hypot(self.pos[0], self.pos[1]) * slope, floor))
         if p["FENCE_ENABLE"] and int(p["FENCE_TYPE"]) & 1:
             target = min(target, p["FENCE_ALT_MAX"] - p["FENCE_MARGIN"])
         return max(target, cur)

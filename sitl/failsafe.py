@@ -4,11 +4,11 @@ Each follows ArduCopter 4.6 (the release in :data:`sitl.params.RELEASE`): the sa
 triggers, the same deviations from the configured action and the same STATUSTEXTs:
 
 * **GCS** (``ArduCopter/events.cpp`` failsafe_gcs_*, ``GCS_Common.cpp`` handle_heartbeat): only HEARTBEATs
-  whose system id is ``SYSID_MYGCS`` (and RC overrides from it) refresh the timer; nothing happens before the
-  first one; after ``FS_GCS_TIMEOUT`` without one the ``FS_GCS_ENABLE`` action runs (armed) and arming is
-  refused ("GCS failsafe on") until one comes back.  The timer runs on the autopilot's *link clock*: sim time
-  by default, the wall clock when the harness paces the world in real time (a ground station's 1 Hz heartbeat
-  is 1 Hz of wall time whatever the speed-up).
+  whose system id is ``SYSID_MYGCS`` (and RC_CHANNELS_OVERRIDE / MANUAL_CONTROL from it) refresh the timer;
+  nothing happens before the first one; after ``FS_GCS_TIMEOUT`` without one the ``FS_GCS_ENABLE`` action runs
+  (armed) and arming is refused ("GCS failsafe on") until one comes back.  The timer runs on the autopilot's
+  *link clock*: sim time by default, the wall clock when the harness paces the world in real time (a ground
+  station's 1 Hz heartbeat is 1 Hz of wall time whatever the speed-up).
 * **Radio** (``radio.cpp``, ``events.cpp`` failsafe_radio_*): the RC receiver is modelled as present with the
   throttle at 1000 µs; :attr:`Failsafes.rc_lost` (no pulses, SIM_RC_FAIL) or a throttle below ``FS_THR_VALUE``
   triggers ``FS_THR_ENABLE``'s action.
@@ -99,7 +99,8 @@ class Failsafes:
 
     # ---------------------------------------------------------------- inputs
     def gcs_seen(self, sysid: int) -> None:
-        """A HEARTBEAT (or RC override) from ``sysid``: refreshes the GCS timer if it is SYSID_MYGCS's."""
+        """A HEARTBEAT (or RC_CHANNELS_OVERRIDE / MANUAL_CONTROL) from ``sysid``: refreshes the GCS timer if it is
+        SYSID_MYGCS's."""
         if sysid == int(self.ap.params.values["SYSID_MYGCS"]):
             self.gcs_last_seen = self.link_clock()
 
@@ -385,11 +386,13 @@ class Failsafes:
             health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
         if fs.batt_low or fs.batt_crit:
             health &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
+        # GCS::update_sensor_status_flags with AC_Fence::sys_status_*: present with a circle or altitude fence
+        # configured, enabled when also FENCE_ENABLE and an action, healthy unless breached (also when absent)
+        fence = S.MAV_SYS_STATUS_GEOFENCE
         if fs.fence_present:
-            fence = S.MAV_SYS_STATUS_GEOFENCE
             present |= fence
             if fs.fence_enabled:
                 enabled |= fence
-            if not (ap.params["FENCE_ENABLE"] and fs.fence_breaches):
-                health |= fence
+        if not (fs.fence_present and ap.params["FENCE_ENABLE"] and fs.fence_breaches):
+            health |= fence
         return present, enabled, health

@@ -258,10 +258,20 @@ def _sysid_gcs(params) -> float:
     return v.get("MAV_GCS_SYSID", v.get("SYSID_MYGCS", 255))
 
 
+def _gcs_seen(autopilot, msg) -> None:
+    """GCS_MAVLINK refreshes the GCS failsafe timer (sysid_myggcs_seen) on these from SYSID_MYGCS too."""
+    failsafe = getattr(autopilot, "failsafe", None)
+    if failsafe is not None:
+        failsafe.gcs_seen(msg.get_srcSystem())
+
+
 def on_rc_channels_override(autopilot, msg, t: float) -> None:
     """RC_CHANNELS_OVERRIDE from a ground station: set the overridden channels (sim time ``t``, s)."""
     pilot = autopilot.pilot
-    if msg.get_srcSystem() != _sysid_gcs(autopilot.params) or pilot is None:
+    if msg.get_srcSystem() != _sysid_gcs(autopilot.params):
+        return
+    _gcs_seen(autopilot, msg)  # handle_rc_channels_override: counts as the GCS's heartbeat
+    if pilot is None:
         return
     for i in range(18):
         v = getattr(msg, f"chan{i + 1}_raw", UINT16_MAX)
@@ -282,7 +292,10 @@ def on_manual_control(autopilot, msg, t: float) -> None:
     pilot = autopilot.pilot
     p = autopilot.params
     own = p.values.get("MAV_SYSID", p.values.get("SYSID_THISMAV", 1))
-    if pilot is None or msg.get_srcSystem() != _sysid_gcs(p) or msg.target != own:
+    if msg.get_srcSystem() != _sysid_gcs(p) or msg.target != own:
+        return
+    _gcs_seen(autopilot, msg)  # handle_manual_control: "a manual control message is considered to be a 'heartbeat'"
+    if pilot is None:
         return
     span = RC_MAX - RC_MIN
 

@@ -130,7 +130,7 @@ def test_arming_refused_until_position_estimate_then_auto_disarm():
     assert not ap.armed
     res, _ = ap.set_mode("RTL")
     assert res == ACCEPTED and ap.arm()[0] == FAILED  # RTL is not armable
-    assert ("statustext", 2, "Arm: Mode not armable") in ap.events
+    assert ("statustext", 2, "Arm: RTL mode not armable") in ap.events  # AP_Arming_Copter::arm_checks
 
 
 def test_low_battery_failsafe_returns_home():

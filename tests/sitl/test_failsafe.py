@@ -269,7 +269,11 @@ def test_rtl_climb_min_and_cone_slope():
     ap.goto(2.0, 0.0, -5.0)
     v.advance_to(v.time + 5.0)
     assert ap.set_mode("RTL")[0] == ACCEPTED
-    assert ap.rtl_alt == pytest.approx(ap.rel_alt() + 2.5, abs=0.01)  # near home the cone keeps it low
+    # near home the cone keeps it low: distance × RTL_CONE_SLOPE 3, not below the current altitude (4.6 has no
+    # 2.5 m minimum climb; RTL_ALT_MIN is 30 cm)
+    cone = math.hypot(ap.pos[0], ap.pos[1]) * 3.0
+    assert cone < 15.0 and ap.rtl_alt == pytest.approx(max(cone, ap.rel_alt()), abs=0.01)
+    assert ap.rtl_alt < ap.rel_alt() + 2.5
 
 
 def test_radio_failsafe_rtl_and_arming_refusal():
@@ -311,3 +315,59 @@ def test_sysid_enforce_ignores_other_systems():
     finally:
         c.close()
         v.close()
+
+
+def test_rc_override_and_manual_control_from_sysid_mygcs_feed_the_gcs_timer():
+    """GCS_MAVLINK::handle_rc_channels_override / handle_manual_control call sysid_myggcs_seen as a heartbeat."""
+    v = vehicle(tcp=True, params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 5})
+    gcs = LockstepClient(v, source_system=255)
+    try:
+        ap = v.autopilot
+        gcs.run(3.0)
+        gcs.heartbeat = False
+        t0 = gcs.t
+        while gcs.t < t0 + 8.0:  # no HEARTBEAT, but RC overrides then MANUAL_CONTROL at 2 Hz
+            if round((gcs.t - t0) * 10) % 5 == 0:
+                if gcs.t < t0 + 4.0:
+                    gcs.mav.rc_channels_override_send(1, 1, *([65535] * 8))
+                else:
+                    gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0)
+            gcs.step()
+        assert not ap.fs_gcs
+        gcs.run(6.0)
+        assert ap.fs_gcs
+    finally:
+        gcs.close()
+        v.close()
+
+
+def test_arming_checks_zero_keeps_only_the_mandatory_checks():
+    """ARMING_CHECK 0: the GCS failsafe no longer refuses arming, the position a mode needs still does."""
+    v = vehicle(sensors=SensorConfig(fix_time_s=3.0, ekf_ready_s=8.0), params={"ARMING_CHECK": 0})
+    ap = v.autopilot
+    v.advance_to(1.0)
+    assert ap.set_mode("GUIDED")[0] == ACCEPTED and ap.arm()[0] == FAILED
+    assert ("statustext", 2, "Arm: Need Position Estimate") in ap.events
+    assert not any(e[-1] == "Arm: GPS 1: Bad fix" for e in ap.events if e[0] == "statustext")
+    assert ap.set_mode("STABILIZE")[0] == ACCEPTED
+    ap.failsafe.gcs = True
+    assert ap.arm()[0] == ACCEPTED and ("statustext", 4, "Warning: Arming Checks Disabled") in ap.events
+
+
+def test_auto_is_not_armable_and_mode_check_follows_the_prearm_checks():
+    """AUTO allows arming only with AUTO_OPTIONS bit 0 (default 0); arm_checks runs after the pre-arm checks."""
+    v = vehicle(sensors=SensorConfig(fix_time_s=3.0, ekf_ready_s=8.0))
+    ap = v.autopilot
+    v.advance_to(1.0)
+    assert ap.set_mode("AUTO")[0] == ACCEPTED and ap.arm()[0] == FAILED
+    arm_texts = [e[2] for e in ap.events if e[0] == "statustext" and e[2].startswith("Arm:")]
+    assert arm_texts and "Arm: AUTO mode not armable" not in arm_texts  # the pre-arm failure first
+    v.advance_to(9.0)
+    assert ap.arm()[0] == FAILED and ("statustext", 2, "Arm: AUTO mode not armable") in ap.events
+
+
+def test_geofence_health_bit_is_set_without_a_fence():
+    """GCS::update_sensor_status_flags: GEOFENCE healthy unless AC_Fence::sys_status_failed (present and breached)."""
+    v = vehicle(params={"FENCE_TYPE": 4})  # polygon only, no points: not present
+    present, enabled, health = v.autopilot.sensor_health()
+    assert not present & GEOFENCE and not enabled & GEOFENCE and health & GEOFENCE
