@@ -5,7 +5,10 @@ default of the release named there (:data:`RELEASE`, quad-X multicopter defaults
 ``MAV_PARAM_TYPE`` ArduCopter sends it with (AP_Int8 → INT8, AP_Int16 → INT16, AP_Int32 → INT32, AP_Float →
 REAL32), ArduPilot's documented range and units, and the source file in ArduPilot's tree.  Where this airframe
 is configured differently from the firmware default (a learnt hover throttle, the frame class, the battery
-monitor) the entry carries a ``vehicle`` value, and ``fixed`` entries accept only that value.
+monitor) the entry carries a ``vehicle`` value, and ``fixed`` entries accept only that value.  The entries were
+verified against ArduPilot's 4.6 source (the header's ``how_read`` / ``source_commit``); optional ``range_doc``
+says where the source has no ``@Range`` or the accepted range is wider, ``sitl_parm`` gives ArduPilot SITL's
+``copter.parm`` value where it differs, ``master`` what 4.7-dev renamed (informational, not read by the code).
 
 Other modules add parameters of their own (ArduPilot SITL's ``SIM_*``) with ``extra_specs``::
 

@@ -1,7 +1,8 @@
 """sitl.params: the ArduCopter parameter table as data, its consistency, and every parameter read back over MAVLink.
 
-The data file against ArduPilot's own source cannot be checked offline; it carries the release and the source
-file of each entry, and here it is checked for internal consistency and against what the vehicle sends.
+The data file was verified against ArduPilot's 4.6 source (its ``how_read`` names the repository and commit); that
+cannot be repeated offline, so here it is checked for internal consistency, for the values the verification
+fixed, and against what the vehicle sends.
 """
 
 from __future__ import annotations
@@ -69,6 +70,20 @@ def test_ardupilot_defaults_the_issue_found_different():
     assert (d["PSC_VELZ_P"], d["PSC_VELZ_I"], d["FENCE_TYPE"], d["FENCE_ACTION"]) == (5.0, 0.0, 7, 1)
     t = {k: r["type"] for k, r in ROWS.items()}
     assert (t["ANGLE_MAX"], t["LAND_SPEED"], t["RTL_ALT"], t["FS_GCS_ENABLE"]) == ("INT16", "INT16", "INT32", "INT8")
+
+
+def test_values_the_source_check_fixed():
+    """ArduPilot-4.6 @ 1ebd4d996e: @Range, AP_Param class and copter.parm values where the first table was wrong."""
+    assert DATA["source_commit"] == "1ebd4d996e8b6bbeb1462a9655c00aa861d5beef" and "1ebd4d996e" in DATA["how_read"]
+    rng = {k: tuple(r["range"]) for k, r in ROWS.items()}
+    assert rng["ATC_ANG_RLL_P"] == (3.0, 12.0) and rng["WPNAV_SPEED"] == (10, 2000) and rng["RTL_ALT"] == (30, 300000)
+    assert rng["PSC_POSZ_P"] == (1.0, 3.0) and rng["ARMING_CHECK"] == (0, 2**20 - 1) and rng["BATT_MONITOR"] == (0, 29)
+    assert ROWS["RTL_ALT_FINAL"]["type"] == "INT16" and ROWS["SR0_EXTRA1"]["units"] == ""
+    assert ROWS["FORMAT_VERSION"]["default"] == 0 and ROWS["FORMAT_VERSION"]["vehicle"] == 120
+    sitl = {k: r["sitl_parm"] for k, r in ROWS.items() if "sitl_parm" in r}
+    assert sitl == {"ATC_RAT_YAW_P": 0.3, "ATC_RAT_YAW_I": 0.02, "MOT_THST_HOVER": 0.39, "BATT_MONITOR": 4,
+                    "FENCE_RADIUS": 150, "FRAME_CLASS": 1, "FRAME_TYPE": 0}
+    assert all(v != ROWS[k]["default"] for k, v in sitl.items())
 
 
 def test_aliases_and_extra_specs():
