@@ -213,7 +213,9 @@ def test_gcs_sim_param_set_is_a_param_event_but_the_faults_own_are_not(tmp_path)
     assert got[0].t_sim == 0.5 and got[0].detail == {"value": 7.0, "fault": "wind"}
 
 
-def test_outages_of_the_scenario_still_go_through_the_relay_without_a_router(tmp_path):
+def test_outages_of_the_scenario_without_a_router_are_published_not_applied(tmp_path):
+    """A vehicle without the MAVLink router (a real arducopter's relay only observes): the scenario's outage is
+    published with ``applied: false`` and the reason, the run goes on; a live one is refused naming the router."""
     s = dataclasses.replace(sc.load("ci_smoke"), faults=sc.Faults(mavlink_outages=((1.0, 1.0),)))
 
     class NoRouter(FakeVehicle):
@@ -224,14 +226,14 @@ def test_outages_of_the_scenario_still_go_through_the_relay_without_a_router(tmp
     bus = EventBus()
     got = []
     bus.subscribe(got.append, inline=True)
-    w = SimpleNamespace(scenario=s, vehicle=v, scene=None, pluto=None, relay=object())
+    w = SimpleNamespace(scenario=s, vehicle=v, scene=None, pluto=None)
     sched = FaultScheduler(bus, WorldSinks(w), lambda: 0.0)
     for req in s.faults.events:
         sched.schedule(req)
     sched.due(1.0)
     sched.due(2.0)
-    assert [(e.kind, e.detail.get("applied")) for e in got] == [("fault_start", True), ("fault_end", None)]
-    assert "MavlinkRelay" in got[0].detail["via"]
+    assert [(e.kind, e.name, e.detail.get("applied")) for e in got] == [("fault_start", "onboard_link_down", False)]
+    assert "router" in got[0].detail["error"]
     with pytest.raises(fl.FaultError, match="router"):  # a live one needs the router
         sched.inject("onboard_link_down", {}, 1.0)
 
