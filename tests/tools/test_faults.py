@@ -250,12 +250,14 @@ def test_ci_smoke_lockstep_with_rf_faults(tmp_path):
     out = tmp_path / "run"
     res = runner.run(sc.load(p), out, progress=False)
     s = res.summary
-    tl = [(e["t"], e["kind"], e["name"]) for e in s["timeline"]]
+    # the timeline also holds the mission's phases; the faults are its fault_start/fault_end entries
+    tl = [(e["t"], e["kind"], e["name"]) for e in s["timeline"] if e["kind"].startswith("fault_")]
     assert tl == [(30.0, "fault_start", "sdr_overflow"), (45.5, "fault_start", "usb_disconnect"),
                   (48.5, "fault_end", "usb_disconnect"), (60.0, "fault_start", "ue_silent"),
                   (100.0, "fault_end", "ue_silent")]
-    assert all(e["detail"].get("applied", True) for e in s["timeline"])
-    logged = [(m["t"], m["kind"], m["name"]) for _, _, m in worldlog.iter_topic(out / "world.mcap", "/events")]
+    assert all(e["detail"].get("applied", True) for e in s["timeline"] if e["kind"].startswith("fault_"))
+    logged = [(m["t"], m["kind"], m["name"]) for _, _, m in worldlog.iter_topic(out / "world.mcap", "/events")
+              if m["kind"].startswith("fault_")]
     assert logged == tl
     # UE2's link: silent in exactly the captures in [60, 100)
     for _, _, m in worldlog.iter_topic(out / "world.mcap", "/links"):

@@ -148,7 +148,9 @@ def test_mavlink_outages_take_the_onboard_link_down(smoke):
                     msgs.append(m)
                 d[k] = [(m.get_srcComponent(), m.get_type()) for m in msgs if m.get_type() == "HEARTBEAT"]
         assert heard[0] + heard[1] and heard[5]
-        assert heard[2] == [] and heard[3] == []  # 2.0 ≤ t < 4.0: nothing gets through
+        # 2.0 < t < 4.0: nothing gets through (the vehicle heartbeat stamped 2.0 goes out in the step that ends at
+        # the outage start, before the fault is applied; heard[2] holds at most that one)
+        assert len(heard[2]) <= 1 and heard[3] == []
         assert all((1, "HEARTBEAT") in gcs_heard[k] for k in range(1, 6))  # the ground station still hears it
         # the onboard computer's heartbeats reach the ground station, but not while its link is down
         via = [k for k in range(6) if (191, "HEARTBEAT") in gcs_heard[k]]
