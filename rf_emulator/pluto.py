@@ -744,6 +744,28 @@ class VirtualPluto:
                         cplx[i].view(np.float64))  # fmt: skip
         return out, t0, cplx
 
+    def warm_up(self, n_samples: int = 4096) -> None:
+        """Load (or compile) every kernel a capture runs, before the first client asks: a short capture of a copy
+        of the scene at the current sample rate, with the UAV at the origin, converted to 12-bit values and thrown
+        away. The scene, the timeline and every generator of this Pluto are untouched, so a run's bytes are the
+        same with or without it; in real time it keeps the first capture's numba cache load (~0.1 s, holding the
+        interpreter lock; seconds on a cold cache) off the clock."""
+        import copy
+
+        scene = copy.deepcopy(self.scene)
+        fs = float(self._sample_rate)
+        pose = UavPose()
+        if getattr(scene, "supports_rx_filter", False):
+            x = scene.synthesise(0.0, n_samples, fs, float(self._lo), lambda t: pose,
+                                 rx_filter=self._analog_filter(fs))  # fmt: skip
+        else:
+            x = scene.synthesise(0.0, n_samples, fs, float(self._lo), lambda t: pose)
+        y = np.ascontiguousarray(np.asarray(x)[0, :n_samples], np.complex64)
+        out = np.empty(n_samples * 2, np.int16)
+        cplx = np.empty(n_samples, np.complex128)
+        _k.quantise(y.view(np.float32), np.float32(1.0), np.float32(0), np.float32(0), np.float32(-FULL_SCALE),
+                    np.float32(FULL_SCALE - 1), out, cplx.view(np.float64))  # fmt: skip
+
     def capture(self) -> tuple[np.ndarray, float]:
         """One buffer of raw samples: int16 array (len(enabled), n, 2) of I/Q values −2048…2047, and t_start_s."""
         raw, t0, _ = self._capture(False)

@@ -50,6 +50,7 @@ from .mavlink_transport import (
     Transport,
     open_transport,
     parse_link_url,
+    readable,
 )
 
 __all__ = ["EPOCH_UNIX_S", "MAX_OUT_BUFFER", "MAX_UDP_PEERS", "ROLES", "Link", "MavlinkEndpoint"]
@@ -242,14 +243,15 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
             tr.close()
 
     def poll(self, t: float) -> int:
-        """Drain every socket (each within its read budget) and apply every message received; returns the number
-        of messages handled."""
+        """Drain every socket that has something (one ``select`` finds them; each read within its budget) and apply
+        every message received; returns the number of messages handled."""
         self.t = t
         if self._windows:
             self._refresh_down(t)
         self._handled = 0
+        ready = readable(self.transports)
         for tr in self.transports:
-            tr.poll(self)
+            tr.poll(self, ready)
         self.flush()
         return self._handled
 
@@ -378,7 +380,10 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
                 for mid, iv in link.intervals.items():
                     due = nd.get(mid, 0.0)
                     if t + 1e-9 >= due:
-                        nd[mid] = max(due + iv, t) if due > 0 else t + iv
+                        # the first time, each message gets its own phase within its interval (a golden-ratio
+                        # spread of its id), as ArduPilot spreads its streams over its loop: the messages of a
+                        # "every stream at 10 Hz" request go out over the interval, not all in one step
+                        nd[mid] = max(due + iv, t) if due > 0 else t + iv * (1.0 + (mid * 0.6180339887) % 1.0)
                         b = self._builders.get(mid)
                         if b is not None:
                             try:

@@ -270,7 +270,12 @@ class Transport:
     def initial_peers(self) -> list[Peer]:
         return []
 
-    def poll(self, sink) -> None:  # pragma: no cover - overridden
+    def watched(self) -> list[socket.socket] | None:
+        """The sockets whose readability decides whether :meth:`poll` has work (None: poll every time)."""
+        return None
+
+    def poll(self, sink, ready=None) -> None:  # pragma: no cover - overridden
+        """Take what arrived; ``ready`` (a set of sockets, or None for all) are those known to be readable."""
         raise NotImplementedError
 
     def flush(self, sink) -> None:
@@ -319,8 +324,11 @@ class TcpServer(Transport):
         self.max_clients = max_clients
         self.clients: list[TcpPeer] = []
 
-    def poll(self, sink) -> None:
-        for _ in range(ACCEPTS_PER_POLL):
+    def watched(self) -> list[socket.socket]:
+        return [self.sock] + [p.sock for p in self.clients]
+
+    def poll(self, sink, ready=None) -> None:
+        for _ in range(ACCEPTS_PER_POLL if ready is None or self.sock in ready else 0):
             try:
                 conn, addr = self.sock.accept()
             except OSError:  # BlockingIOError: nobody waiting
@@ -335,6 +343,8 @@ class TcpServer(Transport):
             self.clients.append(peer)
             sink.peer_opened(peer)
         for peer in list(self.clients):
+            if ready is not None and peer.sock not in ready:
+                continue
             if not self._serve_tcp(peer, sink):
                 self.clients.remove(peer)
 
@@ -370,8 +380,13 @@ class TcpClient(Transport):
             return
         self.sock = s
 
-    def poll(self, sink) -> None:
+    def watched(self) -> list[socket.socket] | None:
+        return [self.peer.sock] if self.peer is not None else None  # connecting: its own write check
+
+    def poll(self, sink, ready=None) -> None:
         if self.peer is not None:
+            if ready is not None and self.peer.sock not in ready:
+                return
             if not self._serve_tcp(self.peer, sink):
                 self._lost()
             return
@@ -426,7 +441,12 @@ class _UdpTransport(Transport):
     def _peer_for(self, addr, sink) -> UdpPeer | None:  # pragma: no cover - overridden
         raise NotImplementedError
 
-    def poll(self, sink) -> None:
+    def watched(self) -> list[socket.socket]:
+        return [self.sock]
+
+    def poll(self, sink, ready=None) -> None:
+        if ready is not None and self.sock not in ready:
+            return
         allow = self.budget.allowance()
         got = 0
         for _ in range(self.max_datagrams + (UDP_DISCARD_PER_POLL if self.limited else 0)):
@@ -495,6 +515,23 @@ class UdpOut(_UdpTransport):
 
     def _peer_for(self, addr, sink) -> UdpPeer | None:
         return self.peers.get(addr)
+
+
+def readable(transports) -> set | None:
+    """The watched sockets of ``transports`` that have something to read (data, a connection, an end), found with
+    one ``select`` (one system call, one release of the interpreter lock, where a read per socket would take as many:
+    in real time each is a chance for another thread to make the clock late); None (poll everything) when it fails.
+    A transport that watches nothing (a ``tcp:`` link still connecting) checks for itself."""
+    socks = []
+    for tr in transports:
+        socks.extend(tr.watched() or ())
+    if not socks:
+        return set()
+    try:
+        r, _, _ = select.select(socks, [], [], 0)
+    except (OSError, ValueError):  # a socket closed under us: poll each, which finds it
+        return None
+    return set(r)
 
 
 def open_transport(url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None,

@@ -4,7 +4,8 @@ A ``ci_smoke``-derived mission flown as ``hil run --clock realtime --speedup 1 -
 it (SITL, RF emulator, virtual Pluto behind the iiod server, ``onboard fly`` as its own process as on the UAV's own
 computer, both logs written), for ``duration`` seconds of wall time (120 s; 20 s with
 ``--quick``), with two ground stations attached to the vehicle's MAVLink links as QGroundControl and MAVProxy
-are: each sends a GCS HEARTBEAT at 1 Hz, asks for every stream at 10 Hz and reads everything. Figures (ms):
+are (each its own process): each sends a GCS HEARTBEAT at 1 Hz, asks for every stream at 10 Hz and reads
+everything. Figures (ms):
 
 - ``autopilot_lateness_ms``: per wake-up of the clock thread, how long after its due wall time the earliest
   autopilot step (400 Hz) of the batch was reached (p50, p99, max);
@@ -17,39 +18,55 @@ from __future__ import annotations
 
 import dataclasses
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 
-class _Gcs(threading.Thread):
-    """A ground station on a pymavlink connection: 1 Hz GCS heartbeat, all streams at 10 Hz, reads everything."""
+def _gcs_main(url: str, sysid: int) -> None:
+    """A ground station on a pymavlink connection (its own process, as QGroundControl and MAVProxy are): 1 Hz GCS
+    heartbeat, every stream asked for at 10 Hz, reads everything; ends when its stdin closes and prints the number
+    of messages it received."""
+    import select
+    import sys
+
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190)
+    received, next_hb, asked = 0, 0.0, False
+    try:
+        while not select.select([sys.stdin], [], [], 0)[0]:
+            now = time.monotonic()
+            if now >= next_hb:
+                m.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+                next_hb = now + 1.0
+                if not asked:
+                    m.mav.request_data_stream_send(1, 0, 0, 10, 1)  # MAV_DATA_STREAM_ALL at 10 Hz
+                    asked = True
+            while m.recv_match(blocking=True, timeout=0.05) is not None:
+                received += 1
+    finally:
+        m.close()
+        print(received, flush=True)
+
+
+class _Gcs:
+    """:func:`_gcs_main` in a child process; ``stop()`` ends it and returns what it received."""
 
     def __init__(self, url: str, sysid: int):
-        super().__init__(daemon=True, name=f"bench-gcs-{sysid}")
-        self.url, self.sysid = url, sysid
-        self.stop = threading.Event()
+        import subprocess
+        import sys
+
         self.received = 0
+        self.proc = subprocess.Popen([sys.executable, "-m", "tools.bench_realtime", url, str(sysid)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
-    def run(self) -> None:
-        from pymavlink import mavutil
-
-        m = mavutil.mavlink_connection(self.url, source_system=self.sysid, source_component=190)
+    def stop(self) -> None:
         try:
-            next_hb = 0.0
-            asked = False
-            while not self.stop.is_set():
-                now = time.monotonic()
-                if now >= next_hb:
-                    m.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
-                    next_hb = now + 1.0
-                    if not asked:
-                        m.mav.request_data_stream_send(1, 0, 0, 10, 1)  # MAV_DATA_STREAM_ALL at 10 Hz
-                        asked = True
-                while m.recv_match(blocking=True, timeout=0.05) is not None:
-                    self.received += 1
-        finally:
-            m.close()
+            out, _ = self.proc.communicate(input="", timeout=10)
+            self.received = int(out.strip() or 0)
+        except Exception:  # noqa: BLE001 - a ground station that did not end is killed; the bench goes on
+            self.proc.kill()
+            self.proc.wait()
 
 
 def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1.0,
@@ -71,8 +88,6 @@ def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1
         try:
             host, port = world.vehicle.addresses["tcp"]
             gcs = [_Gcs(f"tcp:{host}:{port}", 255), _Gcs(f"tcp:{host}:{port}", 254)]
-            for g in gcs:
-                g.start()
             if onboard == "inprocess":
                 cfg = MissionConfig.from_dict(sc.mission_dict(), source=sc.source)
                 flight = Flight(world.pluto, world.mavlink_url, cfg, log_path=out / "flight.mcap")
@@ -90,9 +105,7 @@ def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1
                     prog.close()
         finally:
             for g in gcs:
-                g.stop.set()
-            for g in gcs:
-                g.join(timeout=5)
+                g.stop()
             world.close()
         tl = world.timeline
     return {
@@ -108,3 +121,9 @@ def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1
         "captures": len(tl.captures),
         "p99_ms": max(tl.step_lateness.stats_ms()["p99"] or 0.0, tl.capture_lateness.stats_ms()["p99"] or 0.0),
     }
+
+
+if __name__ == "__main__":  # a ground station of the bench: python -m tools.bench_realtime URL SYSID
+    import sys
+
+    _gcs_main(sys.argv[1], int(sys.argv[2]))

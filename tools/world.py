@@ -298,7 +298,7 @@ class RealtimeTimeline(LockstepTimeline):
     """
 
     def __init__(self, scenario: Scenario, vehicle: Any, rng: np.random.Generator | None = None,
-                 speedup: float = 1.0, step_s: float = 1.0 / 400.0, **kw):
+                 speedup: float = 1.0, step_s: float = 1.0 / 400.0, start: bool = True, **kw):
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.speedup = float(speedup)
@@ -312,9 +312,18 @@ class RealtimeTimeline(LockstepTimeline):
         # the clock thread shares the interpreter with onboard's DSP in-process: a thread waiting for the GIL gets
         # it only after the switch interval (5 ms by default), which would be the clock's lateness floor
         self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._wall0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="hil-realtime-clock", daemon=True)
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        """Start the clock: sim time 0 is now (``start=False`` at construction leaves it to the caller, who
+        may first warm up what the first capture needs)."""
+        if self._thread.is_alive():
+            return
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
+        self._wall0 = time.monotonic()
         self._thread.start()
 
     def sim_now(self) -> float:
@@ -375,7 +384,8 @@ class RealtimeTimeline(LockstepTimeline):
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5)
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
         sys.setswitchinterval(self._switch_interval)
 
 
@@ -577,10 +587,14 @@ class World:
         kw = {"on_truth": self._on_truth, "on_capture": self._on_capture, "faults": self.faults}
         if realtime:
             self.timeline: LockstepTimeline = RealtimeTimeline(scenario, self.vehicle, self.streams["faults"],
-                                                               speedup=speedup, **kw)
+                                                               speedup=speedup, start=False, **kw)
         else:
             self.timeline = LockstepTimeline(scenario, self.vehicle, self.streams["faults"], **kw)
         self.pluto = build_pluto(scenario, self.scene, self.timeline, self.streams["pluto"])
+        if realtime:  # the first capture's kernels loaded before the clock runs, then sim time 0 is now
+            if self.scene is not None:
+                self.pluto.warm_up()
+            self.timeline.start()
 
     def area_polygon(self) -> list[tuple[float, float]]:
         """The mission's search area in the scenario's ENU frame (for the map)."""

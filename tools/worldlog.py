@@ -270,7 +270,8 @@ class WorldLog:
             job()
             return
         self._queue.append(job)
-        self._wake.set()
+        if not self._wake.is_set():  # the writer clears it before it drains: one set per drain, not per record
+            self._wake.set()
 
     def _drain(self) -> None:
         q = self._queue

@@ -163,3 +163,23 @@ def test_mavlink_outages_take_the_onboard_link_down(smoke):
         conn.close()
         gcs.close()
         w.close()
+
+
+def test_warm_up_of_the_pluto_changes_no_byte(smoke):
+    """VirtualPluto.warm_up (run before a real-time clock starts) loads the kernels on a copy of the scene: the
+    captures after it are the bytes of a Pluto that was never warmed."""
+    raws = []
+    for warm in (False, True):
+        streams = world.streams(smoke)
+        scene = world.build_rf_scene(smoke, streams["scene"])
+        vehicle = world.build_vehicle(smoke, streams["vehicle"], tcp_port=0)
+        try:
+            tl = world.LockstepTimeline(smoke, vehicle, streams["faults"])
+            pluto = world.build_pluto(smoke, scene, tl, streams["pluto"])
+            if warm:
+                pluto.warm_up()
+            raws.append([pluto.capture()[0].tobytes() for _ in range(2)])
+        finally:
+            vehicle.close()
+    assert raws[0] == raws[1]
+    assert any(np.frombuffer(r, np.int16).any() for r in raws[0])  # real samples, not an empty buffer
