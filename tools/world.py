@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import bisect
 import collections
+import gc
 import math
 import sys
 import threading
@@ -322,6 +323,11 @@ class RealtimeTimeline(LockstepTimeline):
         may first warm up what the first capture needs)."""
         if self._thread.is_alive():
             return
+        # what was built so far (the SITL, the scene, numba, scipy: ~10⁶ objects) is left out of the cyclic
+        # garbage collector's full passes, each of which would stop every thread ~0.2 s; unfrozen at stop()
+        gc.collect()
+        gc.freeze()
+        self._frozen = True
         sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._wall0 = time.monotonic()
         self._thread.start()
@@ -387,6 +393,9 @@ class RealtimeTimeline(LockstepTimeline):
         if self._thread.is_alive():
             self._thread.join(timeout=5)
         sys.setswitchinterval(self._switch_interval)
+        if getattr(self, "_frozen", False):
+            self._frozen = False
+            gc.unfreeze()
 
 
 # ------------------------------------------------------------------------------------------------------------
