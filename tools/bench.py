@@ -3,6 +3,11 @@
 Each benchmark lives in ``tools/bench_<name>.py`` with ``run(args) -> dict``. With no name every benchmark
 runs and a final JSON object gathers them (its ``mission`` entry is the lockstep real-time factor of
 ``helifly_6ue``).
+
+``--profile DIR`` runs each named benchmark under cProfile, writes ``DIR/bench-<name>.pstats`` (read it with
+``python -m pstats`` or snakeviz) and prints the top functions by own time to stderr, so that a speed claim comes
+with where the time went; the JSON line gets ``"profile": PATH``. Profiling slows Python code ~1.5-2×: the
+figure of a profiled run is not the benchmark's figure.
 """
 
 from __future__ import annotations
@@ -11,16 +16,33 @@ import argparse
 import importlib
 import json
 import sys
+from pathlib import Path
 
-BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime"]
-#: What ``hil bench`` with no name runs: ``realtime`` is left out (it takes its 120 s of wall time by design).
+BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime", "ratio"]
+#: What ``hil bench`` with no name runs: ``realtime`` is left out (it takes its 120 s of wall time by design),
+#: ``ratio`` too (it is ``sitl`` and ``mission`` again).
 DEFAULT_BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
+TOP = 25  # functions printed by --profile
 
 
-def _run_one(name: str, quick: bool) -> dict:
+def _run_one(name: str, quick: bool, profile_dir: Path | None = None) -> dict:
     module = importlib.import_module(f"tools.bench_{name}")
-    result = module.run(quick=quick)
-    result = {"bench": name, **result}
+    extra = {}
+    if profile_dir is None:
+        result = module.run(quick=quick)
+    else:
+        import cProfile
+        import pstats
+
+        profile_dir.mkdir(parents=True, exist_ok=True)
+        path = profile_dir / f"bench-{name}.pstats"
+        prof = cProfile.Profile()
+        result = prof.runcall(module.run, quick=quick)
+        prof.dump_stats(path)
+        print(f"hil bench {name}: profile in {path}; top {TOP} by own time:", file=sys.stderr)
+        pstats.Stats(str(path), stream=sys.stderr).sort_stats("tottime").print_stats(TOP)
+        extra = {"profile": str(path)}
+    result = {"bench": name, **result, **extra}
     print(json.dumps(result), flush=True)
     return result
 
@@ -30,6 +52,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("names", nargs="*",
                         help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
+    parser.add_argument("--profile", metavar="DIR", type=Path,
+                        help="run each benchmark under cProfile: DIR/bench-NAME.pstats and the top functions")
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in BENCHES]
     if unknown:
@@ -38,7 +62,7 @@ def main(argv: list[str]) -> int:
     results = {}
     for name in names:
         try:
-            results[name] = _run_one(name, args.quick)
+            results[name] = _run_one(name, args.quick, args.profile)
         except ModuleNotFoundError as exc:
             print(f"hil bench: {name} is not available ({exc})", file=sys.stderr)
             results[name] = {"error": str(exc)}
