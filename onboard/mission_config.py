@@ -346,12 +346,15 @@ class MissionConfig:
 
 def load_mission(path: str | Path) -> MissionConfig:
     """Read and validate ``mission.toml``. A file whose only table is ``[mission]`` (a scenario excerpt) works too."""
+    from onboard.toml_text import NotUtf8Error, decode_toml
+
     path = Path(path)
     try:
-        with path.open("rb") as f:
-            d = tomllib.load(f)
+        d = tomllib.loads(decode_toml(path.read_bytes()))
     except OSError as e:
         raise MissionConfigError(f"{path}: cannot read: {e.strerror or e}") from e
+    except NotUtf8Error as e:
+        raise MissionConfigError(f"{path}: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise MissionConfigError(f"{path}: not valid TOML: {e}") from e
     if set(d) == {"mission"} and isinstance(d["mission"], dict):

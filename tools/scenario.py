@@ -507,8 +507,12 @@ def available() -> list[str]:
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    from onboard.toml_text import NotUtf8Error, decode_toml
+
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(decode_toml(path.read_bytes()))
+    except NotUtf8Error as exc:
+        raise ScenarioError(str(path), exc.key, exc.reason) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
     except OSError as exc:
