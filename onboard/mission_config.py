@@ -44,6 +44,15 @@ FIT_MODELS = ("log_distance", "dipole", "polarimetric")
 
 SUBCARRIER_SPACING_HZ = 30e3  # numerology 1 (paper §III-B, §V-A)
 
+#: Memory bound on one capture (``radio.buffer_size``): the I/Q a buffer occupies while it is in flight. rx()
+#: returns 2 channels of complex128 (32 B per sample); the harness synthesises it in complex128 too (32 B); the
+#: flight log's int16 I/Q copy adds 8 B: 72 B per sample. 256 MiB of it allows 3.7 M samples (0.97 s at 3.84 MS/s);
+#: 2^24 (the AD9361 driver's limit, 4.4 s) would be 1.2 GB per capture, and held 1.75 GB of RSS with continuous
+#: capture (issue #16).
+IQ_BYTES_PER_SAMPLE = 72
+MAX_IQ_BYTES = 256 << 20
+MAX_BUFFER_SIZE = MAX_IQ_BYTES // IQ_BYTES_PER_SAMPLE
+
 
 class MissionConfigError(ValueError):
     """A mission key is missing, of the wrong type or out of range; the message names the key and why."""
@@ -329,6 +338,7 @@ class MissionConfig:
         refine = _refine(top.table("refine"))
         ues = _ues(top, source)
         radio = _radio(top.table("radio"))
+        _srs_fit(ues, radio, source)
         detection = _detection(top.table("detection"))
         localise = _localise(top.table("localise"), area)
         safety = _safety(top.table("safety"))
@@ -472,6 +482,17 @@ def _ues(top: _Table, source: str) -> tuple[UeConfig, ...]:
     return tuple(out)
 
 
+def _srs_fit(ues: tuple[UeConfig, ...], radio: RadioConfig, source: str) -> None:
+    """Every UE's SRS within the carrier grid of ``radio.n_rb_grid`` RBs (TS 38.211 §6.4.1.4.3)."""
+    for i, u in enumerate(ues):
+        try:
+            why = make_srs_config(u.srs).grid_overflow(radio.n_rb_grid)
+        except ImportError:
+            return
+        if why:
+            raise MissionConfigError(f"{source}: ue[{i}].srs: {why} (radio.n_rb_grid = {radio.n_rb_grid})")
+
+
 def make_srs_config(srs: dict):
     """Build ``onboard.nr.SrsConfig`` from a mission ``[ue.srs]`` table (its keyword arguments)."""
     from onboard.nr import SrsConfig
@@ -495,7 +516,9 @@ def _radio(t: _Table) -> RadioConfig:
         rf_bandwidth_hz=t.number("rf_bandwidth_hz", fs, lo=200e3, hi=56e6, why=" (AD9361 range)"),
         gain_mode=t.string("gain_mode", "manual", choices=("manual", "slow_attack", "fast_attack", "hybrid")),
         gains_db=gains,
-        buffer_size=t.integer("buffer_size", 38400, lo=1024, hi=1 << 24),
+        buffer_size=t.integer("buffer_size", 38400, lo=1024, hi=MAX_BUFFER_SIZE,
+                              why=f" ({MAX_IQ_BYTES >> 20} MiB of I/Q per capture at {IQ_BYTES_PER_SAMPLE} B "
+                                  "per sample)"),
         n_rb_grid=t.integer(
             "n_rb_grid", max(1, int(fs // (12 * SUBCARRIER_SPACING_HZ))), lo=1, hi=275, why=" (TS 38.101 grid)"
         ),

@@ -237,6 +237,22 @@ class SrsConfig:
         m0 = SRS_BANDWIDTH[self.c_srs][0][0]
         return self.n_shift * N_SC_RB + self.k_tc_bar + (m0 * N_SC_RB - self.k_tc)
 
+    def grid_overflow(self, n_rb_grid: int) -> str | None:
+        """Why this resource does not fit a carrier grid of ``n_rb_grid`` RBs, or None when it fits.
+
+        The SRS may occupy, over all hops and n_RRC positions, the m_SRS,0 RBs of C_SRS (Table 6.4.1.4.3-1)
+        from k̄_0 = n_shift·12 + k̄_TC (§6.4.1.4.3); all of it must lie within the grid's 12·n_rb_grid subcarriers.
+        """
+        n_sc = int(n_rb_grid) * N_SC_RB
+        hi = self.highest_subcarrier()
+        if hi < n_sc:
+            return None
+        m0 = SRS_BANDWIDTH[self.c_srs][0][0]
+        return (f"the SRS is wider than the carrier: C_SRS = {self.c_srs} spans m_SRS,0 = {m0} RBs (B_SRS = "
+                f"{self.b_srs}: m_SRS,b = {self.m_srs_b} RBs placed within them by n_RRC; TS 38.211 Table "
+                f"6.4.1.4.3-1) from n_shift = {self.n_shift} RBs, reaching subcarrier {hi}, beyond the "
+                f"{n_rb_grid}-RB grid ({n_sc} subcarriers); lower c_srs or n_shift, or widen the grid")
+
     # ----------------------------------------------------------------- internals
     def _check_slot(self, slot: int) -> None:
         if not 0 <= slot < slots_per_frame(self.mu):
