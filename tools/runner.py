@@ -58,6 +58,32 @@ MISID_EXCESS_DB = 20.0
 #: A UE counts as identified when it was found and at most this fraction of its measurements were misidentified.
 MISID_MAX_FRACTION = 0.05
 
+#: ``hil run``'s exit code per outcome (summary.json ``outcome``; docs in the README, "Exit codes"): ``completed`` the
+#: mission ended landed (DONE) with every scenario UE found and identified; ``partial`` it ended landed but some UE
+#: was not found or not identified; ``aborted`` it did not end landed (onboard aborted, the vehicle failed, the
+#: time limit); ``error`` the onboard stack stopped without its result (crashed, or refused to start). 2 stays a
+#: usage or configuration error and 128 + N the run ended by signal N (``interrupted``: 130 SIGINT, 143 SIGTERM).
+EXIT_CODES = {"completed": 0, "error": 1, "partial": 3, "aborted": 4}
+EXIT_USAGE = 2
+
+
+def outcome(summary: dict, *, onboard_failed: bool = False) -> str:
+    """The run's outcome (a key of :data:`EXIT_CODES`, or ``interrupted``) from its summary."""
+    if summary.get("interrupted"):
+        return "interrupted"
+    if summary.get("completed") and summary.get("phase") == "DONE":
+        ok = summary.get("all_identified") and summary.get("n_found") == summary.get("n_ues")
+        return "completed" if ok else "partial"
+    return "error" if onboard_failed else "aborted"
+
+
+def exit_code(summary: dict) -> int:
+    """``hil run``'s exit code for a summary (its ``outcome``; 128 + the signal number when interrupted)."""
+    if summary.get("outcome") == "interrupted":
+        return 128 + int(signal.Signals[summary["interrupted"]])
+    return EXIT_CODES[summary["outcome"]]
+
+
 #: Keys of summary.json that depend on the wall clock (left out when runs are compared for determinism).
 WALL_KEYS = ("wall_time_s", "realtime_factor", "out_dir")
 
@@ -617,10 +643,18 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
                         out_dir=out_dir, note=note, timeline=collector.timeline(onboard_record(flight_result)))
     if interrupted is not None:
         summary["interrupted"] = interrupted.signal_name
+    # onboard stopped without writing its /result (a crash, or onboard fly refusing its SDR or mission): an error
+    failed = not logged_result_ok(flight_result)
+    summary["outcome"] = outcome(summary, onboard_failed=failed)
     tmp = out_dir / "summary.json.tmp"  # written whole, then renamed: never a half summary
     tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default) + "\n")
     tmp.replace(out_dir / "summary.json")
     return RunResult(summary, out_dir, flight_result)
+
+
+def logged_result_ok(result: dict | None) -> bool:
+    """Whether onboard's result is its own (``FlightResult``), not missing or made up from its last estimates."""
+    return bool(result) and "phase" in result and not str(result.get("reason", "")).startswith("no /result")
 
 
 def _control_server(out_dir: Path, world, events):
@@ -690,8 +724,9 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
     s = summary
     mt = s.get("mission_time_s")
     mission = f"mission {mt / 60:.2f} min" if mt is not None else "mission time unknown"
-    print(f"scenario {s['scenario']} seed {s['seed']} ({s['clock']}, onboard {s['onboard']}): phase {s['phase']}, "
-          f"{mission}", file=out)
+    outcome_txt = f"{s['outcome']}, " if s.get("outcome") else ""
+    print(f"scenario {s['scenario']} seed {s['seed']} ({s['clock']}, onboard {s['onboard']}): {outcome_txt}"
+          f"phase {s['phase']}, {mission}", file=out)
     print(f"  {'UE':<6} {'where':<8} {'ident':<6} {'meas':>6} {'mean-shift err':>15} {'path-loss err':>14} "
           f"{'misid':>6} {'oracle err':>11}", file=out)
 
@@ -756,6 +791,8 @@ def main(argv: list[str]) -> int:
     except ScenarioError as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
+    for w in sc.warnings:
+        print(f"hil run: warning: {sc.source}: {w}", file=sys.stderr)
     out = args.out or Path("runs") / f"{sc.name}-seed{sc.seed}"
     try:
         gcs = gcs_links(args.gcs, args.clock, sc.uav.autopilot)
@@ -781,12 +818,18 @@ def main(argv: list[str]) -> int:
         print(f"hil run: {result.summary['note']} at sim time {result.summary['sim_time_s']:.1f} s; logs and "
               f"summary written in {out} (completed: false)", file=sys.stderr)
         return code
+    s = result.summary
     if args.json:
-        print(json.dumps(result.summary, indent=2))
+        print(json.dumps(s, indent=2))
     else:
-        print_summary(result.summary)
+        print_summary(s)
         print(f"  logs: {out / 'world.mcap'}, {out / 'flight.mcap'}; summary: {out / 'summary.json'}")
-    return 0 if result.summary["completed"] else 1
+    code = exit_code(s)
+    if code:
+        print(f"hil run: {s['outcome']} (exit {code}): phase {s['phase']}, {s['n_found']}/{s['n_ues']} UEs found"
+              + (", not all identified" if s["n_found"] == s["n_ues"] and not s["all_identified"] else "")
+              + (f"; {s['note']}" if s.get("note") else ""), file=sys.stderr)
+    return code
 
 
 def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, Any]:
@@ -808,8 +851,12 @@ def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, An
 
     for _, _, m in iter_topic(run_dir / "world.mcap", "/events"):
         bus.publish(Event(m["t"], m["kind"], m["name"], m["source"], m.get("detail") or {}))
-    return summarise(sc, result or {}, links=link_tracks(run_dir / "world.mcap"), captures=captures,
-                     measurements=rows, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
-                     clock=old["clock"], onboard=old["onboard"], completed=old["completed"],
-                     out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""),
-                     timeline=collector.timeline(onboard_record(result)))
+    new = summarise(sc, result or {}, links=link_tracks(run_dir / "world.mcap"), captures=captures,
+                    measurements=rows, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
+                    clock=old["clock"], onboard=old["onboard"], completed=old["completed"],
+                    out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""),
+                    timeline=collector.timeline(onboard_record(result)))
+    if old.get("interrupted"):
+        new["interrupted"] = old["interrupted"]
+    new["outcome"] = outcome(new, onboard_failed=not logged_result_ok(result))
+    return new

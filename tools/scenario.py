@@ -26,6 +26,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from tools.scenario_checks import Checks, check_ues_in_area, parse_checks
 from tools.scenario_faults import Faults, parse_faults
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -240,6 +241,9 @@ class Scenario:
     time_limit_s: float
     mission: Mapping[str, Any] = field(repr=False)
     extends: tuple[str, ...] = ()
+    checks: Checks = Checks()
+    #: what validation let through with a warning (``[checks]``, tools.scenario_checks); ``hil run`` prints them
+    warnings: tuple[str, ...] = ()
 
     def ue(self, ue_id: str) -> Ue:
         for ue in self.ues:
@@ -685,6 +689,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
     t.finish()
 
     faults = parse_faults(top.table("faults"), tuple(u.id for u in ues))
+    checks = parse_checks(top.table("checks"))
 
     m = top.raw("mission", _REQUIRED)
     if not isinstance(m, Mapping):
@@ -695,9 +700,8 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
     scenario = Scenario(name=name, description=description, source=source, seed=seed, origin=origin, gnb=gnb,
                         srs_defaults=freeze(srs_defaults), ues=ues, environment=environment,
                         interferers=interferers, wind=wind, uav=uav, radio=radio, faults=faults,
-                        time_limit_s=time_limit, mission=mission, extends=extends)
-    _validate_with_onboard(scenario, where)
-    return scenario
+                        time_limit_s=time_limit, mission=mission, extends=extends, checks=checks)
+    return _validate_with_onboard(scenario, where)
 
 
 _SRS_INT_KEYS = {
@@ -807,27 +811,37 @@ def _interferer(t: _Table) -> Interferer:
     return out
 
 
-def _validate_with_onboard(scenario: Scenario, where: _Where) -> None:
-    """Check the SRS tables and ``[mission]`` with onboard's own validators, when those modules are present."""
+def _validate_with_onboard(scenario: Scenario, where: _Where) -> Scenario:
+    """Check the SRS tables (against the carrier's ``gnb.n_rb`` too) and ``[mission]`` with onboard's own validators,
+    when those modules are present, and the UEs against the mission's area (``[checks]``); returns the scenario with
+    the warnings that let through."""
     try:
         from onboard.nr import SrsConfig
     except ImportError:
         SrsConfig = None  # noqa: N806
     if SrsConfig is not None:
         for i, ue in enumerate(scenario.ues):
+            key = f"ue[{i}].srs"
             try:
-                SrsConfig(**dict(ue.srs))
+                why = SrsConfig(**dict(ue.srs)).grid_overflow(scenario.gnb.n_rb)
             except (TypeError, ValueError) as exc:
-                key = f"ue[{i}].srs"
                 raise ScenarioError(where.source_of(key), key, f"invalid SRS configuration: {exc}") from None
+            if why:
+                raise ScenarioError(where.source_of(key), key, f"{why} (gnb.n_rb = {scenario.gnb.n_rb})")
     try:
         from onboard.mission_config import MissionConfig
     except ImportError:
-        return
+        return scenario
     try:
-        MissionConfig.from_dict(scenario.mission_dict(), source=f"{scenario.source} [mission]")
+        cfg = MissionConfig.from_dict(scenario.mission_dict(), source=f"{scenario.source} [mission]")
     except (TypeError, ValueError) as exc:
         raise ScenarioError(where.source_of("mission"), "mission", str(exc)) from None
+
+    def error(key: str, reason: str) -> ScenarioError:
+        return ScenarioError(where.source_of(key), key, reason)
+
+    warnings = check_ues_in_area(scenario, cfg.area, error)
+    return replace(scenario, warnings=warnings) if warnings else scenario
 
 
 # --------------------------------------------------------------------------------------------------------------
