@@ -848,6 +848,9 @@ def _validate_with_onboard(scenario: Scenario, where: _Where) -> Scenario:
 # writing TOML (the completed mission handed to ``onboard fly --mission``)
 
 
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\n": "\\n", "\t": "\\t", "\r": "\\r"}
+
+
 def _toml_value(v: Any, key: str) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -858,7 +861,8 @@ def _toml_value(v: Any, key: str) -> str:
             raise ValueError(f"{key}: TOML cannot hold {v}")
         return repr(v)
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+        return '"' + "".join(_TOML_ESCAPES.get(c) or (f"\\u{ord(c):04x}" if c < " " or c == "\x7f" else c)
+                             for c in v) + '"'
     if isinstance(v, Mapping):
         return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x, f'{key}.{k}')}" for k, x in v.items()) + " }"
     if isinstance(v, list | tuple):

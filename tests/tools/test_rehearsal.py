@@ -25,6 +25,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from tools import runner  # noqa: E402
+
 M = mavutil.mavlink
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.slow, pytest.mark.external]
@@ -118,7 +120,10 @@ def test_qgc_heartbeat_at_1hz_keeps_the_gcs_failsafe_quiet_at_any_speedup(tmp_pa
             assert rc == 128 + signal.SIGTERM
         else:
             rc = _finish(proc, 300)
-            assert rc == 0, (out.parent / "stderr.txt").read_text()[-2000:]
+            # landed at the end (completed, 0, or partial, 3: whether both UEs were found in real time on a loaded
+            # machine is not this test's concern; an aborted mission, 4, would be the failsafe)
+            assert rc in (runner.EXIT_CODES["completed"], runner.EXIT_CODES["partial"]), \
+                (out.parent / "stderr.txt").read_text()[-2000:]
     finally:
         qgc.close()
     s = json.loads((out / "summary.json").read_text())
@@ -206,7 +211,8 @@ def test_mavsdk_takes_over_and_an_explicit_resume_hands_back(tmp_path):
             proc.wait()
         del drone
     s = json.loads((out / "summary.json").read_text())
-    assert rc == 0 and s["completed"] and s["reason"] == "complete", (rc, s["phase"], s["reason"], s["note"])
+    assert rc == runner.EXIT_CODES[s["outcome"]] and s["outcome"] in ("completed", "partial")
+    assert s["completed"] and s["reason"] == "complete", (rc, s["phase"], s["reason"], s["note"])
     ops = [e for e in s["timeline"] if e["kind"] == "operator" and e["source"] == "gcs"]
     assert any(e["name"] == "set_mode" and e["detail"].get("mode") == "BRAKE" for e in ops), ops
     onboard = [e for e in s["timeline"] if e["source"] == "onboard"]
