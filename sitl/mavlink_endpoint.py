@@ -31,8 +31,6 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
 from . import pilot_input
 from .autopilot import Autopilot
 from .mavlink_commands import CommandHandlers
@@ -40,6 +38,7 @@ from .mavlink_messages import EPOCH_UNIX_S, STREAM_GROUPS, MessageBuilders
 from .mavlink_mission import MissionProtocol
 from .mavlink_params import SYSID_PARAMS, ParamProtocol, vehicle_sysid
 from .mavlink_routing import Router
+from .mavlink_signing import SignedMAVLink, Signing, SigningProtocol, signing_timestamp
 from .mavlink_transport import (
     MAX_OUT_BUFFER,
     MAX_UDP_PEERS,
@@ -65,8 +64,9 @@ class Link:
         self.peer = peer
         self.name = peer.name
         self.role = peer.role
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMPID)
+        self.mav = SignedMAVLink(None, srcSystem=sysid, srcComponent=COMPID)
         self.mav.robust_parsing = True
+        self.link_id = 0  # MAVLink 2 signing link id (sitl.mavlink_signing)
         self.intervals: dict[int, float] = {}  # msg id -> interval s
         self.next_due: dict[int, float] = {}
         self.param_queue: deque = deque()
@@ -76,7 +76,7 @@ class Link:
         return msg.pack(self.mav)
 
 
-class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamProtocol):
+class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamProtocol, SigningProtocol):
     """The MAVLink side of the SITL vehicle.  ``poll(t)`` drains input; ``service(t)`` sends what is due.
 
     Parameters
@@ -100,6 +100,10 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
         those dropped by a link that is down).
     epoch_unix_s : int
         Unix time of sim time 0 for SYSTEM_TIME (a scenario constant; never the wall clock).
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key (:func:`sitl.mavlink_signing.load_signing_key`): every link signs what the
+        vehicle sends and refuses unsigned or badly signed input but RADIO_STATUS/RADIO (:mod:`sitl.mavlink_signing`;
+        counts in ``signing.stats``). None: no signing until a SETUP_SIGNING sets a key.
 
     Raises
     ------
@@ -109,9 +113,11 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
 
     def __init__(self, autopilot: Autopilot, *, tcp_port: int | None = 5760, udp_ports=(), udp_out=(),
                  bind: str = "127.0.0.1", links: Sequence = (),
-                 on_mavlink: Callable[[float, str, bytes], None] | None = None, epoch_unix_s: int = EPOCH_UNIX_S):
+                 on_mavlink: Callable[[float, str, bytes], None] | None = None, epoch_unix_s: int = EPOCH_UNIX_S,
+                 signing_key: bytes | None = None):
         self.ap = autopilot
         self.epoch_unix_s = int(epoch_unix_s)
+        self.signing = Signing(signing_key, signing_timestamp(self.epoch_unix_s))
         self.on_mavlink = on_mavlink
         self.on_link_state: Callable[[float, str, bool], None] | None = None
         # every message a ground-station link sent: (t, link name, msg), e.g. sitl.operator_actions.OperatorTap
@@ -125,7 +131,7 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
         self.mission_upload: dict | None = None
         self._wake = 0.0  # service() has nothing to do before this sim time (reset by any input)
         self._handled = 0
-        self.stats = {"in": 0, "out": 0, "bad": 0, "forwarded": 0}
+        self.stats = {"in": 0, "out": 0, "bad": 0, "refused": 0, "forwarded": 0}
         self.dropped = {role: {"in": 0, "out": 0} for role in ROLES}  # bytes dropped while a role's link was down
         self.link_events: list[tuple[float, str, bool]] = []  # (sim time s, role, down)
         self._manual_down: set[str] = set()
@@ -258,6 +264,8 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
     def peer_opened(self, peer: Peer) -> None:
         link = Link(peer, self.sysid)
         peer.link = link
+        link.link_id = self.signing.new_link_id()
+        self.signing.apply(link.mav, link.link_id, self.signing_now())
         self._apply_group_params(link)
         self._wake = 0.0
         self.links.append(link)
@@ -289,8 +297,9 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
             return 0
         n = 0
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                self.stats["bad"] += 1
+            verdict = self.signing.classify(link.mav, msg)
+            if verdict != "ok":  # garbage, or refused for its signature (counted in signing.stats)
+                self.stats["bad" if verdict == "bad" else "refused"] += 1
                 continue
             self.stats["in"] += 1
             self._wake = 0.0
@@ -321,6 +330,8 @@ class MavlinkEndpoint(MessageBuilders, CommandHandlers, MissionProtocol, ParamPr
     def _send(self, link: Link, msg):
         if msg is None:  # nothing to report yet (e.g. HOME_POSITION before home is set)
             return
+        if self.signing.enabled:
+            Signing.advance(link.mav, self.signing_now())
         try:
             buf = link.pack(msg)
         except Exception:

@@ -83,13 +83,16 @@ class SitlVehicle:
         Clock of the ground-station link timeout (FS_GCS_TIMEOUT); default simulation time.  A harness pacing
         the world in real time passes ``time.monotonic`` so that a ground station's 1 Hz heartbeat counts in
         wall time whatever the speed-up.
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key: every link signs and refuses unsigned input (:mod:`sitl.mavlink_signing`).
     """
 
     def __init__(self, home, rng: np.random.Generator, *, wind: Wind | None = None,
                  battery: BatteryConfig | None = None, params: dict | None = None,
                  sensors: SensorConfig | None = None, tcp_port: int | None = 5760, udp_ports=(), udp_out=(),
                  bind: str = "127.0.0.1", links=(), on_mavlink: Callable[[float, str, bytes], None] | None = None,
-                 epoch_unix_s: int = EPOCH_UNIX_S, link_clock: Callable[[], float] | None = None):
+                 epoch_unix_s: int = EPOCH_UNIX_S, link_clock: Callable[[], float] | None = None,
+                 signing_key: bytes | None = None):
         rng_fm, rng_sens = rng.spawn(2)
         self.flight_model = FlightModel(home, rng_fm, wind=wind, battery=battery)
         self.sensors = Sensors(sensors or SensorConfig(), rng_sens)
@@ -101,7 +104,8 @@ class SitlVehicle:
         self.autopilot = Autopilot(self.flight_model, self.sensors, self.params, link_clock=link_clock)
         self.sim_faults = SimFaults(self.params, self.flight_model, self.sensors, self.autopilot.pilot)
         self.endpoint = MavlinkEndpoint(self.autopilot, tcp_port=tcp_port, udp_ports=udp_ports, udp_out=udp_out,
-                                        bind=bind, links=links, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s)
+                                        bind=bind, links=links, on_mavlink=on_mavlink, epoch_unix_s=epoch_unix_s,
+                                        signing_key=signing_key)
         self.home = self.flight_model.home
 
     @property
