@@ -1,6 +1,7 @@
 """``onboard``: the flight software's command line.
 
-``onboard fly --sdr URI --mavlink URL --mission mission.toml [--gcs HOST:PORT] [--log flight.mcap]`` flies the
+``onboard fly --sdr URI --mavlink URL --mission mission.toml [--gcs HOST:PORT] [--log flight.mcap]
+[--signing-key FILE]`` flies the
 mission (one turn per SDR buffer) and prints the result as one JSON line; ``onboard gcs [--listen HOST:PORT]``
 shows the ground-station telemetry as a live table.
 """
@@ -8,6 +9,7 @@ shows the ground-station telemetry as a live table.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -18,10 +20,15 @@ __all__ = ["main"]
 def _fly(args) -> int:
     from onboard.flight import Flight
     from onboard.mission_config import MissionConfigError, load_mission
+    from onboard.signing import SigningKeyError, load_signing_key
 
     try:
         mission = load_mission(args.mission)
-    except MissionConfigError as e:
+        if args.signing_key:  # overrides [mavlink] signing_key
+            load_signing_key(args.signing_key)
+            mission = dataclasses.replace(mission, mavlink=dataclasses.replace(mission.mavlink,
+                                                                               signing_key=args.signing_key))
+    except (MissionConfigError, SigningKeyError) as e:
         print(f"onboard fly: {e}", file=sys.stderr)
         return 2
     try:
@@ -73,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--mission", required=True, help="mission.toml (docs/mission.md)")
     f.add_argument("--gcs", default=None, metavar="HOST:PORT", help="send UDP telemetry there")
     f.add_argument("--log", default=None, metavar="flight.mcap", help="write the flight log there")
+    f.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign the MAVLink link with this key file (64 hex digits or a MAVProxy passphrase); "
+                        "overrides [mavlink] signing_key")
     f.add_argument("--max-turns", type=int, default=None, help="stop after this many SDR buffers")
     f.add_argument("--quiet", action="store_true", help="no phase lines on stderr")
     g = sub.add_parser("gcs", help="show ground-station telemetry as a live table")

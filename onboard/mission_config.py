@@ -281,6 +281,7 @@ class MavlinkConfig:
     source_component: int = 191
     position_rate_hz: float = 10.0
     status_rate_hz: float = 2.0
+    signing_key: str = ""  # MAVLink 2 signing key file (onboard.signing), relative to the mission file; "": unsigned
 
 
 @dataclass(frozen=True)
@@ -332,7 +333,7 @@ class MissionConfig:
         detection = _detection(top.table("detection"))
         localise = _localise(top.table("localise"), area)
         safety = _safety(top.table("safety"))
-        mavlink = _mavlink(top.table("mavlink"))
+        mavlink = _mavlink(top.table("mavlink"), source)
         antennas = _antennas(top.table("antennas"))
         g = top.table("gcs")
         gcs = GcsConfig(period_s=g.number("period_s", 1.0, lo=0.0, lo_open=True))
@@ -577,8 +578,19 @@ def _safety(t: _Table) -> SafetyConfig:
     return c
 
 
-def _mavlink(t: _Table) -> MavlinkConfig:
+def _mavlink(t: _Table, source: str) -> MavlinkConfig:
+    key = t.string("signing_key", "")
+    if key and not Path(key).is_absolute() and Path(source).is_file():
+        key = str(Path(source).parent / key)
+    if key:
+        from onboard.signing import SigningKeyError, load_signing_key
+
+        try:
+            load_signing_key(key)
+        except SigningKeyError as exc:
+            raise t.error("signing_key", str(exc)) from None
     c = MavlinkConfig(
+        signing_key=key,
         source_system=t.integer("source_system", 1, lo=1, hi=255),
         source_component=t.integer("source_component", 191, lo=1, hi=255),
         position_rate_hz=t.number("position_rate_hz", 10.0, lo=0.1, hi=100.0),

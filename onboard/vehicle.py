@@ -22,6 +22,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from onboard.history import TimeHistory  # noqa: E402
+from onboard.signing import enable_signing, load_signing_key  # noqa: E402
 
 __all__ = ["COPTER_MODES", "CommandState", "Vehicle"]
 
@@ -84,6 +85,8 @@ class Vehicle:
             )  # fmt: skip
         else:
             self.conn = url
+        if mc.signing_key:  # MAVLink 2 signing with the vehicle's key (onboard.signing)
+            enable_signing(self.conn, load_signing_key(mc.signing_key))
         self.on_receive = on_receive
         self.on_send = on_send
         self.target_system: int | None = None
