@@ -54,7 +54,8 @@ def test_onboard_with_the_wrong_key_is_refused_both_ways(tmp_path):
     v, ov, arm = fly(tmp_path, "field-team-2026", "guess", seconds=5.0)
     assert ov.last_position_t is None and ov.target_system is None and arm is None and not v.autopilot.armed
     assert refused(ov.conn) >= 5  # the vehicle's heartbeats (1 Hz) and statustexts
-    assert v.endpoint.signing.stats["bad_signature"] >= 1  # onboard's heartbeats
+    st = v.endpoint.signing.stats  # onboard's heartbeats, stamped from 0: refused already for their timestamp
+    assert st["old_timestamp"] >= 1 and st["signed_in"] == 0
 
 
 def test_onboard_and_sitl_read_key_files_alike(tmp_path):
