@@ -1,14 +1,15 @@
 """`hil sitl`: fly the SITL F450 alone, paced to the wall clock, so that any ground station can connect.
 
     hil sitl --home 45.4642,9.19,120 [--speedup 1] [--port 5760] [--udp PORT ...] [--out HOST:PORT ...]
-             [--gcs URL ...] [--seed 0] [--duration S]
+             [--gcs URL ...] [--seed 0] [--duration S] [--signing-key FILE]
 
 ``--gcs URL`` (repeatable) opens ground-station links as ``hil run --gcs`` does: ``tcpin:HOST:PORT``,
 ``udp:HOST:PORT`` (send to, like --out), ``udpin:HOST:PORT``, ``tcp:HOST:PORT`` (connect out); with ``--gcs``
 and no ``--port`` the TCP port 5760 is not opened. Every link is a ground-station link (role ``gcs``, read at a
 bounded rate). Prints where it listens.  pymavlink: ``tcp:127.0.0.1:5760``; MAVSDK: ``tcpout://127.0.0.1:5760``;
 with ``--out 127.0.0.1:14550``: ``udpin:127.0.0.1:14550`` (pymavlink) or ``udpin://127.0.0.1:14550`` (MAVSDK,
-QGroundControl, MAVProxy ``--master=udpin:...``).
+QGroundControl, MAVProxy ``--master=udpin:...``). ``--signing-key FILE`` (64 hex digits or a MAVProxy passphrase):
+MAVLink 2 signing on every link, unsigned commands refused (docs/rehearsal.md).
 """
 
 from __future__ import annotations
@@ -70,9 +71,12 @@ def main(argv: list[str]) -> int:
                              "tcp:HOST:PORT, none")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="MAVLink 2 signing key file: 64 hex digits or a passphrase (MAVProxy's signing setup)")
     args = parser.parse_args(argv)
 
     from sitl.clock import SimClock
+    from sitl.mavlink_signing import SigningKeyError, load_signing_key
     from sitl.mavlink_transport import LinkError, exposure, parse_link_url
     from sitl.vehicle import SitlVehicle
 
@@ -81,6 +85,11 @@ def main(argv: list[str]) -> int:
     urls = (([f"tcpin:{args.bind}:{port}"] if port is not None else []) + [f"udpin:{args.bind}:{p}" for p in args.udp]
             + [f"udp:{h}:{p}" for h, p in args.out] + gcs)
     try:
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+    except SigningKeyError as exc:
+        print(f"hil sitl: {exc}", file=sys.stderr)
+        return 2
+    try:
         for url in urls:
             warning = exposure(parse_link_url(url))
             if warning:
@@ -88,7 +97,7 @@ def main(argv: list[str]) -> int:
         clock = SimClock(speedup=args.speedup)
         # paced to the wall clock: a ground station's link timeout (FS_GCS_TIMEOUT) counts wall seconds
         vehicle = SitlVehicle(args.home, np.random.default_rng(args.seed), tcp_port=None,
-                              links=[(u, "gcs") for u in urls], link_clock=time.monotonic)
+                              links=[(u, "gcs") for u in urls], link_clock=time.monotonic, signing_key=key)
     except LinkError as exc:
         print(f"hil sitl: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -527,12 +527,15 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
 
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
         onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
-        gcs=None) -> RunResult:
+        gcs=None, signing_key=None) -> RunResult:
     """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``.
 
     ``gcs``: ground-station link URLs (``tcpin:``, ``tcp:``, ``udpin:``, ``udp:HOST:PORT`` or ``none``); None gives
     :data:`DEFAULT_GCS` of the clock. Their addresses are printed on stderr, one line each, and a warning for every
     link beyond loopback. Raises ``sitl.mavlink_transport.LinkError`` when a link cannot be opened (port in use).
+    ``signing_key``: a key file (``sitl.mavlink_signing.load_signing_key``; ``SigningKeyError`` when unusable): every
+    vehicle link signs and refuses unsigned input, and onboard signs with it too (``[mavlink] signing_key`` of the
+    mission.toml written).
     """
     from sitl.mavlink_transport import exposure, parse_link_url
     from tools import world as world_mod
@@ -546,6 +549,12 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     for name in ("world.mcap", "flight.mcap", "summary.json"):
         (out_dir / name).unlink(missing_ok=True)
     mission = scenario.mission_dict()
+    key = None
+    if signing_key is not None:
+        from sitl.mavlink_signing import load_signing_key
+
+        key = load_signing_key(signing_key)
+        mission.setdefault("mavlink", {})["signing_key"] = str(Path(signing_key).resolve())
     if log_iq is not None:
         mission.setdefault("radio", {})["log_iq"] = bool(log_iq)
     mission_path = out_dir / "mission.toml"
@@ -566,7 +575,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     collector = TimelineCollector(events)
     try:
         world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
-                                      speedup=speedup, on_capture=on_capture, events=events, gcs=links)
+                                      speedup=speedup, on_capture=on_capture, events=events, gcs=links,
+                                      signing_key=key)
     except BaseException:
         prog.close()
         raise
@@ -739,6 +749,9 @@ def main(argv: list[str]) -> int:
                         help="override the scenario's [uav] autopilot (ardupilot: docs/ardupilot.md)")
     parser.add_argument("--arducopter", default=None,
                         help="arducopter binary (default: [uav] arducopter, else $ARDUCOPTER)")
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="MAVLink 2 signing key file (64 hex digits or a MAVProxy passphrase): the vehicle and "
+                             "onboard sign, unsigned commands are refused (docs/rehearsal.md)")
     parser.add_argument("--no-iq", action="store_true", help="do not log I/Q buffers in flight.mcap")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
@@ -763,12 +776,17 @@ def main(argv: list[str]) -> int:
         parser.error(f"--gcs: {exc}")
     if args.gcs and sc.uav.autopilot != "builtin" and gcs:
         parser.error("--gcs needs the builtin autopilot; with arducopter connect the ground station to its own ports")
+    from sitl.mavlink_signing import SigningKeyError
     from sitl.mavlink_transport import LinkError
 
     try:
         with interruptible():
             result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard,
-                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs)
+                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs,
+                         signing_key=args.signing_key)
+    except SigningKeyError as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
     except Interrupted as exc:  # a signal outside run()'s own handling (while building the world)
         print(f"hil run: {exc}; nothing recorded yet in {out}", file=sys.stderr)
         return exc.exit_code

@@ -452,7 +452,7 @@ def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
 
 def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int | None = 0,
                   on_mavlink: Callable[[float, str, bytes], None] | None = None, gcs: Sequence[str] = (),
-                  realtime: bool = False):
+                  realtime: bool = False, signing_key: bytes | None = None):
     """The vehicle of a scenario: home, wind, battery; its MAVLink links.
 
     ``tcp_port`` is the onboard computer's own TCP port on 127.0.0.1 (role ``onboard``, like a companion computer
@@ -463,7 +463,8 @@ def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int
     ``[uav] arducopter`` or the ``ARDUCOPTER`` environment variable; it has no ground-station links of ours
     (``gcs`` must be empty: a ground station talks to arducopter's own ports). ``[uav] params`` are set on the
     built-in autopilot; with ``realtime`` its ground-station link timeout (FS_GCS_TIMEOUT) counts wall seconds, as a
-    ground station's 1 Hz heartbeat does, whatever the speed-up.
+    ground station's 1 Hz heartbeat does, whatever the speed-up. ``signing_key`` (32 bytes): MAVLink 2 signing on
+    every link of the built-in vehicle (``sitl.mavlink_signing``); arducopter takes its key by SETUP_SIGNING.
     """
     from sitl.flight_model import BatteryConfig, Wind
 
@@ -475,6 +476,9 @@ def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int
     if scenario.uav.autopilot == "ardupilot":
         from sitl.ardupilot.vehicle import ArduPilotVehicle
 
+        if signing_key is not None:
+            raise ValueError("a signing key needs [uav] autopilot = \"builtin\"; give arducopter its key by "
+                             "SETUP_SIGNING (MAVProxy: signing setup PASSPHRASE; docs/ardupilot.md)")
         if gcs:
             raise ValueError(f"ground-station links {list(gcs)} need [uav] autopilot = \"builtin\"; with arducopter "
                              "connect the ground station to arducopter's own ports (docs/ardupilot.md)")
@@ -486,7 +490,7 @@ def build_vehicle(scenario: Scenario, rng: np.random.Generator, *, tcp_port: int
     links += [(url, "gcs") for url in gcs]
     return SitlVehicle(home_geodetic(scenario), rng, wind=wind, battery=battery, tcp_port=None, links=links,
                        on_mavlink=on_mavlink, params=dict(scenario.uav.params),
-                       link_clock=time.monotonic if realtime else None)
+                       link_clock=time.monotonic if realtime else None, signing_key=signing_key)
 
 
 def build_pluto(scenario: Scenario, scene: Any, timeline: Any, rng: np.random.Generator):
@@ -532,7 +536,7 @@ class World:
 
     def __init__(self, scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
                  on_capture: Callable[[Capture], None] | None = None, events: Any = None,
-                 gcs: Sequence[str] = ()):
+                 gcs: Sequence[str] = (), signing_key: bytes | None = None):
         from tools.events import EventBus, log_to_world
         from tools.fault_scheduler import FaultScheduler, WorldSinks, watch_sim_params
         from tools.worldlog import WorldLog, map_scene
@@ -568,7 +572,7 @@ class World:
                              "links are the built-in vehicle's)")
         try:
             self.vehicle = build_vehicle(scenario, self.streams["vehicle"], tcp_port=0, on_mavlink=self._on_mavlink,
-                                         gcs=gcs, realtime=realtime)
+                                         gcs=gcs, realtime=realtime, signing_key=signing_key)
         except BaseException:  # a ground-station port in use, …: leave no half-written log behind
             if self.log is not None:
                 self.log.close()
@@ -723,7 +727,8 @@ class World:
 
 def build_world(scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
                 on_capture: Callable[[Capture], None] | None = None, events: Any = None,
-                gcs: Sequence[str] = ()) -> World:
-    """Build the whole world of ``scenario`` (see :class:`World`); ``gcs``: ground-station link URLs."""
+                gcs: Sequence[str] = (), signing_key: bytes | None = None) -> World:
+    """Build the whole world of ``scenario`` (see :class:`World`); ``gcs``: ground-station link URLs; ``signing_key``:
+    the vehicle's MAVLink 2 signing key (:func:`build_vehicle`)."""
     return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture, events=events,
-                 gcs=gcs)
+                 gcs=gcs, signing_key=signing_key)

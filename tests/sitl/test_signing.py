@@ -5,8 +5,13 @@ import numpy as np
 import pytest
 
 from sitl.mavlink_messages import EPOCH_UNIX_S
-from sitl.mavlink_signing import (SIGNING_EPOCH_UNIX_S, SigningKeyError, load_signing_key, passphrase_to_key,
-                                  signing_timestamp)
+from sitl.mavlink_signing import (
+    SIGNING_EPOCH_UNIX_S,
+    SigningKeyError,
+    load_signing_key,
+    passphrase_to_key,
+    signing_timestamp,
+)
 from sitl.sensors import SensorConfig
 from sitl.vehicle import SitlVehicle
 
