@@ -11,7 +11,9 @@ mode, armed), ``"battery"`` (remaining_pct, voltage_v), ``"link"`` (ok), and ``"
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import logging
 import socket
 import sys
 from collections.abc import Iterator
@@ -33,6 +35,27 @@ def parse_addr(s: str, default_host: str = "127.0.0.1", allow_zero: bool = False
     if not (0 if allow_zero else 1) <= p < 65536:
         raise ValueError(f"port must be in 1..65535, got {p}")
     return host.strip("[]"), p
+
+
+log = logging.getLogger(__name__)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def exposure(what: str, host: str, port: int) -> str | None:
+    """The harness's one-line exposure warning ("… is exposed on HOST:PORT (not loopback); anyone on that network
+    can reach it", as ``hil pluto-server --bind`` says it) for ``what`` at ``host``:``port``; None on loopback."""
+    if is_loopback(host):
+        return None
+    return f"onboard gcs: {what} is exposed on {host}:{port} (not loopback); anyone on that network can reach it"
 
 
 def _en(x):
@@ -64,15 +87,32 @@ def status_message(kind: str, seq: int, t: float | None, mission: str, phase: st
 
 
 class GcsSender:
-    """UDP sender of telemetry datagrams to ``HOST:PORT``; never raises on a network error (counts it)."""
+    """UDP sender of telemetry datagrams to ``HOST:PORT``; never raises on a network error (counts it).
+
+    Its socket never listens on every interface: to a loopback address it binds 127.0.0.1 (or ::1); to another host
+    it is connected to that host (bound by the kernel to the route's own address, datagrams from anyone else
+    dropped) and the exposure warning is logged once (:attr:`exposure`).
+    """
 
     def __init__(self, addr: str | tuple[str, int]):
         self.addr = parse_addr(addr) if isinstance(addr, str) else addr
         fam = socket.AF_INET6 if ":" in self.addr[0] else socket.AF_INET
         self.sock = socket.socket(fam, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
         self.seq = 0
         self.errors = 0
+        self.connected = False
+        self.exposure = exposure("the telemetry sent to it", *self.addr)
+        try:
+            if self.exposure is None:
+                self.sock.bind(("::1" if fam == socket.AF_INET6 else "127.0.0.1", 0))
+            else:
+                self.sock.connect(self.addr)
+                self.connected = True
+        except OSError:  # no route yet, name not resolved: sendto() later, each failure counted
+            self.errors += 1
+        if self.exposure is not None:
+            log.warning(self.exposure)
+        self.sock.setblocking(False)
 
     def send(self, obj: dict) -> bool:
         data = json.dumps(obj, separators=(",", ":")).encode()
@@ -80,7 +120,10 @@ class GcsSender:
             obj = dict(obj, ues=[{k: u[k] for k in ("id", "found", "n", "estimate")} for u in obj["ues"]])
             data = json.dumps(obj, separators=(",", ":")).encode()
         try:
-            self.sock.sendto(data, self.addr)
+            if self.connected:
+                self.sock.send(data)
+            else:
+                self.sock.sendto(data, self.addr)
         except OSError:
             self.errors += 1
             return False
@@ -101,6 +144,9 @@ class GcsReceiver:
         self.sock.bind(self.addr)
         self.addr = self.sock.getsockname()[:2]
         self.rejected = 0
+        self.exposure = exposure("the telemetry listener", *self.addr[:2])
+        if self.exposure is not None:
+            log.warning(self.exposure)
 
     def receive(self, timeout: float | None = 1.0) -> dict | None:
         """The next valid datagram, or None on timeout."""

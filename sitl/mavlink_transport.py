@@ -100,14 +100,16 @@ def parse_link_url(text: str) -> LinkUrl | None:
 
 
 def exposure(url: LinkUrl) -> str | None:
-    """A warning when ``url`` reaches beyond this machine, naming what is exposed; None for loopback."""
+    """A one-line warning when ``url`` reaches beyond this machine, in the words of the virtual Pluto's (``hil
+    pluto-server --bind``): "… is exposed on HOST:PORT (not loopback); anyone on that network can reach it"; None
+    for loopback."""
     if url.loopback:
         return None
     if url.kind in ("tcpin", "udpin"):
-        return (f"{url} binds {url.host}:{url.port}, not loopback: anyone who can reach this machine on port "
-                f"{url.port} can see the vehicle and command it (arm, modes, parameters)")
-    return (f"{url} talks to {url.host}:{url.port} beyond this machine: the vehicle's telemetry leaves it and that "
-            "host can command the vehicle")
+        return (f"{url}: the vehicle is exposed on {url.host}:{url.port} (not loopback); anyone on that network can "
+                "reach it and command it (arm, modes, parameters) unless its links are signed (--signing-key)")
+    return (f"{url}: the vehicle is exposed to {url.host}:{url.port} (not loopback); its telemetry leaves this machine "
+            "and that host can command it unless its links are signed (--signing-key)")
 
 
 def _resolve(host: str, port: int) -> tuple[str, int]:

@@ -91,3 +91,33 @@ def test_onboard_gcs_command_prints_the_table():
     assert proc.returncode == 0
     assert "phase=PERIMETER" in out and "UE1" in out and "UE2" in out
     assert "ignored 1 datagram" in out
+
+
+def test_sender_binds_loopback_or_connects_and_warns(caplog):
+    """Never a socket on every interface (issue #16): to loopback it binds 127.0.0.1 before its first datagram; to
+    another host it is connected (the kernel's route address, others' datagrams dropped) and says it is exposed."""
+    import logging
+
+    rx = GcsReceiver("127.0.0.1:0")
+    tx = GcsSender(f"127.0.0.1:{rx.addr[1]}")
+    try:
+        assert tx.sock.getsockname()[0] == "127.0.0.1" and tx.exposure is None and rx.exposure is None
+        assert tx.send({"v": 1, "type": "status", "ues": []}) and rx.receive(2.0)["type"] == "status"
+    finally:
+        tx.close()
+        rx.close()
+    with caplog.at_level(logging.WARNING, logger="onboard.gcs"):
+        far = GcsSender("192.0.2.7:14600")  # TEST-NET-1: never a real host
+        wide = GcsReceiver("0.0.0.0:0")
+    try:
+        assert far.exposure == ("onboard gcs: the telemetry sent to it is exposed on 192.0.2.7:14600 (not loopback); "
+                                "anyone on that network can reach it")
+        assert wide.exposure.startswith("onboard gcs: the telemetry listener is exposed on 0.0.0.0:")
+        assert [r.getMessage() for r in caplog.records] == [far.exposure, wide.exposure]
+        if far.connected:  # a route exists: bound to its address, not 0.0.0.0
+            assert far.sock.getsockname()[0] != "0.0.0.0" and far.sock.getpeername() == ("192.0.2.7", 14600)
+        else:
+            assert far.errors == 1
+    finally:
+        far.close()
+        wide.close()
