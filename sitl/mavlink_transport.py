@@ -500,13 +500,19 @@ class UdpListener(_UdpTransport):
 
 class UdpOut(_UdpTransport):
     """``udp:HOST:PORT``: send to HOST:PORT from our own socket (ArduPilot's ``--out``); replies are accepted
-    from that address only. The socket binds 127.0.0.1 for a loopback target, else every interface."""
+    from that address only. The socket binds 127.0.0.1 for a loopback target; for another it is connected to the
+    target (bound by the kernel to the route's own address, the datagrams of anyone else dropped by it)."""
 
     def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None,
                  shared: ReadBudget | None = None):
         target = _resolve(url.host, url.port)
         local = bind if bind is not None else ("127.0.0.1" if is_loopback(target[0]) else "0.0.0.0")
         super().__init__(url, role, limited, (local, 0), shared)
+        if not is_loopback(target[0]):
+            try:
+                self.sock.connect(target)
+            except OSError:  # no route now: sends fail (counted) until there is one, as before
+                pass
         self.target = target
         self.address = target
         self.local_address = self.sock.getsockname()[:2]

@@ -113,3 +113,17 @@ def test_mavproxy_with_the_team_passphrase_commands_a_signed_vehicle(tmp_path):
     assert got_param and armed and v.params["WPNAV_SPEED"] == 350.0
     assert heartbeats and all(m._signed for m in heartbeats)
     assert st["signed_in"] > 5 and st["bad_signature"] == 0
+
+
+def test_links_beyond_loopback_warn_alike_and_a_udp_out_is_not_on_every_interface():
+    from sitl.mavlink_transport import UdpOut, exposure, parse_link_url
+
+    w = exposure(parse_link_url("tcpin:0.0.0.0:5760"))
+    assert w.startswith("tcpin:0.0.0.0:5760: the vehicle is exposed on 0.0.0.0:5760 (not loopback); anyone on that "
+                        "network can reach it")  # the words of hil pluto-server's warning
+    assert "exposed to 192.0.2.7:14550 (not loopback)" in exposure(parse_link_url("udp:192.0.2.7:14550"))
+    out = UdpOut(parse_link_url("udp:192.0.2.7:14550"), "gcs")  # TEST-NET-1
+    try:
+        assert out.sock.getsockname()[0] != "0.0.0.0" or out.peers[out.target].send(b"x") is False
+    finally:
+        out.close()
