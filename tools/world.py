@@ -719,6 +719,9 @@ class World:
             self.log.log("MAVLink ground-station links: " + "; ".join(
                 f"{s['url']} in {s['in_bytes']} B, discarded {s['discarded']} datagrams, refused {s['refused']}"
                 for s in gcs) + f"; {endpoint.stats['forwarded']} messages forwarded", self.timeline.t)
+        signing = getattr(endpoint, "signing", None)
+        if signing is not None and signing.enabled and self.log is not None:  # sitl.mavlink_signing counts
+            self.log.log("MAVLink signing: " + ", ".join(f"{k} {v}" for k, v in signing.stats.items()), self.timeline.t)
         self.vehicle.close()
         if self.log is not None:
             self.log.log(f"world closed at t = {self.timeline.t:.3f} s", self.timeline.t)
