@@ -100,14 +100,16 @@ def parse_link_url(text: str) -> LinkUrl | None:
 
 
 def exposure(url: LinkUrl) -> str | None:
-    """A warning when ``url`` reaches beyond this machine, naming what is exposed; None for loopback."""
+    """A one-line warning when ``url`` reaches beyond this machine, in the words of the virtual Pluto's (``hil
+    pluto-server --bind``): "… is exposed on HOST:PORT (not loopback); anyone on that network can reach it"; None
+    for loopback."""
     if url.loopback:
         return None
     if url.kind in ("tcpin", "udpin"):
-        return (f"{url} binds {url.host}:{url.port}, not loopback: anyone who can reach this machine on port "
-                f"{url.port} can see the vehicle and command it (arm, modes, parameters)")
-    return (f"{url} talks to {url.host}:{url.port} beyond this machine: the vehicle's telemetry leaves it and that "
-            "host can command the vehicle")
+        return (f"{url}: the vehicle is exposed on {url.host}:{url.port} (not loopback); anyone on that network can "
+                "reach it and command it (arm, modes, parameters) unless its links are signed (--signing-key)")
+    return (f"{url}: the vehicle is exposed to {url.host}:{url.port} (not loopback); its telemetry leaves this machine "
+            "and that host can command it unless its links are signed (--signing-key)")
 
 
 def _resolve(host: str, port: int) -> tuple[str, int]:
@@ -498,13 +500,19 @@ class UdpListener(_UdpTransport):
 
 class UdpOut(_UdpTransport):
     """``udp:HOST:PORT``: send to HOST:PORT from our own socket (ArduPilot's ``--out``); replies are accepted
-    from that address only. The socket binds 127.0.0.1 for a loopback target, else every interface."""
+    from that address only. The socket binds 127.0.0.1 for a loopback target; for another it is connected to the
+    target (bound by the kernel to the route's own address, the datagrams of anyone else dropped by it)."""
 
     def __init__(self, url: LinkUrl, role: str, *, limited: bool = True, bind: str | None = None,
                  shared: ReadBudget | None = None):
         target = _resolve(url.host, url.port)
         local = bind if bind is not None else ("127.0.0.1" if is_loopback(target[0]) else "0.0.0.0")
         super().__init__(url, role, limited, (local, 0), shared)
+        if not is_loopback(target[0]):
+            try:
+                self.sock.connect(target)
+            except OSError:  # no route now: sends fail (counted) until there is one, as before
+                pass
         self.target = target
         self.address = target
         self.local_address = self.sock.getsockname()[:2]
