@@ -1,7 +1,9 @@
 """``flight.mcap``: the flight software's own record of a flight, as it is written in the field (design.md, Logs).
 
-MCAP, chunked, zstd. Every turn ends with a flush of the chunk in progress, so a process killed mid-flight
-leaves a file that :func:`iter_topic` / :func:`iter_iq` read up to its last complete chunk.
+MCAP, chunked, zstd. Every turn ends with a flush of the chunk in progress, written through
+:class:`onboard.mcap_file.CrashSafeSink`: a process killed mid-flight leaves a file that ``mcap``'s own
+``make_reader(f).iter_messages()`` reads to the end of the last turn, and :func:`iter_topic` / :func:`iter_iq`
+read even a file cut in the middle of a write up to its last complete chunk (docs/mission.md, Log durability).
 
 Topics (log time = vehicle time in ns; the wall clock is never used). An I/Q header has no ``capture_time``
 while no vehicle time is known yet (the first buffers of a flight).
@@ -41,10 +43,10 @@ from typing import Any
 
 import numpy as np
 import zstandard
-from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Message
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+
+from onboard.mcap_file import CrashSafeSink, iter_recovered
 
 __all__ = [
     "IQ_ENCODING", "IQ_TOPIC", "FlightLog", "IqRecord",
@@ -247,33 +249,7 @@ def decode_iq(data: bytes) -> tuple[dict, list[np.ndarray]]:
 
 def iter_records(path) -> Iterator[tuple[Channel, Message]]:
     """Messages of an MCAP file in file order, tolerating a file cut short (stops at the last whole record)."""
-    channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False)
-        it = reader.records
-        first = True
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                return
-            except InvalidMagic as e:
-                if first:
-                    raise ValueError(f"{path}: not an MCAP file ({e})") from e
-                return
-            except (McapError, EOFError, struct.error, ValueError, OSError):
-                return  # truncated: the rest of the file is an unfinished record or chunk
-            except Exception as e:  # zstd errors on a half-written chunk
-                if type(e).__module__.startswith("zstandard"):
-                    return
-                raise
-            first = False
-            if isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Message):
-                ch = channels.get(rec.channel_id)
-                if ch is not None:
-                    yield ch, rec
+    return iter_recovered(path)
 
 
 def iter_topic(path: str | Path, topic: str) -> Iterator[tuple[int, Any]]:
@@ -315,9 +291,10 @@ class FlightLog:
 
     def __init__(self, path: str | Path, chunk_size: int = 512 * 1024):
         self.path = Path(path)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._f = CrashSafeSink(self.path)
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="lawn-hil onboard")
+        self._w.flush()  # the header and a provisional tail: a readable (empty) file from the start
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -376,7 +353,7 @@ class FlightLog:
         )  # fmt: skip
 
     def flush(self) -> None:
-        """End the chunk in progress and push it to the OS (what survives a kill)."""
+        """End the chunk in progress and write it to the file with a provisional tail (what survives a kill)."""
         if not self.closed:
             self._w.flush()
 

@@ -12,6 +12,10 @@ shifts, sample indices; γ, ε, SNR and the tagged position within tolerance) an
 (``/result``: found, measurement counts, both estimators' positions within tolerance). The first divergence is
 reported with the capture where it happened; the exit status is non-zero on any divergence.
 
+A log cut short (no summary: the flight was killed, ``onboard.mcap_file.scan``) is replayed as far as it goes and
+reported as truncated (``truncated`` in the report, a ``TRUNCATED`` line, exit status 3 when nothing diverged):
+its final estimates were never written, so "matches" would claim more than was compared.
+
 Works on field logs as on harness logs: the mission comes from ``--mission``, else from ``mission.toml`` next to
 the log (``hil run`` writes it there), else from a ``/mission/config`` topic when the log carries one.
 """
@@ -25,6 +29,9 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
+
+
+EXIT_TRUNCATED = 3  # hil replay's exit status for a truncated log that matched as far as it goes
 
 
 class ReplayError(ValueError):
@@ -65,6 +72,9 @@ class ReplayReport:
     divergences: list[Divergence] = field(default_factory=list)
     estimates: dict[str, dict] = field(default_factory=dict)
     recorded_estimates: dict[str, dict] = field(default_factory=dict)
+    truncated: bool = False  # the file has no summary (cut short by a kill): replayed as far as it goes
+    log_note: str | None = None  # what onboard.mcap_file.LogStatus.note() says about a truncated file
+    has_result: bool = False  # the log holds the flight's /result (its final estimates were compared)
 
     @property
     def ok(self) -> bool:
@@ -74,7 +84,8 @@ class ReplayReport:
         return {"path": str(self.path), "ok": self.ok, "buffers": self.buffers, "processed": self.processed,
                 "measurements_recorded": self.measurements_recorded,
                 "measurements_replayed": self.measurements_replayed,
-                "divergences": [str(d) for d in self.divergences], "estimates": self.estimates}
+                "divergences": [str(d) for d in self.divergences], "estimates": self.estimates,
+                "truncated": self.truncated, "log_note": self.log_note, "has_result": self.has_result}
 
 
 class _NoLink:
@@ -186,6 +197,7 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
     from onboard.flight import tag_measurements
     from onboard.localise import Localiser
     from onboard.log import decode_iq
+    from onboard.mcap_file import scan
     from onboard.mission import COLLECT_PHASES
     from onboard.mission_config import make_srs_config
     from onboard.vehicle import Vehicle
@@ -194,8 +206,13 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
     if not path.is_file():
         raise ReplayError(f"{path}: no such file")
     tol = tol or Tolerances()
+    try:
+        status = scan(path)
+    except ValueError as exc:  # not an MCAP file at all
+        raise ReplayError(str(exc)) from None
     cfg = _mission(path, Path(mission_path) if mission_path is not None else None)
     report = ReplayReport(path)
+    report.truncated, report.log_note = not status.complete, status.note()
     vehicle = Vehicle(_NoLink(), cfg)
     localiser = Localiser(cfg)
     receiver = None
@@ -220,6 +237,7 @@ def replay(path: str | Path, mission_path: str | Path | None = None, tol: Tolera
         elif topic == "/result" and enc == "json":
             res = json.loads(data)
             report.recorded_estimates = res.get("estimates") or {}
+            report.has_result = True
             final_t = res.get("t_end")
         elif topic == "/sdr/iq":
             header, bufs = decode_iq(data)
@@ -288,6 +306,15 @@ def main(argv: list[str]) -> int:
             print(f"DIVERGENCE {d}")
         if len(rep.divergences) > len(shown):
             print(f"... and {len(rep.divergences) - len(shown)} more (--all)")
-        print("replay matches the record" if rep.ok else f"replay DIVERGES from the record "
-              f"({len(rep.divergences)} difference(s))")
-    return 0 if rep.ok else 1
+        if rep.truncated:
+            print(f"TRUNCATED {rep.log_note}" + ("" if rep.has_result else "; no /result: the final estimates "
+                                                  "were not compared"))
+        if not rep.ok:
+            print(f"replay DIVERGES from the record ({len(rep.divergences)} difference(s))"
+                  + (" (the log is truncated)" if rep.truncated else ""))
+        elif rep.truncated:
+            print(f"replay matches the truncated record as far as it goes ({rep.buffers} buffers); the log is "
+                  "TRUNCATED (exit 3)")
+        else:
+            print("replay matches the record")
+    return 1 if not rep.ok else EXIT_TRUNCATED if rep.truncated else 0

@@ -23,6 +23,13 @@ topic               schema                  payload
 ==================  ======================  ==================================================================
 
 Metadata record ``scenario``: name, seed, source, the scenario as JSON, lawn-hil version.
+
+Durability (docs/mission.md, Log durability): a chunk ends at the first message at or after each
+``chunk_period_s`` of sim time (and at ``chunk_size`` bytes), so chunk boundaries, like everything else in the
+file, depend on the run only; the file is written through :class:`onboard.mcap_file.CrashSafeSink`, so after a
+kill it is a valid MCAP file up to the last chunk, and every ``disk_period_s`` of wall time the chunk in progress
+is put on disk provisionally too (that changes when bytes reach the disk, never which bytes the file holds).
+Readers here recover a file cut short (:func:`log_status`) and say so once on stderr.
 """
 
 from __future__ import annotations
@@ -30,7 +37,9 @@ from __future__ import annotations
 import collections
 import json
 import math
+import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -38,6 +47,8 @@ from typing import Any
 import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+
+from onboard.mcap_file import CrashSafeSink, LogStatus, iter_recovered, scan
 
 from onboard.log import SCHEMAS as FLIGHT_SCHEMAS
 
@@ -241,13 +252,25 @@ class WorldLog:
     ----------
     path : file to create
     chunk_size : bytes per chunk before it is zstd-compressed
+    background : serialise and compress on the log's own writer thread (real time)
+    chunk_period_s : sim time (s) per chunk: a chunk ends with the first message at or after each multiple
+    disk_period_s : wall time (s) after which the chunk in progress is also put on disk (provisionally)
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, background: bool = False):
+    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, background: bool = False,
+                 chunk_period_s: float = 0.5, disk_period_s: float = 1.0):
+        if not chunk_period_s > 0 or not disk_period_s > 0:
+            raise ValueError(f"WorldLog: chunk_period_s and disk_period_s must be > 0 s, got {chunk_period_s}, "
+                             f"{disk_period_s}")
         self.path = Path(path)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._f = CrashSafeSink(self.path)
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="lawn-hil hil")
+        self._w.flush()  # a readable (empty) file from the start
+        self._chunk_ns = int(round(chunk_period_s * 1e9))
+        self._next_chunk_ns = self._chunk_ns
+        self._disk_s = float(disk_period_s)
+        self._last_disk = time.monotonic()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -322,6 +345,13 @@ class WorldLog:
             seq = self._seq.get(topic, 0)
             self._seq[topic] = seq + 1
             self._w.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=seq)
+            if ns >= self._next_chunk_ns:  # by sim time: the same chunks in every run of a scenario and seed
+                self._w.flush()
+                self._next_chunk_ns = ns - ns % self._chunk_ns + self._chunk_ns
+                self._last_disk = time.monotonic()
+            elif time.monotonic() - self._last_disk >= self._disk_s:  # by wall time: only when bytes hit disk
+                self._f.snapshot(self._w)
+                self._last_disk = time.monotonic()
 
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """An MCAP metadata record; values that are not strings are stored as JSON."""
@@ -329,6 +359,8 @@ class WorldLog:
             self.defer(lambda: self.metadata(name, data))
             return
         with self._lock:
+            if self.closed:
+                return
             self._w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(_plain(v))
                                         for k, v in data.items()})
 
@@ -459,8 +491,36 @@ def map_scene(area_polygon: Sequence[tuple[float, float]], obstacles: Sequence[A
 # reading
 
 
+_ANNOUNCED: set[tuple[str, int, int]] = set()
+
+
+def log_status(path: str | Path, announce: bool = True) -> LogStatus:
+    """:func:`onboard.mcap_file.scan` of an MCAP file; for one cut short (no summary: the run was killed), the
+    note ``"world.mcap: no footer (the run was killed?): read N messages up to t=… s"`` goes to stderr, once per
+    file state (path, size, mtime) and process."""
+    st = scan(path)
+    if not st.complete and announce:
+        info = Path(path).stat()
+        key = (str(Path(path).resolve()), info.st_size, info.st_mtime_ns)
+        if key not in _ANNOUNCED:
+            _ANNOUNCED.add(key)
+            print(f"hil: {st.note()}", file=sys.stderr, flush=True)
+    return st
+
+
+def _recovered(path: str | Path, topic: str | None, log_time_order: bool = False):
+    """(channel, message) of a file cut short, in file order or (stable) log-time order."""
+    rows = ((ch, m) for ch, m in iter_recovered(path) if topic is None or ch.topic == topic)
+    return sorted(rows, key=lambda r: r[1].log_time) if log_time_order else rows
+
+
 def iter_topic(path: str | Path, topic: str | None = None) -> Iterator[tuple[str, int, Any]]:
-    """(topic, log_time ns, parsed JSON) for each message of ``topic`` (all topics when None), in log order."""
+    """(topic, log_time ns, parsed JSON) for each message of ``topic`` (all topics when None), in log order; a
+    file cut short is read up to its last whole record, in file order (:func:`log_status` says so)."""
+    if not log_status(path).complete:
+        for channel, message in _recovered(path, topic):
+            yield channel.topic, message.log_time, json.loads(message.data)
+        return
     with open(path, "rb") as f:
         reader = make_reader(f)
         for _schema, channel, message in reader.iter_messages(topics=None if topic is None else [topic]):
@@ -472,18 +532,38 @@ def payload_digest(path: str | Path) -> str:
     import hashlib
 
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+    if log_status(path).complete:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+        rows = ((c, m) for _s, c, m in make_reader(f).iter_messages(log_time_order=True))
+    else:
+        f, rows = None, _recovered(path, None, log_time_order=True)
+    try:
+        for channel, message in rows:
             h.update(channel.topic.encode())
             h.update(message.log_time.to_bytes(8, "little"))
             h.update(len(message.data).to_bytes(8, "little"))
             h.update(message.data)
+    finally:
+        if f is not None:
+            f.close()
     return h.hexdigest()
 
 
 def metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """The file's metadata records by name."""
+    """The file's metadata records by name (also of a file cut short: read record by record)."""
+    if not log_status(path).complete:
+        from mcap.records import Metadata
+        from mcap.stream_reader import StreamReader
+
+        out: dict[str, dict[str, str]] = {}
+        with open(path, "rb") as f:
+            try:
+                for rec in StreamReader(f, skip_magic=False).records:
+                    if isinstance(rec, Metadata):
+                        out[rec.name] = dict(rec.metadata)
+            except Exception:  # noqa: BLE001 - the unfinished record at the end of the file
+                pass
+        return out
     with open(path, "rb") as f:
         reader = make_reader(f)
         return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
