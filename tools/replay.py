@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
-
 EXIT_TRUNCATED = 3  # hil replay's exit status for a truncated log that matched as far as it goes
 
 

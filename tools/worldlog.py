@@ -48,9 +48,8 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from onboard.mcap_file import CrashSafeSink, LogStatus, iter_recovered, scan
-
 from onboard.log import SCHEMAS as FLIGHT_SCHEMAS
+from onboard.mcap_file import CrashSafeSink, LogStatus, iter_recovered, scan
 
 _TIME = {
     "type": "object",
