@@ -3,29 +3,77 @@
 ``onboard fly --sdr URI --mavlink URL --mission mission.toml [--gcs HOST:PORT] [--log flight.mcap]`` flies the
 mission (one turn per SDR buffer) and prints the result as one JSON line; ``onboard gcs [--listen HOST:PORT]``
 shows the ground-station telemetry as a live table.
+
+Exit status of ``onboard fly``: 0 mission done, 1 ended otherwise, 2 could not start (bad mission, an SDR still
+unreachable after ``--sdr-timeout``, ...: one line on stderr), 3 its ``--parent-pid`` died and it did not finish
+within the grace time. ``--parent-pid PID`` (what ``hil run --onboard subprocess`` passes) makes it end with that
+process: Linux's ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` and a thread watching ``getppid()`` deliver SIGTERM (the
+log is finished with its ``/result``), and after ``PARENT_GRACE_S`` it exits at once.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
+import os
 import signal
 import sys
+import threading
+import time
 
 __all__ = ["main"]
+
+PARENT_POLL_S = 0.5  # how often the watcher looks at getppid() (s)
+PARENT_GRACE_S = 5.0  # after SIGTERM for a dead parent, the time to finish flight.mcap before exiting anyway (s)
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(pid: int) -> bool:
+    """End this process (SIGTERM, then ``os._exit(3)`` after :data:`PARENT_GRACE_S`) when process ``pid``, its
+    parent, dies. Returns False when ``pid`` is not (or no longer) the parent."""
+    if os.getppid() != pid:
+        return False
+    try:  # Linux: the kernel sends SIGTERM the moment the parent dies
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):  # another OS: the watcher below alone
+        pass
+    if os.getppid() != pid:  # it died before prctl took effect
+        return False
+
+    def watch() -> None:
+        while os.getppid() == pid:
+            time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)  # a no-op when PR_SET_PDEATHSIG already did it
+        time.sleep(PARENT_GRACE_S)
+        print(f"onboard fly: parent process {pid} died; exiting", file=sys.stderr, flush=True)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="onboard-parent-watch", daemon=True).start()
+    return True
 
 
 def _fly(args) -> int:
     from onboard.flight import Flight
     from onboard.mission_config import MissionConfigError, load_mission
+    from onboard.sdr import SdrUnreachable
 
+    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
+        print(f"onboard fly: --parent-pid {args.parent_pid} is not this process's parent (it has died?)",
+              file=sys.stderr)
+        return 2
     try:
         mission = load_mission(args.mission)
     except MissionConfigError as e:
         print(f"onboard fly: {e}", file=sys.stderr)
         return 2
     try:
-        flight = Flight(args.sdr, args.mavlink, mission, gcs=args.gcs, log_path=args.log)
+        flight = Flight(args.sdr, args.mavlink, mission, gcs=args.gcs, log_path=args.log,
+                        sdr_timeout_s=args.sdr_timeout)
+    except SdrUnreachable as e:
+        print(f"onboard fly: cannot start: {e}", file=sys.stderr)
+        return 2
     except ImportError as e:
         print(f"onboard fly: a part of the flight software is missing: {e}", file=sys.stderr)
         return 2
@@ -75,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--log", default=None, metavar="flight.mcap", help="write the flight log there")
     f.add_argument("--max-turns", type=int, default=None, help="stop after this many SDR buffers")
     f.add_argument("--quiet", action="store_true", help="no phase lines on stderr")
+    f.add_argument("--sdr-timeout", type=float, default=10.0, metavar="S",
+                   help="keep trying to open the SDR for this long (s) before exit 2 (default 10)")
+    f.add_argument("--parent-pid", type=int, default=None, metavar="PID",
+                   help="end when this process (the parent, e.g. hil run) dies")
     g = sub.add_parser("gcs", help="show ground-station telemetry as a live table")
     g.add_argument("--listen", default="127.0.0.1:14600", metavar="HOST:PORT")
     g.add_argument("--count", type=int, default=None, help="exit after this many datagrams")

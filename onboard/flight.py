@@ -82,17 +82,19 @@ class Flight:
     receiver : an object with ``process(buffers, capture_time) -> list[Measurement]``; default
         ``onboard.dsp.receiver.SrsReceiver`` built from the mission
     configure_sdr : write the mission's radio settings to the SDR (default True)
+    sdr_timeout_s : how long (s, wall time, start-up only) to keep trying to open an SDR given as a URI before
+        ``onboard.sdr.SdrUnreachable``
     """
 
     def __init__(self, sdr, mavlink_url, mission: MissionConfig, gcs=None, log_path=None, *, receiver=None,
-                 configure_sdr: bool = True):  # fmt: skip
+                 configure_sdr: bool = True, sdr_timeout_s: float = 0.0):  # fmt: skip
         self.cfg = mission
-        self.log = FlightLog(log_path) if log_path else None
         self.sdr_source = sdr if isinstance(sdr, str) else None
-        if isinstance(sdr, str):
-            from onboard.sdr import open_sdr
+        if isinstance(sdr, str):  # before the log: an unreachable SDR (SdrUnreachable) leaves no empty flight.mcap
+            from onboard.sdr import open_sdr_within
 
-            sdr = open_sdr(sdr)
+            sdr = open_sdr_within(sdr, sdr_timeout_s)
+        self.log = FlightLog(log_path) if log_path else None
         self.sdr = sdr
         self.configure_sdr = configure_sdr
         self.radio = self._configure_sdr() if configure_sdr else self._read_radio()

@@ -18,13 +18,15 @@ gain, two RX channels; 3.84 MS/s is the smallest rate with whole-sample cyclic p
 from __future__ import annotations
 
 import atexit
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RecordedSdr", "ReplayMismatch", "SdrConfig", "close_sdr", "configure", "open_sdr", "sdr_settings"]
+__all__ = ["RecordedSdr", "ReplayMismatch", "SdrConfig", "SdrUnreachable", "close_sdr", "configure", "open_sdr",
+           "open_sdr_within", "sdr_settings"]
 
 GAIN_MODES = ("manual", "fast_attack", "slow_attack", "hybrid")
 
@@ -92,6 +94,36 @@ def open_sdr(source):
         return sdr
     raise ValueError(f"open_sdr: {text!r} is not an SDR source; use ip:HOST[:PORT] (a Pluto or the harness's "
                      "virtual Pluto), mcap:PATH or PATH.mcap (a recorded flight), or pass the SDR object itself")
+
+
+class SdrUnreachable(ConnectionError):
+    """The SDR behind a source could not be opened within the allowed time (the message names it and why)."""
+
+
+def open_sdr_within(source, timeout_s: float = 0.0, every_s: float = 1.0, *, sleep=time.sleep,
+                    clock=time.monotonic):
+    """:func:`open_sdr`, tried again every ``every_s`` (s) until ``timeout_s`` (s, wall time) has passed.
+
+    A start-up bound, not flight logic (the flight itself never reads the wall clock): a Pluto still booting is
+    waited for, an unreachable one ends in :class:`SdrUnreachable` ("SDR ip:…: unreachable after 10.0 s (11
+    attempts): No device found") instead of libiio's bare ``Exception``. A ``ValueError`` (a source of no accepted
+    form) and an ``ImportError`` are raised at once.
+    """
+    if not isinstance(source, str | Path):
+        return source
+    t0, attempts = clock(), 0
+    while True:
+        attempts += 1
+        try:
+            return open_sdr(source)
+        except (ValueError, ImportError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - libiio raises bare Exception("No device found"), OSError, ...
+            waited = clock() - t0
+            if waited + every_s > timeout_s:
+                raise SdrUnreachable(f"SDR {source}: unreachable after {waited:.1f} s ({attempts} attempt"
+                                     f"{'s' if attempts > 1 else ''}): {type(exc).__name__}: {exc}") from None
+        sleep(every_s)
 
 
 # pyadi-iio SDRs opened here. pylibiio 0.25 frees an iio.Buffer with a pointer into its context: when the two die

@@ -641,7 +641,8 @@ def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) ->
 
     server = IiodServer(world.pluto, host="127.0.0.1", port=0, realtime=world.realtime).start()
     cmd = [sys.executable, "-m", "onboard.cli", "fly", "--sdr", server.uri, "--mavlink", world.mavlink_url,
-           "--mission", str(mission_path), "--log", str(out_dir / "flight.mcap"), "--gcs", prog.addr]
+           "--mission", str(mission_path), "--log", str(out_dir / "flight.mcap"), "--gcs", prog.addr,
+           "--parent-pid", str(os.getpid())]  # onboard fly ends with hil run, even after a kill -9 of it
     env = dict(os.environ, JSBSIM_DEBUG="0", PYTHONHASHSEED="0")
     stderr_path = out_dir / "onboard.stderr"
     note = ""
