@@ -112,7 +112,14 @@ def test_killed_writer_leaves_a_readable_file(tmp_path):
             proc.kill()
             proc.wait()
     data = p.read_bytes()
-    assert not data.endswith(b"\x89MCAP0\r\n") or len(data) < 16  # no trailing magic: cut short
+    from onboard.mcap_file import scan
+
+    st = scan(p)  # no summary, but the provisional tail of the last flush: the plain reader reads it too
+    assert not st.complete and st.footer
+    with open(p, "rb") as f:
+        from mcap.reader import make_reader
+
+        assert sum(1 for _ in make_reader(f).iter_messages()) == st.messages
     seqs = [m["seq"] for _, m in iter_topic(p, "/estimates")]
     iq = [r.header["seq"] for r in iter_iq(p)]
     assert len(seqs) >= 6 and seqs == list(range(len(seqs)))
