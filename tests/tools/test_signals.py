@@ -19,6 +19,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from onboard.mcap_file import iter_recovered
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -42,10 +44,10 @@ def _run_and_signal(tmp_path: Path, signum: int, extra: list[str], wait_s: float
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
-        # under way: the world log exists and has grown past its header and first chunk
+        # under way: the onboard log (readable while it is written: onboard.mcap_file) has measurements in it
         while time.monotonic() < deadline:
-            w = out / "world.mcap"
-            if w.exists() and w.stat().st_size > 0:
+            f = out / "flight.mcap"
+            if f.exists() and any(ch.topic == "/measurements" for ch, _ in iter_recovered(f)):
                 break
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.1)
