@@ -38,7 +38,12 @@ Streaming (``READBUF``), one kernel buffer = one ``device.rx()`` capture of ``sa
   :attr:`IiodServer.stats`), as the AD9361's DMA drops samples when the host does not keep up.
 
 Several clients run at once, each on its own thread; clients that read the same device concurrently share each
-refill (iiod's rule). A client that sends binary garbage or over-long lines, keeps sending unparsable lines,
+refill (iiod's rule). Idle connections cannot lock others out (beyond libiio's iiod, which has neither limit): a
+connection that sends no command for ``idle_timeout_s`` (:data:`IDLE_TIMEOUT_S`) is closed, and a new connection
+from an address that already holds ``max_clients_per_address`` (:data:`MAX_CLIENTS_PER_ADDRESS`), or one beyond
+``max_clients`` (:data:`MAX_CLIENTS`) in all, closes the longest-idle connection (of that address, else of all)
+that is waiting for a command; when every one is busy in a command the newcomer is refused.
+A client that sends binary garbage or over-long lines, keeps sending unparsable lines,
 stalls in the middle of a command or a buffer, or disconnects, is dropped; the server and the other clients
 carry on. The server binds 127.0.0.1 unless told otherwise, and logs a warning when it is exposed.
 
@@ -70,7 +75,9 @@ MAX_LINE = 1024  # iiod reads commands into a 1 KiB line buffer
 MAX_BAD_LINES = 8  # consecutive unparsable commands before the client is dropped
 MAX_ATTR_WRITE = 1 << 20
 MAX_KERNEL_BUFFER_BYTES = 1 << 28  # 256 MiB: far beyond the Pluto's CMA pool, bounds what one OPEN may ask
-MAX_CLIENTS = 64
+MAX_CLIENTS = 64  # connections at once, over all addresses
+MAX_CLIENTS_PER_ADDRESS = 16  # connections at once from one IP address
+IDLE_TIMEOUT_S = 120.0  # a connection that sends no command for this long is closed (0: never)
 
 _HELP = (
     "Available commands:\n\n"
@@ -398,6 +405,10 @@ class _Client:
     timeout_ms: int = 0
     opened: dict[str, _Reader] = field(default_factory=dict)
     writers: dict[str, tuple[int, int]] = field(default_factory=dict)
+    host: str = ""
+    idle_since: float | None = None  # time.monotonic() since when it waits for a command; None while in one
+    evicted: bool = False
+    _timeout: float | None = None
 
     # ---- I/O ---------------------------------------------------------------------------------------------------
     def send(self, data) -> None:
@@ -409,18 +420,32 @@ class _Client:
     def reply(self, value: int) -> None:
         self.send(b"%d\n" % value)
 
+    def _set_timeout(self, seconds: float) -> None:
+        if seconds != self._timeout:
+            self.sock.settimeout(seconds)
+            self._timeout = seconds
+
     def _fill(self, idle_ok: bool) -> None:
         while True:
+            idle = idle_ok and not self.buf
+            limit = self.server.idle_timeout_s
+            if idle and limit > 0 and self.idle_since is not None:
+                left = self.idle_since + limit - time.monotonic()
+                if left <= 0:
+                    raise _Drop(f"idle for {limit:g} s")
+                self._set_timeout(min(self.server.stall_timeout_s, left))
+            else:
+                self._set_timeout(self.server.stall_timeout_s)
             try:
                 chunk = self.sock.recv(65536)
             except TimeoutError:
-                if idle_ok and not self.buf and not self.server.stopping.is_set():
+                if idle and not self.server.stopping.is_set():
                     continue
                 raise _Drop("stalled mid-command") from None
             except OSError as exc:
                 raise _Drop(f"recv failed ({exc.__class__.__name__})") from None
             if not chunk:
-                raise _Drop("disconnected")
+                raise _Drop("evicted" if self.evicted else "disconnected")
             self.buf += chunk
             return
 
@@ -455,7 +480,10 @@ class _Client:
         bad = 0
         try:
             while not self.server.stopping.is_set():
+                self.idle_since = time.monotonic()
                 line = self.readline()
+                self.idle_since = None
+                self._set_timeout(self.server.stall_timeout_s)
                 try:
                     text = line.decode("ascii")
                 except UnicodeDecodeError:
@@ -477,7 +505,9 @@ class _Client:
                 if not keep:
                     break
         except _Drop as exc:
-            if str(exc) != "disconnected":
+            if self.evicted:
+                log.info("iiod: closed idle client %s to make room for a new one", self.peer)
+            elif str(exc) != "disconnected":
                 log.warning("iiod: dropping client %s: %s", self.peer, exc)
                 self.server.stats["dropped_clients"] += 1
         finally:
@@ -749,12 +779,15 @@ class IiodServer:
         as the harness's ``RealtimeTimeline``, whose ``next_capture`` waits for the world): then captures
         follow one another as the timeline allows.
     context : IioContext, optional — defaults to :func:`rf_emulator.iio_context.pluto_context` over ``device``.
+    idle_timeout_s : float — a connection that sends no command for this long is closed (s; 0: never).
+    max_clients_per_address : int — connections at once from one IP address; a newer one closes the longest-idle.
 
     Use ``start()``/``stop()`` or as a context manager; ``stats`` counts captures, drops and dropped clients.
     """
 
     def __init__(self, device, host: str = "127.0.0.1", port: int = 30431, *, realtime: bool = False,
-                 stall_timeout_s: float = 5.0, context: IioContext | None = None, pace: bool | None = None):
+                 stall_timeout_s: float = 5.0, context: IioContext | None = None, pace: bool | None = None,
+                 idle_timeout_s: float = IDLE_TIMEOUT_S, max_clients_per_address: int = MAX_CLIENTS_PER_ADDRESS):
         self.device = device
         if pace is None:
             pace = not hasattr(getattr(device, "timeline", None), "sim_now")
@@ -767,8 +800,14 @@ class IiodServer:
         self.context = context or pluto_context(device, uri=f"ip:{host}:{port}")
         self.stopping = threading.Event()
         self.max_clients = MAX_CLIENTS
+        if not idle_timeout_s >= 0:
+            raise ValueError(f"idle_timeout_s {idle_timeout_s!r}: must be ≥ 0 s (0: never)")
+        if int(max_clients_per_address) < 1:
+            raise ValueError(f"max_clients_per_address {max_clients_per_address!r}: must be ≥ 1")
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.max_clients_per_address = int(max_clients_per_address)
         self.min_refill_timeout_s = 2.0
-        self.stats = {"clients": 0, "dropped_clients": 0}
+        self.stats = {"clients": 0, "dropped_clients": 0, "evicted_clients": 0, "refused_clients": 0}
         self._streams: dict[str, _RxStream] = {}
         self._sock: socket.socket | None = None
         self._accept_thread: threading.Thread | None = None
@@ -859,21 +898,45 @@ class IiodServer:
                 continue
             except OSError:
                 break
-            with self._lock:
-                full = len(self._clients) >= self.max_clients
-            if full:
-                log.warning("iiod: refusing %s:%d, already %d clients", addr[0], addr[1], self.max_clients)
+            if not self._make_room(addr[0]):
+                log.warning("iiod: refusing %s:%d, every connection busy (%d from it, %d in all)", addr[0], addr[1],
+                            self.max_clients_per_address, self.max_clients)
+                self.stats["refused_clients"] += 1
                 conn.close()
                 continue
             conn.settimeout(self.stall_timeout_s)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            client = _Client(self, conn, f"{addr[0]}:{addr[1]}")
+            client = _Client(self, conn, f"{addr[0]}:{addr[1]}", host=addr[0], idle_since=time.monotonic())
             t = threading.Thread(target=self._run_client, args=(client,), name=f"iiod-{addr[1]}", daemon=True)
             with self._lock:
                 self._clients.add(client)
                 self._client_threads.add(t)
                 self.stats["clients"] += 1
             t.start()
+
+    def _make_room(self, host: str) -> bool:
+        """Whether a new connection from ``host`` may be served: under both limits, or once the longest-idle
+        connection (of ``host`` when it is at its own limit, else of all) is closed; False when none is idle."""
+        with self._lock:
+            live = [c for c in self._clients if not c.evicted]
+            same = [c for c in live if c.host == host]
+            if len(same) >= self.max_clients_per_address:
+                pool = same
+            elif len(live) >= self.max_clients:
+                pool = live
+            else:
+                return True
+            idle = [c for c in pool if c.idle_since is not None]
+            if not idle:
+                return False
+            victim = min(idle, key=lambda c: c.idle_since)
+            victim.evicted = True
+            self.stats["evicted_clients"] += 1
+        try:
+            victim.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        return True
 
     def _run_client(self, client: _Client) -> None:
         try:
