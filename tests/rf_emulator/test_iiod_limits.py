@@ -128,7 +128,7 @@ def test_newcomer_refused_only_when_every_connection_is_busy():
         busy = []
         for _ in range(2):  # each in the middle of an attribute write, waiting for its payload
             s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
-            s.sendall(b"WRITE ad9361-phy RX_LO frequency 100\r\n")
+            s.sendall(b"WRITE ad9361-phy OUTPUT altvoltage0 frequency 100\r\n")
             busy.append(s)
         time.sleep(0.2)
         third = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
