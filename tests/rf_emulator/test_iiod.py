@@ -465,18 +465,18 @@ def test_client_not_reading_its_buffer_is_dropped(server):
     a.close()
 
 
-def test_connections_beyond_the_limit_are_refused(server):
+def test_connections_beyond_the_limit_close_the_longest_idle(server):
     server.max_clients = 2
     a, b = Raw(server.port), Raw(server.port)
-    assert a.cmd("TIMEOUT 100") == 0 and b.cmd("TIMEOUT 100") == 0
-    c = Raw(server.port)
-    assert c.closed()
-    a.close()
-    time.sleep(0.3)
-    d = Raw(server.port)
-    assert d.cmd("TIMEOUT 100") == 0
+    assert a.cmd("TIMEOUT 100") == 0
+    time.sleep(0.05)
+    assert b.cmd("TIMEOUT 100") == 0
+    c = Raw(server.port)  # both are idle: the one idle longest (a) makes room
+    assert c.cmd("TIMEOUT 100") == 0
+    assert a.closed()
+    assert b.cmd("TIMEOUT 100") == 0 and server.stats["evicted_clients"] == 1
     b.close()
-    d.close()
+    c.close()
 
 
 def test_several_clients_at_once(server, device):
