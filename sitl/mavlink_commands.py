@@ -113,7 +113,7 @@ class CommandHandlers:
             name = MODE_NAMES.get(int(p[1])) if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
             res, text = ap.set_mode(name) if name else (UNSUPPORTED, None)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
-            if frame not in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            if frame != M.MAV_FRAME_GLOBAL_RELATIVE_ALT:
                 res = DENIED  # handle_MAV_CMD_NAV_TAKEOFF: altitude above home only
             elif p[6] > self.max_target_alt_m:
                 res, text = DENIED, f"Takeoff: {p[6]:.4g} m is above the harness's {self.max_target_alt_m:g} m ceiling"

@@ -3,7 +3,9 @@
 Each client accepted on ``127.0.0.1:port`` gets its own upstream connection from ``connect()`` (in the
 loopback-only namespace that is a socket opened inside it and handed out, see :mod:`sitl.ardupilot.netns`);
 bytes are piped both ways unchanged, and ``tap(direction, data)`` sees them: ``"in"`` towards the vehicle,
-``"out"`` from it (the directions of the world log's raw MAVLink).
+``"out"`` from it (the directions of the world log's raw MAVLink). At most ``max_clients`` (:data:`MAX_CLIENTS`,
+as the SITL's own ``tcpin:`` servers) are relayed at once; more are accepted and closed at once (counted in
+``refused``).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import time
 from collections.abc import Callable
 
 log = logging.getLogger(__name__)
+
+MAX_CLIENTS = 8  # sessions relayed at once (sitl.mavlink_transport.MAX_TCP_CLIENTS)
 
 
 class TcpRelay:
@@ -30,10 +34,16 @@ class TcpRelay:
         Sees every chunk relayed.
     connect_timeout : float
         How long a client waits for the vehicle's port to accept, s.
+    max_clients : int
+        Sessions relayed at once; a client beyond them is closed as soon as it is accepted.
     """
 
     def __init__(self, port: int, connect: Callable[[], socket.socket],
-                 tap: Callable[[str, bytes], None] | None = None, connect_timeout: float = 60.0) -> None:
+                 tap: Callable[[str, bytes], None] | None = None, connect_timeout: float = 60.0,
+                 max_clients: int = MAX_CLIENTS) -> None:
+        self.max_clients = int(max_clients)
+        self.sessions = 0
+        self.refused = 0
         self.connect = connect
         self.tap = tap
         self.connect_timeout = connect_timeout
@@ -63,8 +73,25 @@ class TcpRelay:
                 continue
             except OSError:
                 return
+            with self._lock:
+                full = self.sessions >= self.max_clients
+                if full:
+                    self.refused += 1
+                else:
+                    self.sessions += 1
+            if full:
+                log.warning("mavlink relay %s: refusing a client, already %d", self.address, self.max_clients)
+                client.close()
+                continue
             client.settimeout(None)
-            threading.Thread(target=self._serve, args=(client,), daemon=True).start()
+            threading.Thread(target=self._session, args=(client,), daemon=True).start()
+
+    def _session(self, client: socket.socket) -> None:
+        try:
+            self._serve(client)
+        finally:
+            with self._lock:
+                self.sessions -= 1
 
     def _upstream(self) -> socket.socket | None:
         deadline = time.monotonic() + self.connect_timeout
