@@ -216,9 +216,21 @@ def test_fence_breach_rtl_and_sys_status_geofence_bit():
         fly(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         fly(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 15)
         c.run(8.0)
+        # a position target beyond the fence is refused (ArduCopter's check_destination_within_fence)...
         c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 80, 0, -15,
                                                  0, 0, 0, 0, 0, 0, 0, 0)
-        breach = c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Circle fence breached", 30.0)
+        c.step(0.1)
+        assert ap.tgt_pos[0] < 1.0
+        # ...a velocity is not: fly north at 5 m/s until the fence stops it
+        breach = None
+        for _ in range(150):
+            c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0,
+                                                     5, 0, 0, 0, 0, 0, 0, 0)
+            breach = next((m for m in c.step(0.2) if m.get_type() == "STATUSTEXT"
+                           and m.text == "Circle fence breached"), None)
+            if breach is not None:
+                break
+        c.inbox.clear()
         assert breach is not None and ap.mode == "RTL"
         assert 38.0 < math.hypot(*ap.pos[:2]) < 45.0  # at the circle, not at the target
         st = c.wait_type("SYS_STATUS")
