@@ -493,6 +493,7 @@ class _Client:
                 words = text.split()
                 if not words:
                     continue
+                self.server.stats["commands"] += 1
                 try:
                     keep = self.dispatch(words)
                 except _Syntax:
@@ -807,7 +808,8 @@ class IiodServer:
         self.idle_timeout_s = float(idle_timeout_s)
         self.max_clients_per_address = int(max_clients_per_address)
         self.min_refill_timeout_s = 2.0
-        self.stats = {"clients": 0, "dropped_clients": 0, "evicted_clients": 0, "refused_clients": 0}
+        self.stats = {"clients": 0, "dropped_clients": 0, "evicted_clients": 0, "refused_clients": 0,
+                      "commands": 0}
         self._streams: dict[str, _RxStream] = {}
         self._sock: socket.socket | None = None
         self._accept_thread: threading.Thread | None = None
