@@ -527,12 +527,14 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
 
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
         onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
-        gcs=None) -> RunResult:
+        gcs=None, foxglove: int | None = None) -> RunResult:
     """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``.
 
     ``gcs``: ground-station link URLs (``tcpin:``, ``tcp:``, ``udpin:``, ``udp:HOST:PORT`` or ``none``); None gives
     :data:`DEFAULT_GCS` of the clock. Their addresses are printed on stderr, one line each, and a warning for every
     link beyond loopback. Raises ``sitl.mavlink_transport.LinkError`` when a link cannot be opened (port in use).
+    ``foxglove``: serve world.mcap's topics live on a Foxglove WebSocket server at 127.0.0.1 on this port (0: any
+    free one; tools.foxglove_live), its URL printed on stderr; ``tools.foxglove_live.LiveError`` when it cannot listen.
     """
     from sitl.mavlink_transport import exposure, parse_link_url
     from tools import world as world_mod
@@ -556,6 +558,13 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         warning = exposure(parse_link_url(url))
         if warning:
             print(f"hil run: warning: {warning}", file=sys.stderr, flush=True)
+    live = None
+    if foxglove is not None:
+        from tools.foxglove_live import FoxgloveLive
+
+        live = FoxgloveLive(foxglove)
+        print(f"foxglove: {live.url} (Foxglove or Lichtblick >= 1.22: open connection, Foxglove WebSocket; "
+              "docs/rehearsal.md)", file=sys.stderr, flush=True)
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
     def on_capture(cap) -> None:
@@ -566,9 +575,11 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     collector = TimelineCollector(events)
     try:
         world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
-                                      speedup=speedup, on_capture=on_capture, events=events, gcs=links)
+                                      speedup=speedup, on_capture=on_capture, events=events, gcs=links, log_tee=live)
     except BaseException:
         prog.close()
+        if live is not None:
+            live.close()
         raise
     for url, addr in world.gcs_addresses:
         print(describe_gcs(url, addr), file=sys.stderr, flush=True)
@@ -604,6 +615,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         if control is not None:
             control.stop()
         world.close()
+        if live is not None:
+            live.close()
         prog.close()
         events.close()
     wall = time.perf_counter() - wall0
@@ -739,12 +752,17 @@ def main(argv: list[str]) -> int:
                         help="override the scenario's [uav] autopilot (ardupilot: docs/ardupilot.md)")
     parser.add_argument("--arducopter", default=None,
                         help="arducopter binary (default: [uav] arducopter, else $ARDUCOPTER)")
+    parser.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                        help="serve world.mcap's topics live to Foxglove/Lichtblick on ws://127.0.0.1:PORT "
+                             "(default 8765; docs/rehearsal.md)")
     parser.add_argument("--no-iq", action="store_true", help="do not log I/Q buffers in flight.mcap")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     args = parser.parse_args(argv)
     if args.speedup <= 0:
         parser.error("--speedup must be > 0")
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        parser.error("--foxglove PORT must be 0..65535")
     try:
         sc = scenario_mod.load(args.scenario)
         if args.seed is not None:
@@ -764,17 +782,22 @@ def main(argv: list[str]) -> int:
     if args.gcs and sc.uav.autopilot != "builtin" and gcs:
         parser.error("--gcs needs the builtin autopilot; with arducopter connect the ground station to its own ports")
     from sitl.mavlink_transport import LinkError
+    from tools.foxglove_live import LiveError
 
     try:
         with interruptible():
             result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard,
-                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs)
+                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs,
+                         foxglove=args.foxglove)
     except Interrupted as exc:  # a signal outside run()'s own handling (while building the world)
         print(f"hil run: {exc}; nothing recorded yet in {out}", file=sys.stderr)
         return exc.exit_code
     except LinkError as exc:
         print(f"hil run: ground-station link: {exc.strerror or exc}; choose another with --gcs URL, or --gcs none",
               file=sys.stderr)
+        return 2
+    except LiveError as exc:
+        print(f"hil run: --foxglove: {exc}; choose another port", file=sys.stderr)
         return 2
     if result.summary.get("interrupted"):
         code = 128 + int(signal.Signals[result.summary["interrupted"]])

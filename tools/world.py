@@ -532,7 +532,7 @@ class World:
 
     def __init__(self, scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
                  on_capture: Callable[[Capture], None] | None = None, events: Any = None,
-                 gcs: Sequence[str] = ()):
+                 gcs: Sequence[str] = (), log_tee: Any = None):
         from tools.events import EventBus, log_to_world
         from tools.fault_scheduler import FaultScheduler, WorldSinks, watch_sim_params
         from tools.worldlog import WorldLog, map_scene
@@ -541,7 +541,7 @@ class World:
         self.realtime = realtime
         self.streams = streams(scenario)
         # real time: records are serialised, decoded and compressed on the log's own thread, off the clock's
-        self.log = WorldLog(log_path, background=realtime) if log_path is not None else None
+        self.log = WorldLog(log_path, background=realtime, tee=log_tee) if log_path is not None else None
         self.link_tracks: dict[str, dict[int, list[tuple[float, ...]]]] = {u.id: {} for u in scenario.ues}
         self.capture_positions: list[tuple[float, float, float, float]] = []
         self._static_geo: dict[str, tuple[float, float, float]] = {}
@@ -723,7 +723,8 @@ class World:
 
 def build_world(scenario: Scenario, log_path=None, *, realtime: bool = False, speedup: float = 1.0,
                 on_capture: Callable[[Capture], None] | None = None, events: Any = None,
-                gcs: Sequence[str] = ()) -> World:
-    """Build the whole world of ``scenario`` (see :class:`World`); ``gcs``: ground-station link URLs."""
+                gcs: Sequence[str] = (), log_tee: Any = None) -> World:
+    """Build the whole world of ``scenario`` (see :class:`World`); ``gcs``: ground-station link URLs; ``log_tee``:
+    the world log's tee (``tools.worldlog.WorldLog``), e.g. ``tools.foxglove_live.FoxgloveLive``."""
     return World(scenario, log_path, realtime=realtime, speedup=speedup, on_capture=on_capture, events=events,
-                 gcs=gcs)
+                 gcs=gcs, log_tee=log_tee)

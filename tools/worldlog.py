@@ -184,6 +184,11 @@ TOPIC_SCHEMAS = {
 }
 
 
+def schema_data(name: str) -> bytes:
+    """The JSON Schema bytes of schema ``name`` as world.mcap (and the live server) registers them."""
+    return json.dumps(SCHEMAS.get(name, {"title": name, "type": "object"})).encode()
+
+
 def stamp(t_s: float) -> dict:
     """Seconds → foxglove ``{sec, nsec}``."""
     ns = max(0, int(round(t_s * 1e9)))
@@ -241,14 +246,22 @@ class WorldLog:
     ----------
     path : file to create
     chunk_size : bytes per chunk before it is zstd-compressed
+    background : serialise and write on the log's own thread (real time)
+    tee : also given every channel as it is registered, ``tee.channel(topic, schema_name, schema_encoding,
+        schema_bytes, message_encoding)``, and every message as it is written, ``tee.message(topic, payload,
+        log_time_ns)`` (the same bytes; in log order, under the log's lock; must not block): the live view
+        (tools.foxglove_live). With a tee every topic of :data:`TOPIC_SCHEMAS` is registered at once, so the log
+        and the live server (which advertises them all before its first client) hold the same channels.
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, background: bool = False):
+    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, background: bool = False, tee: Any = None):
         self.path = Path(path)
+        self.tee = tee
         self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="lawn-hil hil")
         self._schemas: dict[str, int] = {}
+        self._schema_data: dict[str, bytes] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()  # the real-time clock writes truth from its own thread
@@ -258,6 +271,9 @@ class WorldLog:
         self._wake = threading.Event()
         self._writer: threading.Thread | None = None
         self._stopping = False
+        if tee is not None:
+            for topic in TOPIC_SCHEMAS:
+                self._channel(topic)
         if self.background:
             self._writer = threading.Thread(target=self._drain_forever, name="hil-worldlog-writer", daemon=True)
             self._writer.start()
@@ -295,13 +311,15 @@ class WorldLog:
         cid = self._channels.get(topic)
         if cid is None:
             name = TOPIC_SCHEMAS.get(topic, "lawnhil.Json")
-            sid = self._schemas.get(name)
-            if sid is None:
-                schema = SCHEMAS.get(name, {"title": name, "type": "object"})
-                sid = self._w.register_schema(name, "jsonschema", json.dumps(schema).encode())
-                self._schemas[name] = sid
-            cid = self._w.register_channel(topic, "json", sid)
+            data = self._schema_data.get(name)
+            if data is None:
+                data = schema_data(name)
+                self._schemas[name] = self._w.register_schema(name, "jsonschema", data)
+                self._schema_data[name] = data
+            cid = self._w.register_channel(topic, "json", self._schemas[name])
             self._channels[topic] = cid
+            if self.tee is not None:
+                self.tee.channel(topic, name, "jsonschema", data, "json")
         return cid
 
     def write(self, topic: str, data: Any, t: float) -> None:
@@ -322,6 +340,8 @@ class WorldLog:
             seq = self._seq.get(topic, 0)
             self._seq[topic] = seq + 1
             self._w.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=seq)
+            if self.tee is not None:  # here, the one place: the live topics are the log's, byte for byte
+                self.tee.message(topic, payload, ns)
 
     def metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """An MCAP metadata record; values that are not strings are stored as JSON."""
