@@ -89,9 +89,12 @@ class FoxgloveLive:
         with self._lock:
             if self.closed or topic in self._channels:
                 return
-            self._channels[topic] = fg.Channel(
-                topic, schema=fg.Schema(name=schema_name, encoding=schema_encoding, data=bytes(schema)),
-                message_encoding=message_encoding, context=self._ctx)
+            try:
+                self._channels[topic] = fg.Channel(
+                    topic, schema=fg.Schema(name=schema_name, encoding=schema_encoding, data=bytes(schema)),
+                    message_encoding=message_encoding, context=self._ctx)
+            except Exception:  # noqa: BLE001 - a topic the viewer cannot have must not stop the log
+                self.counts["errors"] += 1
 
     def message(self, topic: str, payload: bytes, log_time_ns: int) -> None:
         """Publish one message (the log's bytes at its log time); never blocks, never raises."""
