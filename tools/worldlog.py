@@ -194,6 +194,11 @@ TOPIC_SCHEMAS = {
 }
 
 
+def schema_data(name: str) -> bytes:
+    """The JSON Schema bytes of schema ``name`` as world.mcap (and the live server) registers them."""
+    return json.dumps(SCHEMAS.get(name, {"title": name, "type": "object"})).encode()
+
+
 def stamp(t_s: float) -> dict:
     """Seconds → foxglove ``{sec, nsec}``."""
     ns = max(0, int(round(t_s * 1e9)))
@@ -254,14 +259,20 @@ class WorldLog:
     background : serialise and compress on the log's own writer thread (real time)
     chunk_period_s : sim time (s) per chunk: a chunk ends with the first message at or after each multiple
     disk_period_s : wall time (s) after which the chunk in progress is also put on disk (provisionally)
+    tee : also given every channel as it is registered, ``tee.channel(topic, schema_name, schema_encoding,
+        schema_bytes, message_encoding)``, and every message as it is written, ``tee.message(topic, payload,
+        log_time_ns)`` (the same bytes; in log order, under the log's lock; must not block): the live view
+        (tools.foxglove_live). With a tee every topic of :data:`TOPIC_SCHEMAS` is registered at once, so the log
+        and the live server (which advertises them all before its first client) hold the same channels.
     """
 
     def __init__(self, path: str | Path, chunk_size: int = 1 << 20, background: bool = False,
-                 chunk_period_s: float = 0.5, disk_period_s: float = 1.0):
+                 chunk_period_s: float = 0.5, disk_period_s: float = 1.0, tee: Any = None):
         if not chunk_period_s > 0 or not disk_period_s > 0:
             raise ValueError(f"WorldLog: chunk_period_s and disk_period_s must be > 0 s, got {chunk_period_s}, "
                              f"{disk_period_s}")
         self.path = Path(path)
+        self.tee = tee
         self._f = CrashSafeSink(self.path)
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="lawn-hil hil")
@@ -271,6 +282,7 @@ class WorldLog:
         self._disk_s = float(disk_period_s)
         self._last_disk = time.monotonic()
         self._schemas: dict[str, int] = {}
+        self._schema_data: dict[str, bytes] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()  # the real-time clock writes truth from its own thread
@@ -280,6 +292,9 @@ class WorldLog:
         self._wake = threading.Event()
         self._writer: threading.Thread | None = None
         self._stopping = False
+        if tee is not None:
+            for topic in TOPIC_SCHEMAS:
+                self._channel(topic)
         if self.background:
             self._writer = threading.Thread(target=self._drain_forever, name="hil-worldlog-writer", daemon=True)
             self._writer.start()
@@ -317,13 +332,15 @@ class WorldLog:
         cid = self._channels.get(topic)
         if cid is None:
             name = TOPIC_SCHEMAS.get(topic, "lawnhil.Json")
-            sid = self._schemas.get(name)
-            if sid is None:
-                schema = SCHEMAS.get(name, {"title": name, "type": "object"})
-                sid = self._w.register_schema(name, "jsonschema", json.dumps(schema).encode())
-                self._schemas[name] = sid
-            cid = self._w.register_channel(topic, "json", sid)
+            data = self._schema_data.get(name)
+            if data is None:
+                data = schema_data(name)
+                self._schemas[name] = self._w.register_schema(name, "jsonschema", data)
+                self._schema_data[name] = data
+            cid = self._w.register_channel(topic, "json", self._schemas[name])
             self._channels[topic] = cid
+            if self.tee is not None:
+                self.tee.channel(topic, name, "jsonschema", data, "json")
         return cid
 
     def write(self, topic: str, data: Any, t: float) -> None:
@@ -344,6 +361,8 @@ class WorldLog:
             seq = self._seq.get(topic, 0)
             self._seq[topic] = seq + 1
             self._w.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=seq)
+            if self.tee is not None:  # here, the one place: the live topics are the log's, byte for byte
+                self.tee.message(topic, payload, ns)
             if ns >= self._next_chunk_ns:  # by sim time: the same chunks in every run of a scenario and seed
                 self._w.flush()
                 self._next_chunk_ns = ns - ns % self._chunk_ns + self._chunk_ns
