@@ -116,9 +116,9 @@ class Progress:
             self.found = sum(1 for u in ues if u.get("found"))
 
     def update(self, t: float) -> None:
+        self.poll()  # also when quiet: the live view reads ``last``
         if not self.enabled:
             return
-        self.poll()
         if not self.tty and t - self.last_print < self.every_s:
             return
         self.last_print = t
@@ -527,12 +527,13 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
 
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
         onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
-        gcs=None) -> RunResult:
+        gcs=None, view: tuple[str, int] | None = None) -> RunResult:
     """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``.
 
     ``gcs``: ground-station link URLs (``tcpin:``, ``tcp:``, ``udpin:``, ``udp:HOST:PORT`` or ``none``); None gives
     :data:`DEFAULT_GCS` of the clock. Their addresses are printed on stderr, one line each, and a warning for every
     link beyond loopback. Raises ``sitl.mavlink_transport.LinkError`` when a link cannot be opened (port in use).
+    ``view``: (host, port) of the live page (``tools.view_live``; its address printed at start), or None.
     """
     from sitl.mavlink_transport import exposure, parse_link_url
     from tools import world as world_mod
@@ -552,6 +553,10 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     mission_path.write_text(f"# mission of scenario {scenario.name} (seed {scenario.seed}), written by hil run\n"
                             + scenario_mod.dump_toml(mission))
     links = gcs_links(gcs, clock, scenario.uav.autopilot)
+    if view is not None and scenario.uav.autopilot == "builtin":
+        from tools.view_live import VIEW_GCS_URL
+
+        links.append(VIEW_GCS_URL)  # the page's own ground-station link
     for url in links:
         warning = exposure(parse_link_url(url))
         if warning:
@@ -570,12 +575,14 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     except BaseException:
         prog.close()
         raise
-    for url, addr in world.gcs_addresses:
+    for url, addr in world.gcs_addresses[:len(world.gcs_addresses) - (view is not None and
+                                                                 scenario.uav.autopilot == "builtin")]:
         print(describe_gcs(url, addr), file=sys.stderr, flush=True)
     control = _control_server(out_dir, world, events)
     if control is not None and progress:
         print(f"control socket: {control.path} (hil inject {out_dir} FAULT ...; hil inject {out_dir} --list)",
               file=sys.stderr)
+    live = _live_view(view, world, out_dir, prog)
     completed, note = False, ""
     flight_result: dict | None = None
     interrupted: Interrupted | None = None
@@ -601,6 +608,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     except Interrupted as exc:
         interrupted, note, completed = exc, str(exc), False
     finally:
+        if live is not None:
+            live.stop()
         if control is not None:
             control.stop()
         world.close()
@@ -633,6 +642,23 @@ def _control_server(out_dir: Path, world, events):
         if world.log is not None:
             world.log.log(f"no control socket in {out_dir}: {exc}", world.timeline.t, 3)
         return None
+
+
+def _live_view(view, world, out_dir: Path, prog: Progress):
+    """The live page (``hil run --view``), started and its address printed; None without ``view``."""
+    if view is None:
+        return None
+    from tools.view_live import LiveView
+
+    own = world.scenario.uav.autopilot == "builtin" and world.gcs_addresses  # run() appended the page's link last
+    gcs_url = "tcp:{}:{}".format(*world.gcs_addresses[-1][1]) if own else None
+    try:
+        live = LiveView(world, out_dir, lambda: prog.last, host=view[0], port=view[1], gcs_url=gcs_url).start()
+    except OSError as exc:
+        print(f"hil run: no live view: cannot listen on {view[0]}:{view[1]}: {exc.strerror or exc}", file=sys.stderr)
+        return None
+    print(f"hil run: live view {live.url}", file=sys.stderr, flush=True)
+    return live
 
 
 def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) -> tuple[bool, str]:
@@ -739,12 +765,22 @@ def main(argv: list[str]) -> int:
                         help="override the scenario's [uav] autopilot (ardupilot: docs/ardupilot.md)")
     parser.add_argument("--arducopter", default=None,
                         help="arducopter binary (default: [uav] arducopter, else $ARDUCOPTER)")
+    parser.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
+                        help="serve the live page (docs/view.md) on PORT (none or 0: a free port); on by default "
+                             "with --clock realtime")
+    parser.add_argument("--no-view", action="store_true", help="no live page (also in real time)")
+    parser.add_argument("--view-bind", default="127.0.0.1", metavar="HOST",
+                        help="address the live page listens on (default 127.0.0.1)")
     parser.add_argument("--no-iq", action="store_true", help="do not log I/Q buffers in flight.mcap")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     args = parser.parse_args(argv)
     if args.speedup <= 0:
         parser.error("--speedup must be > 0")
+    if args.view is not None and not 0 <= args.view < 65536:
+        parser.error("--view PORT must be in 0..65535")
+    view = None if args.no_view else ((args.view_bind, args.view or 0)
+                                      if args.view is not None or args.clock == "realtime" else None)
     try:
         sc = scenario_mod.load(args.scenario)
         if args.seed is not None:
@@ -768,7 +804,7 @@ def main(argv: list[str]) -> int:
     try:
         with interruptible():
             result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard,
-                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs)
+                         progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs, view=view)
     except Interrupted as exc:  # a signal outside run()'s own handling (while building the world)
         print(f"hil run: {exc}; nothing recorded yet in {out}", file=sys.stderr)
         return exc.exit_code
