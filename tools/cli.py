@@ -14,6 +14,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inject": ("tools.cmd_inject:main", "start a fault in a running `hil run` (its control socket)"),
     "sitl": ("tools.cmd_sitl:main", "fly the SITL vehicle alone for any ground station"),
     "pluto-server": ("tools.cmd_pluto_server:main", "serve the virtual Pluto over libiio's iiod protocol"),
+    "view": ("tools.view_playback:main_view", "play a finished run on the live page (slider, play, speed)"),
+    "debrief": ("tools.view_playback:main_debrief", "one HTML file (and a PNG) of a finished run"),
     "replay": ("tools.replay:main", "re-run onboard processing on a recorded flight.mcap and compare"),
     "report": ("tools.report:main", "pictures and error CDF from run directories"),
     "bench": ("tools.bench:main", "benchmarks; each prints a JSON line"),

@@ -35,7 +35,7 @@
     unit = span / 60;
     const svg = $("map");
     svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`);
-    svg.style.fontSize = `${(2.6 * unit).toFixed(3)}px`;
+    svg.style.fontSize = `${(1.7 * unit).toFixed(3)}px`;
     if (s.area && s.area.length) el("polygon", { points: pts(s.area), class: "area" }, $("l-area"));
     for (const o of s.obstacles || []) {
       const p = el("polygon", { points: pts(o.polygon), class: "obstacle" }, $("l-obstacles"));
@@ -60,7 +60,7 @@
     el("circle", { cx: ex, cy: -ey, r: 1.2 * unit, class: "gnb" }, gg);
     el("text", { x: ex + 1.5 * unit, y: -ey, id: "gnb-label" }, gg).textContent =
       `gNB ${g.bearing_deg.toFixed(0)}° ${d.toFixed(0)} m`;
-    $("uav").firstElementChild.setAttribute("transform", `scale(${unit})`);
+    $("uav").firstElementChild.setAttribute("transform", `scale(${(0.7 * unit).toFixed(3)})`);
     // scale bar: a round length near a fifth of the view
     const nice = [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000].find((v) => v >= span / 6) || 5000;
     const sb = $("l-scale"), sx = x0 + 0.04 * (x1 - x0), sy = -(y0 + 0.05 * (y1 - y0));
