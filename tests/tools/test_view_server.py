@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from tools.view_state import CHI2_95, ViewState, ellipse95, scene, ue_entries
 from tools.view_server import ViewServer
+from tools.view_state import CHI2_95, ViewState, ellipse95, scene, ue_entries
 
 
 @pytest.fixture(scope="module")
