@@ -9,6 +9,7 @@
   window.viewStats = stats;
   let scene = null, unit = 1, mode = "live", rec = null;
   let track = [], events = [];
+  const drawn = { track: null, ues: null };
 
   function el(tag, attrs, parent) {
     const e = document.createElementNS(NS, tag);
@@ -89,8 +90,13 @@
       tl.setAttribute("x1", u.east); tl.setAttribute("y1", -u.north);
       tl.setAttribute("x2", st.target[0]); tl.setAttribute("y2", -st.target[1]);
     } else tl.style.display = "none";
-    $("track").setAttribute("points", track.map((p) => `${p[1]},${-p[2]}`).join(" "));
-    drawUes(st.ues || [], st.truth || []);
+    const tkey = track.length ? `${track.length}:${track[track.length - 1][0]}` : "";
+    if (tkey !== drawn.track) {  // only what changed is redrawn: the page keeps up with 20 updates/s
+      $("track").setAttribute("points", track.map((p) => `${p[1]},${-p[2]}`).join(" "));
+      drawn.track = tkey;
+    }
+    const ukey = JSON.stringify([st.ues, st.truth]);
+    if (ukey !== drawn.ues) { drawUes(st.ues || [], st.truth || []); drawn.ues = ukey; }
     const s = st.status || {};
     $("st-phase").textContent = s.phase || "-";
     $("st-mission").textContent = fmtT(s.mission_t);
