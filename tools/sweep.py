@@ -1,6 +1,7 @@
 """`hil sweep SCENARIO --seeds A-B`: fly one scenario over many seeds and aggregate, as the paper's §V-C does.
 
-Each seed is a full lockstep ``hil run`` (in its own process when ``--jobs`` > 1) into ``OUT/seed<N>/``; the
+Each seed is a full lockstep ``hil run`` in its own process into ``OUT/seed<N>/``, run by the campaign engine
+(``tools.campaign``: ``--engine local|dask``, retries, ``OUT/campaign.jsonl``, ``--resume``); the
 aggregate ``OUT/sweep.json`` holds, per estimator, the mean and standard deviation of the localisation error (the
 paper's ALE) over all UEs of all runs, also per placement (outdoor, car), the fraction of UEs found and
 identified, the mission times, and the list of runs; ``OUT/error_cdf.png`` is the CDF of the errors
@@ -11,15 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tools import runner
+from tools import campaign, runner
 from tools import scenario as scenario_mod
 
 
@@ -74,21 +73,6 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _run_seed(scenario: str, seed: int, out: Path, iq: bool, in_process: bool) -> dict:
-    run_dir = out / f"seed{seed}"
-    if in_process:
-        sc = scenario_mod.load(scenario).with_seed(seed)
-        return runner.run(sc, run_dir, progress=False, log_iq=iq).summary
-    cmd = [sys.executable, "-m", "tools.cli", "run", scenario, "--seed", str(seed), "--out", str(run_dir), "--quiet"]
-    if not iq:
-        cmd.append("--no-iq")
-    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)
-    path = run_dir / "summary.json"
-    if not path.is_file():
-        raise RuntimeError(f"seed {seed}: the run wrote no summary.json")
-    return json.loads(path.read_text())
-
-
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil sweep", description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", help="shipped scenario name or .toml file")
@@ -96,6 +80,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=None, help="output directory (default sweeps/SCENARIO)")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once, each in its own process")
     parser.add_argument("--iq", action="store_true", help="log I/Q in every flight.mcap (large)")
+    campaign.add_arguments(parser)
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -103,26 +88,18 @@ def main(argv: list[str]) -> int:
     except (ValueError, scenario_mod.ScenarioError) as exc:
         print(f"hil sweep: {exc}", file=sys.stderr)
         return 2
-    if args.jobs < 1:
-        parser.error("--jobs must be ≥ 1")
+    if args.jobs < 1 or args.retries < 0:
+        parser.error("--jobs must be ≥ 1 and --retries ≥ 0")
     out = args.out or Path("sweeps") / sc.name
     out.mkdir(parents=True, exist_ok=True)
-    summaries: list[dict] = []
-
-    def one(seed: int) -> dict:
-        s = _run_seed(args.scenario, seed, out, args.iq, in_process=args.jobs == 1)
-        ms = s["mean_error_m"]["mean_shift"]["all"]
-        pl = s["mean_error_m"]["path_loss"]["all"]
-        print(f"seed {seed}: {s['phase']}, found {s['n_found']}/{s['n_ues']}, mean error mean-shift "
-              f"{'-' if ms is None else f'{ms:.1f} m'}, path-loss {'-' if pl is None else f'{pl:.1f} m'}",
-              flush=True)
-        return s
-
-    if args.jobs == 1:
-        summaries = [one(seed) for seed in seeds]
-    else:
-        with ThreadPoolExecutor(args.jobs) as pool:
-            summaries = list(pool.map(one, seeds))
+    summaries_by_seed, failed = campaign.run(args.scenario, seeds, out, engine=args.engine, jobs=args.jobs,
+                                             retries=args.retries, address=args.address, resume=args.resume,
+                                             iq=args.iq, report=lambda line: print(line, flush=True))
+    if not summaries_by_seed:
+        print(f"hil sweep: no seed flew ({len(failed)} failed)", file=sys.stderr)
+        return 1
+    seeds = sorted(summaries_by_seed)
+    summaries = [summaries_by_seed[s] for s in seeds]
     agg = aggregate(summaries)
     agg.update({"scenario": sc.name, "seeds": seeds})
     (out / "sweep.json").write_text(json.dumps(agg, indent=2) + "\n")
@@ -144,4 +121,7 @@ def main(argv: list[str]) -> int:
     mt_txt = f"mission {mt['mean'] / 60:.2f} min (max {mt['max'] / 60:.2f}); " if mt else ""
     print(f"found {agg['found_fraction']:.0%}, identified {agg['identified_fraction']:.0%}; {mt_txt}"
           f"{out / 'sweep.json'}, {out / 'error_cdf.png'}")
-    return 0
+    if failed:
+        print(f"hil sweep: seeds {', '.join(map(str, sorted(failed)))} failed (campaign.jsonl); sweep.json "
+              f"aggregates the {len(seeds)} that flew", file=sys.stderr)
+    return 1 if failed else 0
