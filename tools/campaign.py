@@ -302,6 +302,8 @@ def run(scenario: str, seeds: list[int], out: Path, *, engine: str = "local", jo
         elapsed = time.monotonic() - t0
         eta = elapsed / n_done * (total - n_done)
         where = f"attempt {rec['attempts']}, {rec['host'] or '?'}"
+        if rec["worker_code"] and rec["worker_code"] != code:
+            where += f", worker code {rec['worker_code']} ≠ {code}!"
         if outcome["status"] == "done":
             s = summaries[m.seed] = outcome["summary"]
             path = out / f"seed{m.seed}" / "summary.json"
