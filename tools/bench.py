@@ -12,8 +12,9 @@ import importlib
 import json
 import sys
 
-BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime"]
-#: What ``hil bench`` with no name runs: ``realtime`` is left out (it takes its 120 s of wall time by design).
+BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime", "campaign"]
+#: What ``hil bench`` with no name runs: ``realtime`` (120 s of wall time by design) and ``campaign`` (six whole
+#: missions) are left out.
 DEFAULT_BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
 
 
@@ -28,7 +29,7 @@ def _run_one(name: str, quick: bool) -> dict:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil bench", description=__doc__)
     parser.add_argument("names", nargs="*",
-                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime)")
+                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime, campaign)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in BENCHES]

@@ -17,6 +17,7 @@ import argparse
 import hashlib
 import importlib.metadata
 import json
+import logging
 import os
 import shutil
 import socket
@@ -233,7 +234,7 @@ def run_dask(missions: Iterable[Mission], jobs: int, retries: int, on_result: On
     cluster = None
     if address is None:
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, scheduler_port=0)
+                               dashboard_address=None, scheduler_port=0, silence_logs=logging.CRITICAL)
         address = cluster.scheduler_address
         log(f"dask: LocalCluster at {address} with {jobs} single-threaded workers")
     try:

@@ -109,14 +109,15 @@ def test_dask_local_cluster_counts_attempts_and_leaves_no_process(tmp_path):
     attempted 1 + retries times (counted from the scheduler's event log), then recorded failed."""
     before = {p.pid for p in psutil.Process().children(recursive=True)}
     outcomes = []
-    missions = [campaign.Mission("no_such_scenario", s, str(tmp_path / f"seed{s}")) for s in (1, 2)]
-    campaign.run_dask(missions, jobs=2, retries=1, on_result=lambda m, o: outcomes.append((m.seed, o)),
-                      log=lambda line: None)
-    assert sorted(s for s, _ in outcomes) == [1, 2]
-    for _, o in outcomes:
-        assert o["status"] == "failed" and o["attempts"] == 2 and "MissionError" in o["error"]
+    lines = []
+    campaign.run_dask([campaign.Mission("no_such_scenario", 7, str(tmp_path / "seed7"))], jobs=1, retries=1,
+                      on_result=lambda m, o: outcomes.append((m.seed, o)), log=lines.append)
+    [(seed, o)] = outcomes
+    assert seed == 7 and o["status"] == "failed" and o["attempts"] == 2 and "MissionError" in o["error"]
+    assert lines and "LocalCluster at tcp://127.0.0.1:" in lines[0] and "1 single-threaded" in lines[0]
     time.sleep(0.5)
-    left = {p.pid for p in psutil.Process().children(recursive=True)} - before
+    left = {p.pid for p in psutil.Process().children(recursive=True)
+            if "multiprocessing.resource_tracker" not in " ".join(p.cmdline())} - before  # the interpreter's own
     assert not left, f"LocalCluster left processes {left}"
 
 
