@@ -18,9 +18,9 @@ import json
 import sys
 from pathlib import Path
 
-BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime", "ratio"]
-#: What ``hil bench`` with no name runs: ``realtime`` is left out (it takes its 120 s of wall time by design),
-#: ``ratio`` too (it is ``sitl`` and ``mission`` again).
+BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime", "ratio", "campaign"]
+#: What ``hil bench`` with no name runs: ``realtime`` (120 s of wall time by design), ``ratio`` (it is ``sitl`` and
+#: ``mission`` again) and ``campaign`` (six whole missions) are left out.
 DEFAULT_BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
 TOP = 25  # functions printed by --profile
 
@@ -50,7 +50,7 @@ def _run_one(name: str, quick: bool, profile_dir: Path | None = None) -> dict:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil bench", description=__doc__)
     parser.add_argument("names", nargs="*",
-                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime)")
+                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime, campaign)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
     parser.add_argument("--profile", metavar="DIR", type=Path,
                         help="run each benchmark under cProfile: DIR/bench-NAME.pstats and the top functions")
