@@ -19,6 +19,7 @@ Positions are (east, north[, up]) metres about the mission origin.
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from dataclasses import dataclass
 from functools import partial
@@ -28,6 +29,7 @@ from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
+from onboard.alg2 import select as alg2_select
 from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
 from onboard.mission_config import FIT_MODELS
 
@@ -607,6 +609,8 @@ class UeEstimate:
     sigma_db: float | None = None
     steer: str = "mean_shift"
     t: float | None = None
+    mean_shift_initial: tuple[float, float] | None = None
+    mean_shift_stage: str = "all"
 
     @property
     def position(self) -> tuple[float, float] | None:
@@ -629,6 +633,9 @@ class UeEstimate:
             "sigma_db": self.sigma_db,
             "steer": self.steer,
             "t": self.t,
+            "mean_shift_initial": None if self.mean_shift_initial is None else
+            {"east": self.mean_shift_initial[0], "north": self.mean_shift_initial[1]},
+            "mean_shift_stage": self.mean_shift_stage,
         }
 
     @classmethod
@@ -640,9 +647,11 @@ class UeEstimate:
 
         ms, ms_ll = back(d.get("mean_shift"))
         pl, pl_ll = back(d.get("path_loss"))
+        ini = d.get("mean_shift_initial")
         return cls(
             d["ue_id"], d["found"], d["n_measurements"], d["n_valid"], ms, ms_ll, pl, pl_ll, d.get("cov"),
             d.get("p0_db"), d.get("exponent"), d.get("sigma_db"), d.get("steer", "mean_shift"), d.get("t"),
+            None if ini is None else (ini["east"], ini["north"]), d.get("mean_shift_stage", "all"),
         )  # fmt: skip
 
 
@@ -720,6 +729,11 @@ class Localiser:
         self._pol_last: dict[str, tuple[int, PathLossFit, int]] = {}
         self.samples: dict[str, _UeSamples] = defaultdict(_UeSamples)
         self._cache: dict[str, tuple[int, UeEstimate, bool]] = {}
+        # Algorithm 2 by stage (onboard.alg2): end of the perimeter scan, per-UE refinement windows, initial estimates
+        self.alg2 = getattr(config.localise, "alg2", "all")
+        self.t_initial: float | None = None
+        self.refine_windows: dict[str, tuple[float, float, float]] = {}
+        self.initial_ms: dict[str, tuple[float, float]] = {}
         a = config.area
         e = [p[0] for p in a.polygon_enu]
         n = [p[1] for p in a.polygon_enu]
@@ -755,6 +769,22 @@ class Localiser:
                 group = [m]
         return added
 
+    def mark_initial(self, t: float) -> None:
+        """The perimeter scan ended at vehicle time ``t`` (s): the initial stage of Algorithm 2 (onboard.alg2)."""
+        self.t_initial = float(t)
+        for u in self.config.ues:
+            est = self.estimate(u.ue_id, t, fit=False)
+            if est.mean_shift is not None:
+                self.initial_ms[u.ue_id] = est.mean_shift
+
+    def mark_refine(self, ue_id: str, t_start: float, t_end: float | None, radius_m: float) -> None:
+        """The UE's refinement runs from ``t_start`` to ``t_end`` (s; None: still flying it) on a hexagon of
+        ``radius_m``: its refined stage of Algorithm 2 uses these measurements (onboard.alg2)."""
+        self.refine_windows[ue_id] = (float(t_start), math.inf if t_end is None else float(t_end), float(radius_m))
+
+    def _alg2_state(self, ue_id: str) -> tuple:
+        return (self.t_initial, self.refine_windows.get(ue_id), self.initial_ms.get(ue_id))
+
     def n_measurements(self, ue_id: str) -> int:
         return self.samples[ue_id].n if ue_id in self.samples else 0
 
@@ -773,16 +803,23 @@ class Localiser:
         cfg = self.config
         n = self.n_measurements(ue_id)
         cached = self._cache.get(ue_id)
-        if cached is not None and cached[0] == n and (cached[2] or not fit) and (cached[3] or not final):
+        key = (n, self._alg2_state(ue_id))
+        if cached is not None and cached[0] == key and (cached[2] or not fit) and (cached[3] or not final):
             return cached[1]
         est = UeEstimate(ue_id, steer=cfg.localise.steer, n_measurements=n, t=t)
         if n >= cfg.localise.min_measurements:
-            _, g, pos = self.arrays(ue_id)
+            ts, g, pos = self.arrays(ue_id)
             lc = cfg.localise
+            sel = alg2_select(self.alg2, ts, (lc.h_x_m, lc.h_y_m), self.t_initial, self.refine_windows.get(ue_id),
+                              self.initial_ms.get(ue_id), lc.min_measurements)  # fmt: skip
+            if not sel.mask.any():
+                sel = alg2_select("all", ts, (lc.h_x_m, lc.h_y_m), None, None, None, lc.min_measurements)
             ms = mean_shift_localise(
-                g, pos, cfg.detection.gamma_th, (lc.h_x_m, lc.h_y_m), lc.tolerance_m, lc.max_iterations,
-                cfg.detection.gamma_scale,
+                g[sel.mask], pos[sel.mask], cfg.detection.gamma_th, sel.h, lc.tolerance_m, lc.max_iterations,
+                cfg.detection.gamma_scale, None if sel.start is None else np.asarray(sel.start),
             )  # fmt: skip
+            est.mean_shift_stage = sel.stage
+            est.mean_shift_initial = self.initial_ms.get(ue_id)
             est.found = True
             est.n_valid = ms.n_valid
             est.mean_shift = (float(ms.position[0]), float(ms.position[1]))
@@ -811,7 +848,7 @@ class Localiser:
                     est.path_loss_latlon = tuple(float(x) for x in cfg.area.to_geodetic(*est.path_loss))
                     est.cov = fit.position_cov.tolist()
                     est.p0_db, est.exponent, est.sigma_db = fit.p0_db, fit.exponent, fit.sigma_db
-        self._cache[ue_id] = (n, est, fit, final)
+        self._cache[ue_id] = (key, est, fit, final)
         return est
 
     def _polarimetric(self, ue_id: str, start_xy: np.ndarray, final: bool) -> PathLossFit | None:

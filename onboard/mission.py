@@ -353,6 +353,7 @@ class Mission(OperatorAuthority):
             self._initial(now)
 
     def _initial(self, now):
+        self.loc.mark_initial(now)  # Algorithm 2's initial stage: the measurements up to here (onboard.alg2)
         self.estimates = self.loc.estimates(now)
         found = [u for u, e in self.estimates.items() if e.found]
         self.missing = [u for u, e in self.estimates.items() if not e.found]
@@ -364,6 +365,7 @@ class Mission(OperatorAuthority):
         if self.refining is not None:
             self._refined.append(self.refining)
             self.refine_log.append((self.refining, self._refine_t0, now))
+            self.loc.mark_refine(self.refining, self._refine_t0, now, self.cfg.refine.radius_m)
             self._hex_centres[self.refining] = tuple(self._hex_centre)
             self.refining = None
         if not self._queue and not self._retried_missing:
@@ -390,12 +392,16 @@ class Mission(OperatorAuthority):
         if shared is not None:  # every UE is heard at every capture: the hexagon flown there refined this one too
             v, d = shared
             self._event(f"{u} shares the refinement of {v} ({d:.1f} m from its centre)")
+            w = self.loc.refine_windows.get(v)
+            if w is not None:
+                self.loc.mark_refine(u, w[0], w[1], w[2])
             self._refined.append(u)
             self.refine_log.append((u, now, now))
             self._next_ue(now)
             return
         self.refining = u
         self._refine_t0, self._refine_mt0 = now, self.mt
+        self.loc.mark_refine(u, now, None, self.cfg.refine.radius_m)
         self._hex_centre = self.loc.estimate(u, now, fit=steer_fit).position
         self._theta0 = math.atan2(n - self._hex_centre[1], e - self._hex_centre[0])
         self._k = 0
@@ -443,6 +449,7 @@ class Mission(OperatorAuthority):
         self.final = True
         if self.refining is not None:
             self.refine_log.append((self.refining, self._refine_t0, now))
+            self.loc.mark_refine(self.refining, self._refine_t0, now, self.cfg.refine.radius_m)
             self.refining = None
         self._go("REPORT", now)
         self._go("RTL", now)

@@ -270,6 +270,7 @@ class LocaliseConfig:
     fit_sigma_db: float = 3.0
     fit_margin_m: float | None = None
     ue_antenna: str = "dipole"
+    alg2: str = "all"
 
 
 @dataclass(frozen=True)
@@ -564,6 +565,7 @@ def _localise(t: _Table, area: AreaConfig) -> LocaliseConfig:
         fit_sigma_db=t.number("fit_sigma_db", 3.0, lo=0.0, lo_open=True, hi=30.0,
                               why=" (independent residual of the polarimetric fit)"),
         ue_antenna=t.string("ue_antenna", "dipole", choices=("dipole", "isotropic")),
+        alg2=t.string("alg2", "all", choices=("all", "paper", "hexagon")),
         fit_margin_m=t.number("fit_margin_m", None, lo=0.0, hi=10000.0,
                               why=" (how far outside the area's bounding box a fitted UE may lie)"),
     )

@@ -54,6 +54,7 @@ from onboard.nr.srs import DEFAULT_N_RB_GRID
 from . import _kernels as _k
 from . import channel as ch
 from .antenna import UavAntennas
+from .car import Car
 from .pose import UavPose, body_to_enu
 from .ue import Interferer, Ue
 
@@ -86,6 +87,9 @@ class Environment:
         static UE's shadowing changes along the flight. "ue": it does not (the UAV stands on the BS side of the
         formulas, h_BS = UAV altitude), so a static UE's link keeps one value. The LOS-state field (§7.6.3.3) is
         a field over links in both, decorrelating over the UE's and the UAV's positions (Table 7.6.3.1-2).
+    car : the car of the UEs placed in one (``Ue.in_car``) as geometry (``rf_emulator.car.Car``): their O2I loss is
+        then the car's loss on each link, from the UAV's position; None: a constant per UE drawn from TR 38.901
+        §7.4.3.2 (μ = 9 dB, σ = 5 dB).
     """
 
     model: str = "UMa"
@@ -96,6 +100,7 @@ class Environment:
     delay_spread_s: float | None = None
     k_factor_db: float | None = None
     shadowing_anchor: str = "uav"
+    car: Car | None = None
 
     def __post_init__(self):
         if self.model not in ch.MODELS:
@@ -393,6 +398,11 @@ class RfScene:
         else:
             sf = np.zeros(d2.shape)
         o2i = np.broadcast_to(np.array([st.o2i_db for st in sts])[:, None], d2.shape)
+        if env.car is not None and any(st.ue.in_car for st in sts):  # the car's geometry, link by link
+            o2i = np.array(o2i)
+            for u, st in enumerate(sts):
+                if st.ue.in_car:
+                    o2i[u] = env.car.loss_db(ue_pos[u, 0], uav_pos, self.carrier_hz)
         return {"los": los, "pathloss_db": pl, "shadowing_db": sf, "o2i_db": o2i, "ue_pos": ue_pos, "d_3d": d3}
 
     # ------------------------------------------------------------------ poses

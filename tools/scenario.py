@@ -147,6 +147,28 @@ class Interferer:
 
 
 @dataclass(frozen=True)
+class CarSpec:
+    """``[environment.car]``: the car of the UEs placed in one. ``model`` "constant" (TR 38.901 §7.4.3.2: one loss
+    per UE, μ 9 dB σ 5 dB) or "geometry" (``rf_emulator.car.Car``: body, windows, floor and ground, per link);
+    the rest are the geometry's (ENU centre m, heading degrees clockwise from north, sizes and heights m)."""
+
+    model: str = "constant"
+    centre: tuple[float, float] = (0.0, 0.0)
+    heading_deg: float = 0.0
+    length_m: float = 4.26
+    width_m: float = 1.80
+    height_m: float = 1.45
+    floor_m: float = 0.30
+    belt_m: float = 0.95
+    glass_m: float = 0.004
+    ground: str = "medium_dry_ground"
+
+
+CAR_MODELS = ("constant", "geometry")
+CAR_GROUNDS = ("medium_dry_ground", "very_dry_ground", "wet_ground")
+
+
+@dataclass(frozen=True)
 class Environment:
     """Propagation: TR 38.901 scenario model, LOS rule, delay spread, shadowing, obstacles.
 
@@ -163,6 +185,7 @@ class Environment:
     k_factor_db: float | None
     obstacles: tuple[Obstacle, ...]
     shadowing_anchor: str = "uav"
+    car: CarSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -648,6 +671,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
         slots[slot] = ue.id
 
     environment = _environment(top.table("environment"))
+    _check_in_car(top, ues, environment.car)
     interferers = tuple(_interferer(t) for t in top.tables("interferer"))
 
     t = top.table("wind")
@@ -788,12 +812,52 @@ def _environment(t: _Table) -> Environment:
     k = t.raw("k_factor_db", None)
     if k is not None:
         k = t._check_number("k_factor_db", k, -20.0, 40.0, False, "")
+    car = _car(t.table("car")) if t.has("car") else None
     env = Environment(model=t.string("model", "RMa", choices=MODELS), los=t.string("los", "auto", choices=LOS_MODES),
                       delay_spread_s=ds, shadowing=t.boolean("shadowing", True), k_factor_db=k,
                       obstacles=tuple(obstacles),
-                      shadowing_anchor=t.string("shadowing_anchor", "uav", choices=SHADOWING_ANCHORS))
+                      shadowing_anchor=t.string("shadowing_anchor", "uav", choices=SHADOWING_ANCHORS), car=car)
     t.finish()
     return env
+
+
+def _check_in_car(top: _Table, ues, car: CarSpec | None) -> None:
+    """With the car as geometry every UE placed in it must start inside its box (else the geometry is wrong)."""
+    if car is None or car.model != "geometry":
+        return
+    h = math.radians(car.heading_deg)
+    for i, ue in enumerate(ues):
+        if ue.placement != "car":
+            continue
+        e, n, u = ue.path[0][1:]
+        de, dn = e - car.centre[0], n - car.centre[1]
+        x, y = de * math.sin(h) + dn * math.cos(h), -de * math.cos(h) + dn * math.sin(h)
+        if not (abs(x) < car.length_m / 2 and abs(y) < car.width_m / 2 and car.floor_m < u < car.height_m):
+            raise top.error(f"ue[{i}].position", f"UE {ue.id!r} is placed in the car but lies outside "
+                            f"environment.car's box (car frame x = {x:.2f} m, y = {y:.2f} m, up {u:.2f} m; the box "
+                            f"is {car.length_m:g} × {car.width_m:g} m, floor {car.floor_m:g} m to roof {car.height_m:g} m)")
+
+
+def _car(t: _Table) -> CarSpec:
+    d = CarSpec()
+    model = t.string("model", d.model, choices=CAR_MODELS)
+    spec = CarSpec(
+        model=model,
+        centre=t.vector("centre", 2) if model == "geometry" else t.vector("centre", 2, d.centre),
+        heading_deg=t.number("heading_deg", d.heading_deg, lo=-360.0, hi=360.0),
+        length_m=t.number("length_m", d.length_m, lo=1.0, hi=20.0),
+        width_m=t.number("width_m", d.width_m, lo=1.0, hi=5.0),
+        height_m=t.number("height_m", d.height_m, lo=0.5, hi=5.0),
+        floor_m=t.number("floor_m", d.floor_m, lo=0.0, lo_open=True, hi=2.0),
+        belt_m=t.number("belt_m", d.belt_m, lo=0.0, lo_open=True, hi=4.0),
+        glass_m=t.number("glass_m", d.glass_m, lo=0.0, lo_open=True, hi=0.05),
+        ground=t.string("ground", d.ground, choices=CAR_GROUNDS),
+    )
+    if not spec.floor_m < spec.belt_m < spec.height_m:
+        raise t.error("belt_m", f"need floor_m < belt_m < height_m, got {spec.floor_m:g}, {spec.belt_m:g}, "
+                                f"{spec.height_m:g}")  # fmt: skip
+    t.finish()
+    return spec
 
 
 def _area(poly: Sequence[tuple[float, float]]) -> float:

@@ -408,6 +408,17 @@ def _dipole_axis(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     return np.array([math.cos(el) * math.sin(az), math.cos(el) * math.cos(az), math.sin(el)])
 
 
+def _car(spec):
+    """The scene's car geometry of ``[environment.car]`` (None: the constant TR 38.901 loss)."""
+    if spec is None or spec.model == "constant":
+        return None
+    from rf_emulator.car import Car
+
+    return Car(centre=spec.centre, heading_deg=spec.heading_deg, length_m=spec.length_m, width_m=spec.width_m,
+               height_m=spec.height_m, floor_m=spec.floor_m, belt_m=spec.belt_m, glass_m=spec.glass_m,
+               ground=spec.ground)
+
+
 def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
     """The ``rf_emulator.scene.RfScene`` of a scenario: its UEs, gNB, environment, interferers, noise figure.
 
@@ -442,7 +453,7 @@ def build_rf_scene(scenario: Scenario, rng: np.random.Generator):
     environment = Environment(model=env.model, los=env.los, shadowing=env.shadowing,
                               delay_spread_s=env.delay_spread_s, k_factor_db=env.k_factor_db,
                               buildings=tuple(Building(o.polygon, o.height_m) for o in env.obstacles),
-                              shadowing_anchor=env.shadowing_anchor)
+                              shadowing_anchor=env.shadowing_anchor, car=_car(env.car))
     interferers = [Interferer(position_enu=np.array(i.position), offset_hz=i.offset_hz, power_dbm=i.power_dbm,
                               depth=i.depth, coherence_s=i.coherence_s) for i in scenario.interferers]
     return RfScene(ues, np.array(scenario.gnb.position), environment, carrier_hz=scenario.gnb.carrier_hz,
