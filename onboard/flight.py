@@ -353,7 +353,7 @@ class Flight:
             buffers_lost=self.buffers_lost, measurements=self.n_measurements,
             measurements_untagged=self.n_untagged, t_end=now, refine_log=list(m.refine_log),
             operator_actions=list(m.auth.actions), timeline=list(m.timeline), sdr_errors=self.sdr_link.errors,
-            sdr_reopens=self.sdr_link.reopens,
+            sdr_reopens=self.sdr_link.reopens, t_initial=self.localiser.t_initial,
         )  # fmt: skip
 
     def run(self, max_turns: int | None = None) -> FlightResult:

@@ -38,6 +38,7 @@ class FlightResult:
     timeline: list = field(default_factory=list)
     sdr_errors: int = 0
     sdr_reopens: int = 0
+    t_initial: float | None = None  # end of the perimeter scan (vehicle time, s): Algorithm 2's initial stage
 
     @property
     def found(self) -> list[str]:
@@ -51,7 +52,7 @@ class FlightResult:
             "measurements_untagged": self.measurements_untagged, "t_end": self.t_end,
             "refine": [{"ue_id": u, "t_start": a, "t_end": b} for u, a, b in self.refine_log],
             "operator_actions": list(self.operator_actions), "timeline": list(self.timeline),
-            "sdr_errors": self.sdr_errors, "sdr_reopens": self.sdr_reopens,
+            "sdr_errors": self.sdr_errors, "sdr_reopens": self.sdr_reopens, "t_initial": self.t_initial,
             "estimates": {u: e.to_dict() for u, e in self.estimates.items()},
         }  # fmt: skip
 
@@ -65,5 +66,5 @@ class FlightResult:
             t_end=d.get("t_end"),
             refine_log=[(r["ue_id"], r["t_start"], r["t_end"]) for r in d.get("refine", [])],
             operator_actions=list(d.get("operator_actions", [])), timeline=list(d.get("timeline", [])),
-            sdr_errors=d.get("sdr_errors", 0), sdr_reopens=d.get("sdr_reopens", 0),
+            sdr_errors=d.get("sdr_errors", 0), sdr_reopens=d.get("sdr_reopens", 0), t_initial=d.get("t_initial"),
         )  # fmt: skip

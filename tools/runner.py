@@ -238,11 +238,11 @@ def summarise(scenario: Scenario, result: dict, *,
         true = ue.position_at(float(t_est))
         lat, lon, alt = enu_to_geodetic(scenario, *true)
         out_est: dict[str, Any] = {}
-        for name in ("mean_shift", "path_loss"):
+        for name in ("mean_shift", "path_loss", "mean_shift_initial"):
             xy = to_scenario_enu(est.get(name))
             if xy is None:
                 continue
-            lat_e, lon_e = (est[name].get("lat"), est[name].get("lon"))
+            lat_e, lon_e = (est[name].get("lat"), est[name].get("lon"))  # (none for mean_shift_initial)
             entry = {"east": xy[0], "north": xy[1], "lat": lat_e, "lon": lon_e,
                      "error_m": float(math.hypot(xy[0] - true[0], xy[1] - true[1]))}
             if name == "path_loss" and est.get("cov") is not None:
@@ -253,7 +253,8 @@ def summarise(scenario: Scenario, result: dict, *,
         if steer is not None:
             nearest = min(scenario.ues, key=lambda o: math.hypot(steer["east"] - o.position_at(t_est)[0],
                                                                  steer["north"] - o.position_at(t_est)[1])).id
-        oracle = _oracle(scenario, cfg, ue.id, links, captures, true) if links and captures and cfg else None
+        stage = _alg2_stage(result, ue.id, cfg)
+        oracle = _oracle(scenario, cfg, ue.id, links, captures, true, stage) if links and captures and cfg else None
         causes = misid_causes.get(ue.id, {"inaudible": 0, "excess": 0})
         misid = causes["inaudible"] + causes["excess"]
         n_rows = len(per_ue_rows.get(ue.id, []))
@@ -341,11 +342,23 @@ def budget_line(budget: dict) -> str:
     return ", ".join(parts)
 
 
-def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> dict | None:
+def _alg2_stage(result: dict, ue_id: str, cfg: Any) -> tuple | None:
+    """(t_initial, refine window (t0, t1, radius)) of the UE as the flight ran Algorithm 2 (onboard.alg2), or None
+    for the ``"all"`` reading (or a log from before the stages)."""
+    if cfg is None or getattr(cfg.localise, "alg2", "all") == "all" or result.get("t_initial") is None:
+        return None
+    win = [(r["t_start"], r["t_end"]) for r in result.get("refine", []) if r["ue_id"] == ue_id]
+    refine = (win[-1][0], win[-1][1], cfg.refine.radius_m) if win else None
+    return float(result["t_initial"]), refine
+
+
+def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true, stage: tuple | None = None) -> dict | None:
     """Mean-shift (Alg. 2) on the true link power along the flown captures (see :func:`summarise`), and its error
     budget, each step adding one part of the channel: the mean path loss alone (what the flight pattern allows),
     with the shadowing (and the car's O2I loss), with the direct path's antenna patterns and polarisation match
-    (the better antenna), and with everything (multipath fading too: the full oracle)."""
+    (the better antenna), and with everything (multipath fading too: the full oracle). ``stage``
+    (:func:`_alg2_stage`): the captures, bandwidths and start of the flight's refined stage (onboard.alg2)."""
+    from onboard.alg2 import select
     from onboard.localise import mean_shift_localise
 
     tracks = links.get(ue_id) or {}
@@ -373,11 +386,20 @@ def _oracle(scenario: Scenario, cfg: Any, ue_id: str, links, captures, true) -> 
         return None
     lc = cfg.localise
     garr, parr = np.asarray(g), np.asarray(pts)
+    tarr = np.asarray([t for t, e, n, u in captures if t in per_t and math.isfinite(per_t[t][0])
+                       and u - scenario.uav.home[2] >= 0.8 * alt])  # fmt: skip
 
     def alg2(col):
         # received power in dB is 20·log10 of an amplitude: the localiser's default "amplitude" scale
-        r = mean_shift_localise(garr[:, col], parr, cfg.detection.gamma_th, (lc.h_x_m, lc.h_y_m), lc.tolerance_m,
-                                lc.max_iterations, cfg.detection.gamma_scale)  # fmt: skip
+        h, mask, start = (lc.h_x_m, lc.h_y_m), np.ones(len(garr), bool), None
+        if stage is not None:
+            ini = select(lc.alg2, tarr, h, stage[0], None, None, lc.min_measurements)
+            r0 = mean_shift_localise(garr[ini.mask, col], parr[ini.mask], cfg.detection.gamma_th, ini.h,
+                                     lc.tolerance_m, lc.max_iterations, cfg.detection.gamma_scale)  # fmt: skip
+            sel = select(lc.alg2, tarr, h, stage[0], stage[1], tuple(r0.position), lc.min_measurements)
+            h, mask, start = sel.h, sel.mask, (None if sel.start is None else np.asarray(sel.start))
+        r = mean_shift_localise(garr[mask, col], parr[mask], cfg.detection.gamma_th, h, lc.tolerance_m,
+                                lc.max_iterations, cfg.detection.gamma_scale, start)  # fmt: skip
         return float(r.position[0]), float(r.position[1])
 
     e, n = alg2(0)

@@ -49,7 +49,7 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"runs": len(summaries)}
     ues = [u for s in summaries for u in s.get("ues", [])]
     placements = sorted({u["placement"] for u in ues})
-    for name in ("mean_shift", "path_loss"):
+    for name in ("mean_shift", "path_loss", "mean_shift_initial"):
         stats = {}
         for group in ["all", *placements]:
             v = [u["estimates"][name]["error_m"] for u in ues
