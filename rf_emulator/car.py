@@ -87,7 +87,13 @@ def knife_edge_db(nu) -> np.ndarray:
 @dataclass(frozen=True)
 class Car:
     """A parked car: ground centre (east, north) m, heading (nose direction, degrees clockwise from north), size (m),
-    floor-pan and belt-line heights (m above ground), glass thickness (m), ground material (P.2040-1 Table 3)."""
+    floor-pan and belt-line heights (m above ground), glass thickness (m), ground material (P.2040-1 Table 3).
+
+    The cabin is the convex region inside the side walls (glass above the belt line, doors below), under the roof
+    and above the floor pan, behind the raked windscreen and ahead of the rear window: the windscreen meets the
+    belt line ``windscreen_x_m`` ahead of the centre, raked ``windscreen_rake_deg`` from vertical; the rear window
+    ``rear_x_m`` behind it (negative), raked ``rear_rake_deg``. Defaults: a C-segment hatchback (VW Golf VII:
+    4.26 × 1.80 × 1.45 m, windscreen base 1.15 m behind the nose, ~60° rake; a hatch's rear glass ~35°)."""
 
     centre: tuple[float, float]
     heading_deg: float = 0.0
@@ -98,6 +104,10 @@ class Car:
     belt_m: float = 0.95
     glass_m: float = 0.004
     ground: str = "medium_dry_ground"
+    windscreen_x_m: float = 0.98
+    windscreen_rake_deg: float = 60.0
+    rear_x_m: float = -1.90
+    rear_rake_deg: float = 35.0
 
     def __post_init__(self):
         if not (0 < self.floor_m < self.belt_m < self.height_m):
@@ -105,9 +115,36 @@ class Car:
                              f"{self.height_m}")  # fmt: skip
         if self.length_m <= 0 or self.width_m <= 0 or not 0 < self.glass_m < 0.05:
             raise ValueError("Car: length_m and width_m must be > 0 and glass_m in (0, 0.05) m")
+        if not -self.length_m / 2 <= self.rear_x_m < self.windscreen_x_m <= self.length_m / 2:
+            raise ValueError("Car: need -length_m/2 <= rear_x_m < windscreen_x_m <= length_m/2")
+        if not (0 <= self.windscreen_rake_deg < 85 and 0 <= self.rear_rake_deg < 85):
+            raise ValueError("Car: rakes must be in [0, 85) degrees from vertical")
+        if self.roof_x[0] >= self.roof_x[1]:
+            raise ValueError("Car: the windscreen and rear window meet below the roof (rakes too large)")
         material_eta(self.ground, 1e9)
 
-    # ------------------------------------------------------------------ frames
+    # ------------------------------------------------------------------ geometry
+    @property
+    def roof_x(self) -> tuple[float, float]:
+        """(rear, front) x of the roof (m): where the rear window and the windscreen reach it."""
+        dz = self.height_m - self.belt_m
+        return (self.rear_x_m + dz * math.tan(math.radians(self.rear_rake_deg)),
+                self.windscreen_x_m - dz * math.tan(math.radians(self.windscreen_rake_deg)))  # fmt: skip
+
+    def _planes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The cabin's faces n·p ≤ c (outward unit normals (8, 3), offsets (8,)): ±x ends, ±y sides, roof, floor,
+        windscreen, rear window."""
+        a, b = math.radians(self.windscreen_rake_deg), math.radians(self.rear_rake_deg)
+        n = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
+                      [math.cos(a), 0, math.sin(a)], [-math.cos(b), 0, math.sin(b)]], float)  # fmt: skip
+        c = np.array([self.length_m / 2, self.length_m / 2, self.width_m / 2, self.width_m / 2, self.height_m,
+                      -self.floor_m, math.cos(a) * self.windscreen_x_m + math.sin(a) * self.belt_m,
+                      -math.cos(b) * self.rear_x_m + math.sin(b) * self.belt_m])  # fmt: skip
+        return n, c
+
+    # faces that are glass above the belt line: the sides, the windscreen, the rear window
+    _GLASS_FACES = (2, 3, 6, 7)
+
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
         h = math.radians(self.heading_deg)
         return np.array([math.sin(h), math.cos(h)]), np.array([-math.cos(h), math.sin(h)])  # forward, left (E, N)
@@ -120,70 +157,60 @@ class Car:
         return np.stack([d @ f, d @ lft, p[..., 2]], axis=-1)
 
     def contains(self, p_enu) -> bool:
-        x, y, z = self.to_car(p_enu)
-        return abs(x) < self.length_m / 2 and abs(y) < self.width_m / 2 and self.floor_m < z < self.height_m
+        """Whether an ENU point lies inside the cabin."""
+        n, c = self._planes()
+        return bool(np.all(n @ self.to_car(p_enu) < c))
 
     # ------------------------------------------------------------------ rays
     def _exit(self, src: np.ndarray, dst: np.ndarray):
-        """Where the segments src → dst (car frame, (N, 3)) leave the box: (point (N, 3), face, on_glass).
-
-        face: 0/1 the ±x walls, 2/3 the ±y walls, 4 the roof, 5 the floor."""
+        """Where the segments src → dst (car frame, (N, 3)) leave the cabin: (point (N, 3), face (N,), on_glass)."""
+        n, c = self._planes()
         d = dst - src
-        half = np.array([self.length_m / 2, self.width_m / 2])
+        nd = d @ n.T  # (N, 8)
         with np.errstate(divide="ignore", invalid="ignore"):
-            tx = np.where(d[:, 0] > 0, (half[0] - src[:, 0]) / d[:, 0], np.where(d[:, 0] < 0, (-half[0] - src[:, 0])
-                          / d[:, 0], np.inf))  # fmt: skip
-            ty = np.where(d[:, 1] > 0, (half[1] - src[:, 1]) / d[:, 1], np.where(d[:, 1] < 0, (-half[1] - src[:, 1])
-                          / d[:, 1], np.inf))  # fmt: skip
-            tz = np.where(d[:, 2] > 0, (self.height_m - src[:, 2]) / d[:, 2],
-                          np.where(d[:, 2] < 0, (self.floor_m - src[:, 2]) / d[:, 2], np.inf))  # fmt: skip
-        t = np.stack([tx, ty, tz], axis=1)
-        k = np.argmin(t, axis=1)
-        tmin = t[np.arange(len(t)), k]
+            t = np.where(nd > 1e-12, (c[None] - src @ n.T) / nd, np.inf)
+        face = np.argmin(t, axis=1)
+        tmin = t[np.arange(len(t)), face]
         pt = src + tmin[:, None] * d
-        face = np.where(k == 0, np.where(d[:, 0] > 0, 0, 1), np.where(k == 1, np.where(d[:, 1] > 0, 2, 3),
-                        np.where(d[:, 2] > 0, 4, 5)))  # fmt: skip
-        glass = (k != 2) & (pt[:, 2] >= self.belt_m)
-        return pt, face, glass
+        on_glass = np.isin(face, self._GLASS_FACES) & (pt[:, 2] >= self.belt_m)
+        return pt, face, on_glass
 
-    def _wall_point(self, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Where the horizontal projection of src → dst crosses the side walls: (point (N, 2), wall normal (N, 2))."""
+    def _edge(self, src: np.ndarray, dst: np.ndarray, roof: np.ndarray):
+        """The window edge a ray through metal diffracts over, in its vertical plane: where its horizontal
+        projection leaves the roof's rectangle (``roof`` True: roof exits, edge at roof height) or the cabin's
+        belt-line rectangle (edge at the belt line). Returns (edge (N, 3), normal of the glass below/above it)."""
         d = dst[:, :2] - src[:, :2]
         flat = np.hypot(d[:, 0], d[:, 1]) < 1e-9
-        d = np.where(flat[:, None], np.array([0.0, 1.0]), d)  # straight up: towards the nearer long side
-        d[:, 1] = np.where(flat, np.where(src[:, 1] >= 0, 1.0, -1.0), d[:, 1])
-        half = np.array([self.length_m / 2, self.width_m / 2])
+        d = np.where(flat[:, None], 0.0, d)
+        d[:, 1] = np.where(flat, np.where(src[:, 1] >= 0, 1.0, -1.0), d[:, 1])  # straight up: the nearer side
+        rx0, rx1 = self.roof_x
+        lo = np.where(roof[:, None], [rx0, -self.width_m / 2], [self.rear_x_m, -self.width_m / 2])
+        hi = np.where(roof[:, None], [rx1, self.width_m / 2], [self.windscreen_x_m, self.width_m / 2])
         with np.errstate(divide="ignore", invalid="ignore"):
-            ts = np.where(d > 0, (half - src[:, :2]) / d, np.where(d < 0, (-half - src[:, :2]) / d, np.inf))
+            ts = np.where(d > 0, (hi - src[:, :2]) / d, np.where(d < 0, (lo - src[:, :2]) / d, np.inf))
+        ts = np.maximum(ts, 0.0)
         k = np.argmin(ts, axis=1)
-        t = ts[np.arange(len(ts)), k]
-        pt = src[:, :2] + t[:, None] * d
-        nrm = np.zeros_like(pt)
-        nrm[np.arange(len(pt)), k] = np.sign(d[np.arange(len(pt)), k])
-        return pt, nrm
+        idx = np.arange(len(ts))
+        pt = src[:, :2] + ts[idx, k][:, None] * d
+        z = np.where(roof, self.height_m, self.belt_m)
+        n, _ = self._planes()
+        side = np.where(d[idx, k] > 0, 0, 1)  # leaving through the high (+) or low (−) end of that axis
+        glass_face = np.where(k == 1, np.where(side == 0, 2, 3), np.where(side == 0, 6, 7))
+        return np.column_stack([pt, z]), n[glass_face]
 
     def _leave(self, src: np.ndarray, dst: np.ndarray, f_hz: float):
         """Per segment src → dst (car frame): (amplitude TE, amplitude TM, path length) of how it gets out."""
         lam = C / f_hz
         glass = material_eta("glass", f_hz)
+        n, _ = self._planes()
         pt, face, on_glass = self._exit(src, dst)
         v = dst - src
         dist = np.linalg.norm(v, axis=1)
-        # through glass: slab transmission at the angle to the wall's normal
-        nrm = np.zeros_like(v)
-        idx = np.arange(len(v))
-        ax = np.where(face < 2, 0, np.where(face < 4, 1, 2))
-        nrm[idx, ax] = 1.0
-        cos_t = np.abs(np.einsum("ij,ij->i", v, nrm)) / np.maximum(dist, 1e-12)
+        # through glass: slab transmission at the angle to the face's normal
+        cos_t = np.abs(np.einsum("ij,ij->i", v, n[face])) / np.maximum(dist, 1e-12)
         t_te, t_tm = slab_transmission(glass, self.glass_m, f_hz, cos_t)
         # through metal: diffraction over the window's nearest edge in the vertical plane of the ray
-        wp, wn = self._wall_point(src, dst)
-        s_w = np.hypot(*(wp - src[:, :2]).T)
-        s_d = np.hypot(*(dst[:, :2] - src[:, :2]).T)
-        rise = dst[:, 2] - src[:, 2]
-        z_line = np.where(s_d > 1e-9, src[:, 2] + rise * s_w / np.maximum(s_d, 1e-9), np.where(rise >= 0, np.inf, -np.inf))
-        z_e = np.clip(z_line, self.belt_m, self.height_m)
-        edge = np.column_stack([wp, z_e])
+        edge, en = self._edge(src, dst, face == 4)
         d1 = np.linalg.norm(edge - src, axis=1)
         d2 = np.linalg.norm(dst - edge, axis=1)
         u = v / np.maximum(dist, 1e-12)[:, None]
@@ -191,7 +218,7 @@ class Car:
         h = np.linalg.norm(w - np.einsum("ij,ij->i", w, u)[:, None] * u, axis=1)  # the edge's distance to the ray
         nu = h * np.sqrt(2 / lam * (1 / np.maximum(d1, 1e-6) + 1 / np.maximum(d2, 1e-6)))
         j = 10 ** (-knife_edge_db(nu) / 20)
-        cos_e = np.abs(np.einsum("ij,ij->i", w[:, :2], wn)) / np.maximum(d1, 1e-12)
+        cos_e = np.abs(np.einsum("ij,ij->i", w, en)) / np.maximum(d1, 1e-12)
         e_te, e_tm = slab_transmission(glass, self.glass_m, f_hz, cos_e)
         a_te = np.where(on_glass, t_te, j * e_te)
         a_tm = np.where(on_glass, t_tm, j * e_tm)
@@ -205,33 +232,25 @@ class Car:
         rx = self.to_car(np.atleast_2d(np.asarray(rx_enu, float)))
         n = len(rx)
         k = 2 * math.pi * f_hz / C
+        pn, pc = self._planes()
         d0 = np.linalg.norm(rx - ue, axis=1)
         total = np.zeros((2, n), complex)
-        srcs = [(ue, None)]  # (image source, (plane axis, plane coordinate, extent check))
-        srcs.append((np.array([ue[0], ue[1], 2 * self.floor_m - ue[2]]), (2, self.floor_m)))
-        for axis, c in ((0, self.length_m / 2), (0, -self.length_m / 2), (1, self.width_m / 2),
-                        (1, -self.width_m / 2)):  # fmt: skip
-            im = ue.copy()
-            im[axis] = 2 * c - ue[axis]
-            srcs.append((im, (axis, c)))
-        for im, plane in srcs:
+        for face in (None, 5, 2, 3):  # direct; images in the floor pan and in the two doors (metal below the belt)
             src = np.broadcast_to(ue, (n, 3)).copy()
             gam_te = gam_tm = 1.0
             extra = np.zeros(n)
             ok = np.ones(n, bool)
-            if plane is not None:  # the reflection point: where image → rx crosses the plane; on metal, in the box
-                axis, c = plane
+            if face is not None:  # the reflection point: where image → rx crosses the plane, on its metal part
+                im = ue - 2 * (pn[face] @ ue - pc[face]) * pn[face]
                 dv = rx - im
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    t = (c - im[axis]) / dv[:, axis]
+                    t = (pc[face] - im @ pn[face]) / (dv @ pn[face])
                 ok = (t > 0) & (t < 1)
                 rp = im + np.where(ok, t, 0.0)[:, None] * dv
-                half = np.array([self.length_m / 2, self.width_m / 2, 0.0])
-                for a in (0, 1):
-                    if a != axis:
-                        ok &= np.abs(rp[:, a]) <= half[a]
-                if axis != 2:
-                    ok &= (rp[:, 2] >= self.floor_m) & (rp[:, 2] < self.belt_m)  # a door's metal, not its window
+                others = [i for i in range(len(pc)) if i != face]
+                ok &= np.all(rp @ pn[others].T <= pc[others] + 1e-9, axis=1)
+                if face != 5:
+                    ok &= rp[:, 2] < self.belt_m  # a door's metal, not its window
                 gam_te, gam_tm = -1.0, 1.0
                 extra = np.linalg.norm(rp - ue, axis=1)
                 src = rp

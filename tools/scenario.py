@@ -17,6 +17,7 @@ times in seconds of simulation time.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import tomllib
@@ -162,6 +163,10 @@ class CarSpec:
     belt_m: float = 0.95
     glass_m: float = 0.004
     ground: str = "medium_dry_ground"
+    windscreen_x_m: float = 0.98
+    windscreen_rake_deg: float = 60.0
+    rear_x_m: float = -1.90
+    rear_rake_deg: float = 35.0
 
 
 CAR_MODELS = ("constant", "geometry")
@@ -821,21 +826,33 @@ def _environment(t: _Table) -> Environment:
     return env
 
 
+def car_geometry(car: CarSpec) -> dict:
+    """The keyword arguments of ``rf_emulator.car.Car`` of a ``[environment.car]`` table."""
+    return {f.name: getattr(car, f.name) for f in dataclasses.fields(car) if f.name != "model"}
+
+
 def _check_in_car(top: _Table, ues, car: CarSpec | None) -> None:
     """With the car as geometry every UE placed in it must start inside its box (else the geometry is wrong)."""
     if car is None or car.model != "geometry":
         return
+    from rf_emulator.car import Car
+
+    try:
+        geo = Car(**car_geometry(car))
+    except ValueError as e:
+        raise top.error("environment.car", str(e)) from None
     h = math.radians(car.heading_deg)
     for i, ue in enumerate(ues):
         if ue.placement != "car":
             continue
         e, n, u = ue.path[0][1:]
-        de, dn = e - car.centre[0], n - car.centre[1]
-        x, y = de * math.sin(h) + dn * math.cos(h), -de * math.cos(h) + dn * math.sin(h)
-        if not (abs(x) < car.length_m / 2 and abs(y) < car.width_m / 2 and car.floor_m < u < car.height_m):
+        if not geo.contains((e, n, u)):
+            de, dn = e - car.centre[0], n - car.centre[1]
+            x, y = de * math.sin(h) + dn * math.cos(h), -de * math.cos(h) + dn * math.sin(h)
             raise top.error(f"ue[{i}].position", f"UE {ue.id!r} is placed in the car but lies outside "
-                            f"environment.car's box (car frame x = {x:.2f} m, y = {y:.2f} m, up {u:.2f} m; the box "
-                            f"is {car.length_m:g} × {car.width_m:g} m, floor {car.floor_m:g} m to roof {car.height_m:g} m)")
+                            f"environment.car's cabin (car frame x = {x:.2f} m, y = {y:.2f} m, up {u:.2f} m; the car "
+                            f"is {car.length_m:g} × {car.width_m:g} m, floor {car.floor_m:g} m, roof "
+                            f"{car.height_m:g} m, raked windscreen and rear window)")
 
 
 def _car(t: _Table) -> CarSpec:
@@ -852,6 +869,10 @@ def _car(t: _Table) -> CarSpec:
         belt_m=t.number("belt_m", d.belt_m, lo=0.0, lo_open=True, hi=4.0),
         glass_m=t.number("glass_m", d.glass_m, lo=0.0, lo_open=True, hi=0.05),
         ground=t.string("ground", d.ground, choices=CAR_GROUNDS),
+        windscreen_x_m=t.number("windscreen_x_m", d.windscreen_x_m, lo=-10.0, hi=10.0),
+        windscreen_rake_deg=t.number("windscreen_rake_deg", d.windscreen_rake_deg, lo=0.0, hi=80.0),
+        rear_x_m=t.number("rear_x_m", d.rear_x_m, lo=-10.0, hi=10.0),
+        rear_rake_deg=t.number("rear_rake_deg", d.rear_rake_deg, lo=0.0, hi=80.0),
     )
     if not spec.floor_m < spec.belt_m < spec.height_m:
         raise t.error("belt_m", f"need floor_m < belt_m < height_m, got {spec.floor_m:g}, {spec.belt_m:g}, "

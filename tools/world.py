@@ -413,10 +413,9 @@ def _car(spec):
     if spec is None or spec.model == "constant":
         return None
     from rf_emulator.car import Car
+    from tools.scenario import car_geometry
 
-    return Car(centre=spec.centre, heading_deg=spec.heading_deg, length_m=spec.length_m, width_m=spec.width_m,
-               height_m=spec.height_m, floor_m=spec.floor_m, belt_m=spec.belt_m, glass_m=spec.glass_m,
-               ground=spec.ground)
+    return Car(**car_geometry(spec))
 
 
 def build_rf_scene(scenario: Scenario, rng: np.random.Generator):

@@ -82,7 +82,7 @@ def test_overhead_link_is_diffraction_over_the_roof_edge_plus_the_floor_image():
     """Receiver straight above: the ray leaves through the metal roof, so the field diffracts over the nearer
     roof edge (P.526 knife edge, then the window's glass); the floor pan's image does the same 0.7 m longer."""
     car = Car(centre=(0.0, 0.0), heading_deg=0.0)
-    ue = np.array([0.5, 0.0, 1.0])  # east of the centre line: nearer the right-hand (east) side, 0.4 m away
+    ue = np.array([0.5, 0.0, 1.0])  # under the roof, 0.4 m from the right-hand (east) side
     rx = np.array([[0.5, 0.0, 31.0]])
     g = car.gain(ue, rx, F)
     eta_s = material_eta("glass", F)
@@ -104,13 +104,13 @@ def test_overhead_link_is_diffraction_over_the_roof_edge_plus_the_floor_image():
 
 def test_loss_over_directions_is_of_the_order_of_the_measured_vehicle_losses():
     """Not a fit: over the upper hemisphere the geometry gives a spread like TR 38.901's 9 ± 5 dB."""
-    car = Car(centre=(0.0, 0.0), heading_deg=30.0)
-    ue = np.array([0.3, 0.2, 1.0])
+    car = Car(centre=(0.0, 0.0), heading_deg=0.0)
+    ue = np.array([0.2, -0.5, 1.0])  # a rear seat: under the roof
     v = np.random.default_rng(0).normal(size=(2000, 3))
     v /= np.linalg.norm(v, axis=1)[:, None]
     v[:, 2] = np.abs(v[:, 2])
     loss = car.loss_db(ue, ue + 60 * v, F)
-    assert 2.0 < loss.mean() < 14.0 and 2.0 < loss.std() < 10.0
+    assert 0.5 < loss.mean() < 14.0 and 2.0 < loss.std() < 10.0
     assert loss.min() < 1.0 and loss.max() > 15.0
 
 
@@ -122,7 +122,7 @@ def _power_along(scene_or_car, ue, xs, y, alt):
 
 def test_power_maximum_moves_away_from_a_ue_in_a_car_on_a_straight_overflight():
     car = Car(centre=(0.0, 0.0), heading_deg=0.0)
-    ue = np.array([0.4, 0.5, 1.0])
+    ue = np.array([0.4, -0.6, 1.0])  # rear seat (0.6 m behind the centre), 0.5 m from the right-hand side
     xs = np.linspace(-60.0, 60.0, 481)  # an east-west pass at 25 m straight over the UE
     p = _power_along(car, ue, xs, ue[1], 25.0)
     x_max = xs[int(np.argmax(p))]
@@ -132,7 +132,7 @@ def test_power_maximum_moves_away_from_a_ue_in_a_car_on_a_straight_overflight():
 
 def test_scene_uses_the_car_geometry_per_link_and_the_constant_otherwise():
     cfg = SrsConfig(c_srs=1, b_srs=1, n_rrc=0, n_shift=1)
-    ue = Ue(ue_id="C", srs=cfg, position_enu=np.array([10.4, 20.5, 1.0]), in_car=True)
+    ue = Ue(ue_id="C", srs=cfg, position_enu=np.array([10.4, 19.4, 1.0]), in_car=True)
     car = Car(centre=(10.0, 20.0), heading_deg=0.0)
 
     def scene(c):
@@ -141,7 +141,7 @@ def test_scene_uses_the_car_geometry_per_link_and_the_constant_otherwise():
                        noise="off", uav_antennas=UavAntennas.isotropic())
 
     geo, const = scene(car), scene(None)
-    poses = [UavPose(position_enu=np.array([10.4, 20.5, 25.0])), UavPose(position_enu=np.array([-10.0, 20.5, 25.0]))]
+    poses = [UavPose(position_enu=np.array([10.4, 19.4, 25.0])), UavPose(position_enu=np.array([-10.0, 19.4, 25.0]))]
     o_geo = [geo.link_report(0.0, p)[0]["o2i_db"] for p in poses]
     o_const = [const.link_report(0.0, p)[0]["o2i_db"] for p in poses]
     assert o_const[0] == o_const[1]
@@ -153,3 +153,23 @@ def test_scene_uses_the_car_geometry_per_link_and_the_constant_otherwise():
 def test_car_rejects_inconsistent_heights():
     with pytest.raises(ValueError, match="belt_m"):
         Car(centre=(0.0, 0.0), belt_m=1.6)
+    with pytest.raises(ValueError, match="rakes too large"):
+        Car(centre=(0.0, 0.0), windscreen_rake_deg=80.0, rear_rake_deg=80.0)
+
+
+def test_windscreen_is_raked_glass_over_the_front_seats():
+    """A front-seat UE under the windscreen sees straight up through glass (slab at the rake's angle)."""
+    car = Car(centre=(0.0, 0.0), heading_deg=90.0)  # nose east: car x = east
+    ue = np.array([0.5, 0.0, 1.0])
+    x_top = 0.98 - (1.45 - 0.95) * math.tan(math.radians(60.0))
+    assert car.roof_x[1] == pytest.approx(x_top) and x_top < 0.5  # the UE is ahead of the roof
+    pt, face, glass = car._exit(car.to_car(ue[None]), car.to_car(np.array([[0.5, 0.0, 30.0]])))
+    assert face[0] == 6 and glass[0]
+    # a vertical ray meets a pane raked 60° from vertical at 30° from its normal; the floor pan's image
+    # (1.4 m longer, Γ = −1 / +1) leaves through the same pane at the same angle
+    t = slab_transmission(material_eta("glass", F), 0.004, F, math.cos(math.radians(30.0)))
+    g = car.gain(ue, np.array([[0.5, 0.0, 30.0]]), F)
+    k, d0 = 2 * math.pi / LAM, 29.0
+    for pol, gam in ((0, -1.0), (1, 1.0)):
+        want = t[pol] * (1 + gam * d0 / (d0 + 1.4) * np.exp(-1j * k * 1.4))
+        assert g[pol, 0] == pytest.approx(complex(want), rel=1e-6)

@@ -34,7 +34,7 @@ def test_constant_model_stays_selectable(tmp_path):
 
 
 @pytest.mark.parametrize("text, key, why", [
-    ('[environment.car]\ncentre = [30.0, 30.0]\n', "ue[3].position", "outside environment.car's box"),
+    ('[environment.car]\ncentre = [30.0, 30.0]\n', "ue[3].position", "outside environment.car's cabin"),
     ('[environment.car]\nbelt_m = 1.6\n', "environment.car.belt_m", "floor_m < belt_m < height_m"),
     ('[environment.car]\nmodel = "cloud"\n', "environment.car.model", "must be one of"),
     ('[environment.car]\nheadng_deg = 3.0\n', "environment.car.headng_deg", "did you mean 'heading_deg'"),
