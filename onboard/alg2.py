@@ -10,8 +10,9 @@ The readings of ``localise.alg2`` (mission.toml; docs/mission.md, "Algorithm 2 b
   at the strongest sample. *"The UAV then transitions to a refinement phase, during which it performs a
   small-scale, high-resolution search (typically hexagonal) centered around each preliminary estimate … This
   phase yields dense measurement clusters"*: the **refined** estimate of a UE uses the measurements of its own
-  refinement (from leaving for its hexagon to completing it), the region of interest being that hexagon, so the
-  bandwidths are half its width and height (h_x = R, h_y = (√3/2)·R for radius R), started at the initial estimate.
+  hexagon (from reaching its first vertex to completing it; the transit there is not part of the search
+  pattern), the region of interest being that hexagon, so the bandwidths are half its width and height
+  (h_x = R, h_y = (√3/2)·R for radius R), started at the initial estimate.
   Normalisation and γ_th (steps 3–4) apply within the selected measurements.
 - ``"hexagon"`` — the refined estimate from the UE's own refinement, with the area's bandwidths (the §V-A sentence
   read as fixed for the whole mission), started at the strongest sample; the initial estimate as ``"paper"``.

@@ -354,6 +354,7 @@ class Flight:
             measurements_untagged=self.n_untagged, t_end=now, refine_log=list(m.refine_log),
             operator_actions=list(m.auth.actions), timeline=list(m.timeline), sdr_errors=self.sdr_link.errors,
             sdr_reopens=self.sdr_link.reopens, t_initial=self.localiser.t_initial,
+            alg2_windows=dict(self.localiser.refine_windows),
         )  # fmt: skip
 
     def run(self, max_turns: int | None = None) -> FlightResult:

@@ -100,6 +100,7 @@ class Mission(OperatorAuthority):
         self._last_update: float | None = None
         self._sent: dict[str, float] = {}
         self.refine_log: list[tuple[str, float, float]] = []  # (ue, t_start, t_end)
+        self._hex_t0: float | None = None
         self._airborne = False  # armed and above 1 m at some point
         self._rearms = 0
         self._resume_phase: str | None = None  # the phase an operator RTL/LAND cut short (resumable)
@@ -365,7 +366,8 @@ class Mission(OperatorAuthority):
         if self.refining is not None:
             self._refined.append(self.refining)
             self.refine_log.append((self.refining, self._refine_t0, now))
-            self.loc.mark_refine(self.refining, self._refine_t0, now, self.cfg.refine.radius_m)
+            if self._hex_t0 is not None:
+                self.loc.mark_refine(self.refining, self._hex_t0, now, self.cfg.refine.radius_m)
             self._hex_centres[self.refining] = tuple(self._hex_centre)
             self.refining = None
         if not self._queue and not self._retried_missing:
@@ -401,7 +403,7 @@ class Mission(OperatorAuthority):
             return
         self.refining = u
         self._refine_t0, self._refine_mt0 = now, self.mt
-        self.loc.mark_refine(u, now, None, self.cfg.refine.radius_m)
+        self._hex_t0 = None  # when the hexagon's first vertex is reached: Algorithm 2's refined stage starts there
         self._hex_centre = self.loc.estimate(u, now, fit=steer_fit).position
         self._theta0 = math.atan2(n - self._hex_centre[1], e - self._hex_centre[0])
         self._k = 0
@@ -433,6 +435,9 @@ class Mission(OperatorAuthority):
                 self._hex_centre = est.position  # the pattern follows the estimate
             self._last_update = self.mt
         if reached:
+            if self._k == 0:
+                self._hex_t0 = now
+                self.loc.mark_refine(u, now, None, r.radius_m)
             self._k += 1
             if self._k > 6 * r.laps:
                 self._next_ue(now)
@@ -449,7 +454,8 @@ class Mission(OperatorAuthority):
         self.final = True
         if self.refining is not None:
             self.refine_log.append((self.refining, self._refine_t0, now))
-            self.loc.mark_refine(self.refining, self._refine_t0, now, self.cfg.refine.radius_m)
+            if self._hex_t0 is not None:
+                self.loc.mark_refine(self.refining, self._hex_t0, now, self.cfg.refine.radius_m)
             self.refining = None
         self._go("REPORT", now)
         self._go("RTL", now)

@@ -39,6 +39,7 @@ class FlightResult:
     sdr_errors: int = 0
     sdr_reopens: int = 0
     t_initial: float | None = None  # end of the perimeter scan (vehicle time, s): Algorithm 2's initial stage
+    alg2_windows: dict = field(default_factory=dict)  # UE → (t_start, t_end, radius_m) of its refined stage
 
     @property
     def found(self) -> list[str]:
@@ -53,6 +54,7 @@ class FlightResult:
             "refine": [{"ue_id": u, "t_start": a, "t_end": b} for u, a, b in self.refine_log],
             "operator_actions": list(self.operator_actions), "timeline": list(self.timeline),
             "sdr_errors": self.sdr_errors, "sdr_reopens": self.sdr_reopens, "t_initial": self.t_initial,
+            "alg2_windows": {u: list(w) for u, w in self.alg2_windows.items()},
             "estimates": {u: e.to_dict() for u, e in self.estimates.items()},
         }  # fmt: skip
 
@@ -67,4 +69,5 @@ class FlightResult:
             refine_log=[(r["ue_id"], r["t_start"], r["t_end"]) for r in d.get("refine", [])],
             operator_actions=list(d.get("operator_actions", [])), timeline=list(d.get("timeline", [])),
             sdr_errors=d.get("sdr_errors", 0), sdr_reopens=d.get("sdr_reopens", 0), t_initial=d.get("t_initial"),
+            alg2_windows={u: tuple(w) for u, w in d.get("alg2_windows", {}).items()},
         )  # fmt: skip

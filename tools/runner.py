@@ -347,8 +347,8 @@ def _alg2_stage(result: dict, ue_id: str, cfg: Any) -> tuple | None:
     for the ``"all"`` reading (or a log from before the stages)."""
     if cfg is None or getattr(cfg.localise, "alg2", "all") == "all" or result.get("t_initial") is None:
         return None
-    win = [(r["t_start"], r["t_end"]) for r in result.get("refine", []) if r["ue_id"] == ue_id]
-    refine = (win[-1][0], win[-1][1], cfg.refine.radius_m) if win else None
+    w = (result.get("alg2_windows") or {}).get(ue_id)
+    refine = (float(w[0]), float(w[1]), float(w[2])) if w else None
     return float(result["t_initial"]), refine
 
 
