@@ -89,3 +89,25 @@ def test_localiser_refined_estimate_uses_only_the_ues_hexagon(reading):
         assert err > 15.0  # normalised by the ghost's samples, the hexagon's fall below γ_th
     d = est.to_dict()
     assert d["mean_shift_stage"] == est.mean_shift_stage
+
+
+@pytest.mark.slow
+def test_mission_marks_the_stages_the_paper_reading_uses():
+    """A scripted mission (§IV-E): the initial stage ends when the perimeter does; each UE's refined stage runs
+    from reaching its hexagon's first vertex (after the transit from the previous one) to completing it."""
+    from tests.onboard.test_flight_peer import SIX_UES
+    from tests.onboard.test_mission import fly
+
+    res, phases, _, f = fly(mission_dict(SIX_UES, localise={"alg2": "paper"}))
+    assert res.phase == "DONE"
+    t_refine = next(t for t, p in phases if p == "REFINE")
+    assert res.t_initial == pytest.approx(t_refine, abs=1.5)  # INITIAL and REFINE share one turn
+    spans = {u: (a, b) for u, a, b in res.refine_log}
+    assert sorted(res.alg2_windows) == sorted(SIX_UES)
+    for u, (t0, t1, radius) in res.alg2_windows.items():
+        a, b = spans[u]
+        assert a < t0 < t1 == pytest.approx(b) and radius == 10.0
+        est = res.estimates[u]
+        assert est.mean_shift_stage == "refined" and est.mean_shift_initial is not None
+        ts, _, _ = f.localiser.arrays(u)
+        assert est.n_valid <= int(((ts >= t0) & (ts <= t1)).sum())  # only the hexagon's samples
