@@ -1,12 +1,13 @@
 """A car as geometry: what its body, windows and floor do to the link of a UE inside it (narrowband, per link).
 
-The car is a box on the ground (a C-segment hatchback by default: 4.26 m × 1.80 m × 1.45 m, the VW Golf VII's
-length, width and height) with a metal floor pan at ``floor_m``, metal doors and panels up to the belt line
-``belt_m``, a glass band (side windows, windscreen, rear window) from the belt line to the roof, and a metal roof.
-The pillars are not modelled (they cover ~15–20 % of the glass band). For a UE inside it and a receiver outside,
-:meth:`Car.gain` sums, per polarisation, the rays the geometry allows, each relative to the free-space direct wave:
+The car (a C-segment hatchback by default: 4.26 m × 1.80 m × 1.45 m, the VW Golf VII's length, width and height)
+has a metal floor pan at ``floor_m``, metal doors up to the belt line ``belt_m``, a glass band above it (side
+windows, a raked windscreen and rear window) and a metal roof between the two panes' tops; the UE sits in the
+cabin, the convex region those faces bound (:meth:`Car._planes`). The pillars are not modelled (they cover ~15–20 %
+of the glass band), nor seats and occupants. For a UE inside it and a receiver outside, :meth:`Car.gain` sums, per
+polarisation, the rays the geometry allows, each relative to the free-space direct wave:
 
-- the direct ray and its images in the metal floor and in the metal parts of the four side walls (image sources
+- the direct ray and its images in the metal floor pan and in the metal parts of the two doors (image sources
   in perfectly conducting planes: Γ = −1 for the field perpendicular to the plane of incidence, +1 parallel);
 - the ray reflected off the ground outside (image in z = 0, Fresnel coefficients of ITU-R P.2040-1 Table 3
   "medium dry ground", ε' = 15·f^−0.1, σ = 0.035·f^1.63 S/m, f in GHz; the table's range starts at 1 GHz, below
@@ -20,12 +21,13 @@ The pillars are not modelled (they cover ~15–20 % of the glass band). For a UE
   ν > −0.78, times the glass slab's transmission at the edge.
 
 The two polarisations (each kept perpendicular, resp. parallel, at every interface) are averaged in power: a
-handset's polarisation is unknown. Over directions this gives losses from about −3 dB (in phase with the floor
-image, through glass) to 25 dB (straight up through the roof), against TR 38.901 §7.4.3.2's car penetration loss
-of μ = 9 dB, σ = 5 dB and the 3.2–23.8 dB measured at 600–2400 MHz depending on the illuminated side (Tanghe et
-al., "Evaluation of vehicle penetration loss at wireless communication frequencies", IEEE Trans. Veh. Technol.
-57(4), 2008). Spreading of the longer paths: 1/L relative to the direct ray. Path-length differences of metres are
-nanoseconds, negligible against a 1.4 MHz subband, so the car acts as one complex gain per link.
+handset's polarisation is unknown. Over the upper hemisphere, for a rear-seat UE, this gives a mean of ~3 dB with a
+spread of ~5 dB, from about −3 dB (in phase with the floor image, through glass) to 20 dB (up through the roof);
+compare TR 38.901 §7.4.3.2's car penetration loss, μ = 9 dB, σ = 5 dB, and the 3.2–23.8 dB measured at 600–2400 MHz
+depending on the illuminated side (Tanghe et al., "Evaluation of vehicle penetration loss at wireless communication
+frequencies", IEEE Trans. Veh. Technol. 57(4), 2008). Spreading of the longer paths: 1/L relative to the direct
+ray. Path-length differences of metres are nanoseconds, negligible against a 1.4 MHz subband, so the car acts as
+one complex gain per link.
 """
 
 from __future__ import annotations
