@@ -28,6 +28,7 @@ from math import isfinite
 
 import numpy as np
 
+from onboard.gamma_map import GammaGrid
 from onboard.gcs import GcsSender, status_message
 from onboard.gcs_mavlink import MavlinkReporter
 from onboard.localise import Localiser, UeEstimate
@@ -101,6 +102,7 @@ class Flight:
         self.receiver = receiver if receiver is not None else self._build_receiver()
         self.vehicle = Vehicle(mavlink_url, mission, on_receive=self._on_rx, on_send=self._on_tx)
         self.localiser = Localiser(mission)
+        self.gamma_grid = GammaGrid.for_area(mission.area.polygon_enu)
         self.mission = Mission(mission, self.vehicle, self.localiser, on_phase=self._on_phase, on_event=self._event,
                                on_text=self._text, on_operator=self._on_operator)  # fmt: skip
         self.reporter = MavlinkReporter(self.vehicle, self.mission, self.localiser, mission, mission.gcs.period_s)
@@ -337,8 +339,11 @@ class Flight:
             self.log.fix("/ue/estimate", uid, float(lat), float(lon), self.cfg.area.ground_alt_m, cov, t=now)
 
     def _status(self, kind: str, now: float, link_ok: bool = True) -> dict:
+        ests = self._estimates(now)
+        maps = {uid: self.gamma_grid.cells(self.localiser.arrays(uid)[2], self.localiser.arrays(uid)[1])
+                for uid in ests}
         return status_message(kind, self.gcs.seq if self.gcs else 0, now, self.cfg.name, self.mission.phase,
-                              self.vehicle, self._estimates(now), link_ok)  # fmt: skip
+                              self.vehicle, ests, link_ok, gamma=(self.gamma_grid, maps))  # fmt: skip
 
     def make_result(self) -> FlightResult:
         now = self.clock.now

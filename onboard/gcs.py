@@ -5,7 +5,8 @@ every ``gcs.period_s`` of vehicle time, ``"final"`` once with the final estimate
 time, s), ``"mission"`` (name), ``"phase"``, ``"uav"`` (lat, lon, alt_m above home, east, north, vn, ve, vd m/s,
 mode, armed), ``"battery"`` (remaining_pct, voltage_v), ``"link"`` (ok), and ``"ues"``: per UE ``id``, ``found``,
 ``n`` (measurements), ``estimate`` (the steering estimate: east, north, lat, lon), ``mean_shift``,
-``path_loss`` (each east/north/lat/lon or null) and ``cov`` (2×2 m², or null). Full reference in
+``path_loss`` (each east/north/lat/lon or null), ``cov`` (2×2 m², or null) and ``gamma_map`` (the sparse γ map,
+``[[i, j, γ dB], …]`` on the grid of the top-level ``"gamma_grid"``: onboard.gamma_map). Full reference in
 ``docs/mission.md``. Receivers ignore datagrams that are not JSON or carry another major version.
 """
 
@@ -64,8 +65,9 @@ def _en(x):
 
 
 def status_message(kind: str, seq: int, t: float | None, mission: str, phase: str, vehicle, estimates: dict,
-                   link_ok: bool = True) -> dict:  # fmt: skip
-    """Build one telemetry datagram's object from the vehicle state and the UeEstimate dict."""
+                   link_ok: bool = True, gamma: tuple | None = None) -> dict:  # fmt: skip
+    """Build one telemetry datagram's object from the vehicle state and the UeEstimate dict; ``gamma`` is
+    (``GammaGrid``, {ue_id: sparse cells}) for the γ maps, or None."""
     v = vehicle
     uav = None
     if v is not None and v.lat is not None:
@@ -79,11 +81,16 @@ def status_message(kind: str, seq: int, t: float | None, mission: str, phase: st
         steer = d["path_loss"] if (est.steer == "path_loss" and d["path_loss"] is not None) else d["mean_shift"]
         ues.append({"id": uid, "found": est.found, "n": est.n_measurements, "estimate": _en(steer),
                     "mean_shift": _en(d["mean_shift"]), "path_loss": _en(d["path_loss"]), "cov": est.cov})  # fmt: skip
-    return {
+        if gamma is not None:
+            ues[-1]["gamma_map"] = gamma[1].get(uid, [])
+    out = {
         "v": FORMAT_VERSION, "type": kind, "seq": seq, "t": t, "mission": mission, "phase": phase, "uav": uav,
         "battery": None if v is None else {"remaining_pct": v.battery_pct, "voltage_v": v.voltage_v},
         "link": {"ok": link_ok}, "ues": ues,
     }  # fmt: skip
+    if gamma is not None:
+        out["gamma_grid"] = gamma[0].to_dict()
+    return out
 
 
 class GcsSender:
@@ -116,6 +123,10 @@ class GcsSender:
 
     def send(self, obj: dict) -> bool:
         data = json.dumps(obj, separators=(",", ":")).encode()
+        if len(data) > MAX_DATAGRAM and "gamma_grid" in obj:  # the γ maps go first
+            obj = {**{k: v for k, v in obj.items() if k != "gamma_grid"},
+                   "ues": [{k: v for k, v in u.items() if k != "gamma_map"} for u in obj["ues"]]}
+            data = json.dumps(obj, separators=(",", ":")).encode()
         if len(data) > MAX_DATAGRAM:
             obj = dict(obj, ues=[{k: u[k] for k in ("id", "found", "n", "estimate")} for u in obj["ues"]])
             data = json.dumps(obj, separators=(",", ":")).encode()

@@ -554,7 +554,7 @@ def _flight_rows(flight_path: Path) -> tuple[list[dict], dict | None]:
 def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: float = 1.0,
         onboard: str = "inprocess", progress: bool = True, log_iq: bool | None = None,
         gcs=None, signing_key=None, foxglove: int | None = None,
-        view: tuple[str, int] | None = None) -> RunResult:
+        view: tuple | None = None) -> RunResult:
     """Fly ``scenario`` and write world.mcap, flight.mcap, mission.toml and summary.json into ``out_dir``.
 
     ``gcs``: ground-station link URLs (``tcpin:``, ``tcp:``, ``udpin:``, ``udp:HOST:PORT`` or ``none``); None gives
@@ -565,7 +565,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     mission.toml written).
     ``foxglove``: serve world.mcap's topics live on a Foxglove WebSocket server at 127.0.0.1 on this port (0: any
     free one; tools.foxglove_live), its URL printed on stderr; ``tools.foxglove_live.LiveError`` when it cannot listen.
-    ``view``: (host, port) of the live page (``tools.view_live``; its address printed at start), or None.
+    ``view``: (host, port[, basemap MBTiles path]) of the live page (``tools.view_live``; its address printed at
+    start), or None.
     """
     from sitl.mavlink_transport import exposure, parse_link_url
     from tools import world as world_mod
@@ -590,6 +591,9 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     mission_path = out_dir / "mission.toml"
     mission_path.write_text(f"# mission of scenario {scenario.name} (seed {scenario.seed}), written by hil run\n"
                             + scenario_mod.dump_toml(mission))
+    sc_text = scenario_mod.scenario_toml(scenario)
+    if sc_text is not None:  # what hil view rebuilds a custom scenario from
+        (out_dir / "scenario.toml").write_text(sc_text)
     links = gcs_links(gcs, clock, scenario.uav.autopilot)
     if view is not None and scenario.uav.autopilot == "builtin":
         from tools.view_live import VIEW_GCS_URL
@@ -711,7 +715,8 @@ def _live_view(view, world, out_dir: Path, prog: Progress):
     own = world.scenario.uav.autopilot == "builtin" and world.gcs_addresses  # run() appended the page's link last
     gcs_url = "tcp:{}:{}".format(*world.gcs_addresses[-1][1]) if own else None
     try:
-        live = LiveView(world, out_dir, lambda: prog.last, host=view[0], port=view[1], gcs_url=gcs_url).start()
+        live = LiveView(world, out_dir, lambda: prog.last, host=view[0], port=view[1], gcs_url=gcs_url,
+                        basemap=view[2] if len(view) > 2 else None).start()
     except OSError as exc:
         print(f"hil run: no live view: cannot listen on {view[0]}:{view[1]}: {exc.strerror or exc}", file=sys.stderr)
         return None
@@ -828,12 +833,17 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="MAVLink 2 signing key file (64 hex digits or a MAVProxy passphrase): the vehicle and "
                              "onboard sign, unsigned commands are refused (docs/rehearsal.md)")
-    parser.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                        help="serve world.mcap's topics live to Foxglove/Lichtblick on ws://127.0.0.1:PORT "
-                             "(default 8765; docs/rehearsal.md)")
-    parser.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
-                        help="serve the live page (docs/view.md) on PORT (none or 0: a free port); on by default "
-                             "with --clock realtime")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="serve world.mcap's topics live to Foxglove/Lichtblick on ws://127.0.0.1:8765 "
+                             "(--foxglove-port; docs/rehearsal.md)")
+    parser.add_argument("--foxglove-port", type=int, default=None, metavar="PORT",
+                        help="the Foxglove server's port (default 8765, 0: a free one); implies --foxglove")
+    parser.add_argument("--view", action="store_true",
+                        help="serve the live page (docs/view.md); on by default with --clock realtime")
+    parser.add_argument("--view-port", type=int, default=None, metavar="PORT",
+                        help="the live page's port (default 0: a free one, printed); implies --view")
+    parser.add_argument("--basemap", type=Path, default=None, metavar="FILE",
+                        help="an MBTiles file of the site drawn under the live page's map (docs/view.md)")
     parser.add_argument("--no-view", action="store_true", help="no live page (also in real time)")
     parser.add_argument("--view-bind", default="127.0.0.1", metavar="HOST",
                         help="address the live page listens on (default 127.0.0.1)")
@@ -843,12 +853,30 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.speedup <= 0:
         parser.error("--speedup must be > 0")
-    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
-        parser.error("--foxglove PORT must be 0..65535")
-    if args.view is not None and not 0 <= args.view < 65536:
-        parser.error("--view PORT must be in 0..65535")
-    view = None if args.no_view else ((args.view_bind, args.view or 0)
-                                      if args.view is not None or args.clock == "realtime" else None)
+    if args.scenario.isdigit():  # the options of before took a port: `hil run --view 8080 ci_smoke`
+        parser.error(f"scenario {args.scenario!r} looks like a port: --view and --foxglove take none, give "
+                     "--view-port PORT or --foxglove-port PORT")
+    foxglove = (8765 if args.foxglove_port is None else args.foxglove_port) \
+        if args.foxglove or args.foxglove_port is not None else None
+    if foxglove is not None and not 0 <= foxglove <= 65535:
+        parser.error("--foxglove-port PORT must be 0..65535")
+    if args.view_port is not None and not 0 <= args.view_port < 65536:
+        parser.error("--view-port PORT must be in 0..65535")
+    if args.no_view and (args.view or args.view_port is not None):
+        parser.error("--no-view contradicts --view/--view-port")
+    wants_view = args.view or args.view_port is not None or args.clock == "realtime"
+    view = (args.view_bind, args.view_port or 0) if wants_view and not args.no_view else None
+    if args.basemap is not None:
+        if view is None:
+            parser.error("--basemap draws under the live page: give --view (or --clock realtime)")
+        from tools.view_basemap import Basemap, BasemapError
+
+        try:
+            Basemap(args.basemap)
+        except BasemapError as exc:
+            print(f"hil run: --basemap: {exc}", file=sys.stderr)
+            return 2
+        view = (*view, args.basemap)
     try:
         sc = scenario_mod.load(args.scenario)
         if args.seed is not None:
@@ -877,7 +905,7 @@ def main(argv: list[str]) -> int:
         with interruptible():
             result = run(sc, out, clock=args.clock, speedup=args.speedup, onboard=args.onboard,
                          progress=not args.quiet, log_iq=False if args.no_iq else None, gcs=gcs,
-                         signing_key=args.signing_key, foxglove=args.foxglove, view=view)
+                         signing_key=args.signing_key, foxglove=foxglove, view=view)
     except SigningKeyError as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2

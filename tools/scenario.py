@@ -570,6 +570,24 @@ def load(path_or_name: str | Path = DEFAULT_SCENARIO) -> Scenario:
     return from_dict(data, source=str(path), provenance=prov, default_name=path.stem, extends=parents)
 
 
+def scenario_toml(scenario: Scenario) -> str | None:
+    """The TOML text that rebuilds ``scenario`` with :func:`load` (``hil run`` writes it as the run directory's
+    ``scenario.toml``, ``hil view`` reads it back): its source file with ``extends`` merged in, the seed and the
+    autopilot as run. None when the scenario did not come from a file (``loads``, ``from_dict``)."""
+    path = Path(scenario.source)
+    if not path.is_file():
+        return None
+    data, _, _ = _load_raw(path, (path.resolve(),))
+    data["name"] = scenario.name
+    data["seed"] = scenario.seed
+    uav = data.get("uav") if isinstance(data.get("uav"), dict) else data.setdefault("uav", {})
+    uav["autopilot"] = scenario.uav.autopilot
+    if scenario.uav.arducopter:
+        uav["arducopter"] = scenario.uav.arducopter
+    head = f"# scenario {scenario.name} (seed {scenario.seed}) as run, from {path.name} with extends merged\n"
+    return head + dump_toml(data)
+
+
 def loads(text: str, source: str = "<string>", base_dir: Path | None = None) -> Scenario:
     """Validate a scenario given as TOML text (``extends`` resolves against ``base_dir`` then shipped names)."""
     try:

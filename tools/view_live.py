@@ -33,10 +33,11 @@ class LiveView:
     run_dir : the run's directory (its control socket, for the fault buttons)
     telemetry : returns the newest onboard ground-station datagram (``onboard.gcs`` format) or None
     gcs_url : pymavlink URL of a ground-station link of the vehicle (None: no MAVLink state, no buttons)
+    basemap : an MBTiles file drawn under the map (``tools.view_basemap``), or None
     """
 
     def __init__(self, world, run_dir: Path, telemetry: Callable[[], dict | None], *, host: str = "127.0.0.1",
-                 port: int = 0, gcs_url: str | None = None):
+                 port: int = 0, gcs_url: str | None = None, basemap: str | Path | None = None):
         from tools import control
         from tools.view_gcs import GcsClient
         from tools.view_server import ViewServer
@@ -45,11 +46,18 @@ class LiveView:
         self.scenario = world.scenario
         self.telemetry = telemetry
         self.state = ViewState(scene(self.scenario))
+        self.basemap = None
+        if basemap is not None:
+            from tools.view_basemap import add_to_scene
+
+            o = self.scenario.origin
+            self.basemap = add_to_scene(self.state.scene, basemap, (o.lat_deg, o.lon_deg, o.alt_m))
         self.to_enu = enu_mapper(self.scenario)
         self.gcs = GcsClient(gcs_url, on_text=self._on_text) if gcs_url else None
         self.server = ViewServer(self.state.scene, state=self.state,
                                  command=self.gcs.command if self.gcs else None,
-                                 fault=lambda req: control.request(run_dir, req, timeout=5.0), host=host, port=port)
+                                 fault=lambda req: control.request(run_dir, req, timeout=5.0), host=host, port=port,
+                                 basemap=self.basemap)
         self._sub = world.events.subscribe(self._on_event, replay=True)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._poll, name="view-poll", daemon=True)
@@ -110,7 +118,7 @@ class LiveView:
         tm = self.telemetry()
         if tm is not None and tm is not self._last_tm:
             self._last_tm = tm
-            ues = ue_entries(tm.get("ues") or [], self.to_enu)
+            ues = ue_entries(tm.get("ues") or [], self.to_enu, tm.get("gamma_grid"))
             status["mission_t"] = tm.get("t")
             phase = tm.get("phase")
             if phase and phase != self._phase:

@@ -32,11 +32,18 @@ class PlaybackError(Exception):
 
 
 def load_scenario(world_path: Path):
-    """The scenario a world.mcap was recorded from: the shipped scenario its ``scenario`` metadata names, at the
+    """The scenario a world.mcap was recorded from: the run directory's ``scenario.toml`` (``hil run`` writes it:
+    a custom scenario rebuilds from it), else the shipped scenario its ``scenario`` metadata names, at the
     recorded seed."""
     from tools import scenario as scenario_mod
     from tools.worldlog import metadata
 
+    own = world_path.parent / "scenario.toml"
+    if own.is_file():
+        try:
+            return scenario_mod.load(own)
+        except (ValueError, OSError) as exc:
+            raise PlaybackError(f"{own}: {exc}") from None
     md = metadata(world_path).get("scenario")
     if not md or "scenario" not in md:
         raise PlaybackError(f"{world_path}: no scenario metadata (not a world.mcap of hil run?)")
@@ -48,7 +55,43 @@ def load_scenario(world_path: Path):
             return scenario_mod.load(name).with_seed(int(md.get("seed", 0)))
         except (ValueError, OSError) as exc:
             errors.append(str(exc))
-    raise PlaybackError(f"{world_path}: its scenario {md.get('name')!r} does not load here: {'; '.join(errors)}")
+    raise PlaybackError(f"{world_path}: its scenario {md.get('name')!r} does not load here (and no scenario.toml "
+                        f"next to it): {'; '.join(errors)}")
+
+
+def gamma_history(flight_path: Path, grid, origin=(0.0, 0.0)) -> dict[str, Any]:
+    """Each UE's γ map as it grew, from flight.mcap's ``/measurements`` (γ̂ dB at the UAV's mission east/north):
+    ``{"grid": {east0, north0 (scenario ENU: + origin), cell_m, nx, ny}, "ues": {id: {"t": [], "k": [], "g": []}}}``
+    — the times at which a cell k = j·nx + i reached a new maximum γ (dB); the map at t is the last value of each
+    cell at or before t (the page's slider)."""
+    from onboard.log import iter_topic as flight_topic
+
+    best: dict[str, dict[int, float]] = {}
+    out: dict[str, dict[str, list]] = {}
+    try:
+        for _, v in flight_topic(flight_path, "/measurements"):
+            for r in v.get("measurements") or ():
+                g, e, n = r.get("gamma_db"), r.get("east"), r.get("north")
+                if g is None or e is None or n is None:
+                    continue
+                i = math.floor((e - grid.east0) / grid.cell_m)
+                j = math.floor((n - grid.north0) / grid.cell_m)
+                if not (0 <= i < grid.nx and 0 <= j < grid.ny and math.isfinite(g)):
+                    continue
+                uid, k = str(r.get("ue_id")), j * grid.nx + i
+                b = best.setdefault(uid, {})
+                if g > b.get(k, -math.inf):
+                    b[k] = g
+                    h = out.setdefault(uid, {"t": [], "k": [], "g": []})
+                    h["t"].append(round(float(r.get("t") or v.get("capture_time") or 0.0), 3))
+                    h["k"].append(k)
+                    h["g"].append(round(float(g), 1))
+    except Exception:  # noqa: BLE001 - a damaged flight log: what was read
+        pass
+    d = grid.to_dict()
+    d["east0"] += origin[0]
+    d["north0"] += origin[1]
+    return {"grid": d, "ues": out}
 
 
 def _changes(rows: list[dict], key) -> list[dict]:
@@ -62,7 +105,8 @@ def _changes(rows: list[dict], key) -> list[dict]:
 
 
 def recording(run_dir: str | Path) -> dict[str, Any]:
-    """Everything the page plays back from a run directory (JSON-able; format in docs/view.md)."""
+    """Everything the page plays back from a run directory, or a field log (a flight.mcap alone, or a directory
+    with no world.mcap: ``tools.view_field``); JSON-able, format in docs/view.md."""
     from mcap.exceptions import McapError
 
     from onboard.log import iter_topic as flight_topic
@@ -70,9 +114,17 @@ def recording(run_dir: str | Path) -> dict[str, Any]:
     from tools.worldlog import iter_topic
 
     run_dir = Path(run_dir)
+    if run_dir.is_file() and run_dir.suffix == ".mcap" and run_dir.name != "world.mcap":
+        from tools.view_field import field_recording
+
+        return field_recording(run_dir)  # a flight.mcap named on the command line
     wp = run_dir / "world.mcap"
     if not wp.is_file():
-        raise PlaybackError(f"{run_dir}: no world.mcap (a run directory of hil run)")
+        if (run_dir / "flight.mcap").is_file():
+            from tools.view_field import field_recording
+
+            return field_recording(run_dir / "flight.mcap")  # a field log: no world, no truth
+        raise PlaybackError(f"{run_dir}: no world.mcap nor flight.mcap (a run directory of hil run, a field log)")
     sc = load_scenario(wp)
     to_enu = enu_mapper(sc)
     uav: dict[str, list] = {k: [] for k in ("t", "east", "north", "up", "yaw_deg", "battery_voltage",
@@ -147,16 +199,27 @@ def recording(run_dir: str | Path) -> dict[str, Any]:
         events += [{"t": r["t"], "kind": "mode", "name": r["mode"], "source": "vehicle", "detail": {}} for r in modes]
     events.sort(key=lambda e: e["t"])
     t_end = max([uav["t"][-1] if uav["t"] else 0.0] + [e["t"] for e in events[-1:]])
+    gamma = None
+    if fp.is_file():
+        from onboard.gamma_map import GammaGrid
+        from onboard.mission_config import MissionConfig
+
+        try:
+            cfg = MissionConfig.from_dict(sc.mission_dict(), source=sc.source)
+            gamma = gamma_history(fp, GammaGrid.for_area(cfg.area.polygon_enu), to_enu.origin)
+        except ValueError:
+            gamma = None
     stride = max(1, len(uav["t"]) // 5000)  # the page draws at most ~5000 track points
     return {
-        "v": 1, "scene": scene(sc), "run_dir": run_dir.name, "t_end": float(t_end), "uav": uav,
+        "v": 1, "scene": scene(sc), "run_dir": run_dir.name,
+        "origin": [sc.origin.lat_deg, sc.origin.lon_deg, sc.origin.alt_m], "t_end": float(t_end), "uav": uav,
         "track_stride": stride,
         "truth": [{"id": k, **v} for k, v in truth.items()] or
                  [{"id": u["id"], "t": [0.0], "east": [u["position"][0]], "north": [u["position"][1]]}
                   for u in scene(sc)["ues"]],
         "events": events, "modes": modes, "gnss": _changes(gnss, lambda r: (r["gnss"]["fix"], r["gnss"]["satellites"])),
         "targets": _changes(targets, lambda r: r["target"]), "estimates": estimates,
-        "phases": _changes(phases, lambda r: r["phase"]),
+        "phases": _changes(phases, lambda r: r["phase"]), "gamma": gamma,
         "summary": {k: summary.get(k) for k in ("completed", "phase", "reason", "mission_time_s", "sim_time_s",
                                                  "n_found", "n_ues", "mean_error_m")} if summary else None,
     }
@@ -215,12 +278,19 @@ def main_view(argv: list[str]) -> int:
     ap.add_argument("--bind", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     ap.add_argument("--for", dest="for_s", type=float, default=None, metavar="S",
                     help="serve for S seconds, then exit (default: until Ctrl-C)")
+    ap.add_argument("--basemap", type=Path, default=None, metavar="FILE", help="an MBTiles file under the map")
     args = ap.parse_args(argv)
     if not 0 <= args.port < 65536:
         ap.error("--port must be in 0..65535")
+    from tools.view_basemap import BasemapError, add_to_scene
+
     try:
         rec = recording(args.run_dir)
-        server = ViewServer(rec["scene"], recording=rec, host=args.bind, port=args.port).start()
+        bm = add_to_scene(rec["scene"], args.basemap, rec["origin"]) if args.basemap else None
+        server = ViewServer(rec["scene"], recording=rec, host=args.bind, port=args.port, basemap=bm).start()
+    except BasemapError as exc:
+        print(f"hil view: --basemap: {exc}", file=sys.stderr)
+        return 2
     except PlaybackError as exc:
         print(f"hil view: {exc}", file=sys.stderr)
         return 2
@@ -246,9 +316,18 @@ def main_debrief(argv: list[str]) -> int:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--out", type=Path, default=None, help="HTML file (default RUN_DIR/debrief.html)")
     ap.add_argument("--no-png", action="store_true", help="no PNG (needs no browser)")
+    ap.add_argument("--basemap", type=Path, default=None, metavar="FILE",
+                    help="an MBTiles file under the map (its tiles inlined)")
     args = ap.parse_args(argv)
+    from tools.view_basemap import BasemapError, add_to_scene, inline_tiles
+
     try:
         rec = recording(args.run_dir)
+        if args.basemap:
+            inline_tiles(rec["scene"], add_to_scene(rec["scene"], args.basemap, rec["origin"]))
+    except BasemapError as exc:
+        print(f"hil debrief: --basemap: {exc}", file=sys.stderr)
+        return 2
     except PlaybackError as exc:
         print(f"hil debrief: {exc}", file=sys.stderr)
         return 2

@@ -9,6 +9,7 @@ Standard library only (``http.server``, one thread per connection). Routes:
 ``GET /api/stream``       ``text/event-stream``: a ``state`` event whenever the state changed (≤ 20 Hz), the first
                           one whole (``reset: true``), then only new track points and timeline entries
 ``GET /api/recording``    a finished run for playback (``hil view``; tools.view_playback)
+``GET /tiles/Z/X/Y``      a basemap tile (``--basemap FILE``: tools.view_basemap), XYZ numbering
 ``POST /api/command``     ``{"action": "rtl" | "land" | "pause" | "resume"}`` → the ground-station link
 ``POST /api/fault``       ``{"fault": NAME, "duration_s": S, "params": {...}}`` → the run's control socket
 
@@ -75,12 +76,14 @@ class ViewServer:
     command : ``command(action)`` for the operator buttons (``tools.view_gcs.GcsClient.command``), or None
     fault : ``fault(request_dict) -> reply_dict`` (the control socket, ``tools.control.request``), or None
     host, port : where to listen (127.0.0.1 unless told otherwise; port 0 picks a free one)
+    basemap : ``tools.view_basemap.Basemap`` whose tiles ``GET /tiles/Z/X/Y`` serves, or None
     """
 
     def __init__(self, scene: dict, *, state=None, recording: dict | None = None,
                  command: Callable[[str], Any] | None = None, fault: Callable[[dict], dict] | None = None,
-                 host: str = "127.0.0.1", port: int = 0):
+                 host: str = "127.0.0.1", port: int = 0, basemap=None):
         self.scene = scene
+        self.basemap = basemap
         self.state = state
         self.recording = recording
         self.command = command
@@ -207,12 +210,30 @@ class _Handler(BaseHTTPRequestHandler):
             self._json(200, v.recording)
         elif path == "/api/stream":
             self._stream()
+        elif path.startswith("/tiles/"):
+            self._tile(path)
         elif path == "/favicon.ico":
             self._send(204, b"", "image/x-icon")
         elif path.startswith("/api/") and path in ("/api/command", "/api/fault"):
             raise RequestError(405, f"{path} takes POST")
         else:
             raise RequestError(404, f"no such page {path!r}")
+
+    def _tile(self, path: str) -> None:
+        bm = self.view.basemap
+        if bm is None:
+            raise RequestError(404, "no basemap in this view (hil run --basemap FILE)")
+        parts = path[len("/tiles/"):].split("/")
+        try:
+            z, x, y = (int(p) for p in parts)
+        except ValueError:
+            raise RequestError(400, f"{path!r}: a tile is /tiles/Z/X/Y (integers)") from None
+        if not (0 <= z <= 30 and 0 <= x < 2 ** z and 0 <= y < 2 ** z):
+            raise RequestError(400, f"{path!r}: no such tile at zoom {z}")
+        data = bm.tile(z, x, y)
+        if data is None:
+            raise RequestError(404, f"{path!r}: not in {bm.path.name}")
+        self._send(200, data, bm.content_type)
 
     def _post(self) -> None:
         path = self.path.split("?", 1)[0]

@@ -116,21 +116,39 @@ def scene(scenario) -> dict[str, Any]:
     }
 
 
-def ue_entries(ues: Sequence[Mapping[str, Any]], to_enu: Callable[[Mapping[str, Any]], list[float] | None]
-               ) -> list[dict[str, Any]]:
-    """The page's UE rows from onboard's estimates: GCS telemetry ``ues`` (``id``, ``n``) or
-    ``UeEstimate.to_dict()`` rows (``ue_id``, ``n_measurements``); ``to_enu`` maps an estimate dict (lat/lon or
-    mission east/north) to scenario ENU."""
+def gamma_layer(grid: Mapping[str, Any] | None, cells: Any, origin: Sequence[float]) -> dict[str, Any] | None:
+    """A UE's γ map for the page (scenario ENU): the grid's south-west corner ``east0``/``north0`` moved from the
+    mission frame by the mission origin ``origin`` (scenario ENU of the area centre), ``cell_m``, and ``cells``
+    [[i, j, γ dB], …] (onboard.gamma_map); None without a grid or cells."""
+    if not isinstance(grid, Mapping) or not isinstance(cells, list) or not cells:
+        return None
+    try:
+        return {"east0": float(grid["east0"]) + origin[0], "north0": float(grid["north0"]) + origin[1],
+                "cell_m": float(grid["cell_m"]), "cells": cells}
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def ue_entries(ues: Sequence[Mapping[str, Any]], to_enu: Callable[[Mapping[str, Any]], list[float] | None],
+               gamma_grid: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+    """The page's UE rows from onboard's estimates: GCS telemetry ``ues`` (``id``, ``n``, ``gamma_map`` on the
+    datagram's ``gamma_grid``) or ``UeEstimate.to_dict()`` rows (``ue_id``, ``n_measurements``); ``to_enu`` maps
+    an estimate dict (lat/lon or mission east/north) to scenario ENU (``to_enu.origin``: the mission origin)."""
     out = []
+    origin = getattr(to_enu, "origin", (0.0, 0.0))
     for u in ues or ():
         if not isinstance(u, Mapping):
             continue
         uid = str(u.get("id", u.get("ue_id", "?")))
         ms, pl = u.get("mean_shift"), u.get("path_loss")
-        out.append({"id": uid, "found": bool(u.get("found")), "n": int(u.get("n", u.get("n_measurements", 0)) or 0),
-                    "mean_shift": to_enu(ms) if isinstance(ms, Mapping) else None,
-                    "path_loss": to_enu(pl) if isinstance(pl, Mapping) else None,
-                    "ellipse": ellipse95(u.get("cov"))})
+        row = {"id": uid, "found": bool(u.get("found")), "n": int(u.get("n", u.get("n_measurements", 0)) or 0),
+               "mean_shift": to_enu(ms) if isinstance(ms, Mapping) else None,
+               "path_loss": to_enu(pl) if isinstance(pl, Mapping) else None,
+               "ellipse": ellipse95(u.get("cov"))}
+        gamma = gamma_layer(gamma_grid, u.get("gamma_map"), origin)
+        if gamma is not None:
+            row["gamma"] = gamma
+        out.append(row)
     return out
 
 
@@ -150,6 +168,7 @@ def enu_mapper(scenario) -> Callable[[Mapping[str, Any]], list[float] | None]:
             return None
         return [float(d["east"]) + o[0], float(d["north"]) + o[1]]
 
+    to_enu.origin = (float(o[0]), float(o[1]))
     return to_enu
 
 
