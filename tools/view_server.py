@@ -288,7 +288,7 @@ class _Handler(BaseHTTPRequestHandler):
             self.end_headers()
             self.close_connection = True
             self.wfile.write(b"retry: 1000\n\n")
-            seq, track, events, first, last_sent = -1, 0, 0, True, 0.0
+            seq, track, events, ues_seq, first, last_sent = -1, 0, 0, None, True, 0.0
             while not v._stop.is_set():
                 cur = v.state.wait_newer(seq, KEEPALIVE_S)
                 if cur == seq:
@@ -298,8 +298,8 @@ class _Handler(BaseHTTPRequestHandler):
                 wait = STREAM_MIN_S - (time.monotonic() - last_sent)
                 if wait > 0:
                     time.sleep(wait)
-                snap = v.state.snapshot(track, events)
-                seq, track, events = snap["seq"], snap["track_next"], snap["events_next"]
+                snap = v.state.snapshot(track, events, ues_seq)  # deltas: new points, entries, changed UEs
+                seq, track, events, ues_seq = snap["seq"], snap["track_next"], snap["events_next"], snap["ues_seq"]
                 snap["reset"], first = first, False
                 snap["sent_ms"] = time.time() * 1000.0
                 data = dumps(snap)

@@ -189,6 +189,7 @@ class ViewState:
                                        "mavlink": {"connected": False}, "gnss": None, "ended": False}
         self.ues: list[dict[str, Any]] = []
         self.truth: list[dict[str, Any]] = []
+        self.ues_seq = 0  # bumped when ues or truth change: a stream sends them only then
         self.target: list[float] | None = None
         self._track: list[list[float]] = []
         self._track0 = 0  # index of _track[0]
@@ -213,10 +214,12 @@ class ViewState:
                         self._track0 += drop
             if status:
                 self.status = {**self.status, **status}
-            if ues is not None:
+            if ues is not None and ues != self.ues:
                 self.ues = ues
-            if truth is not None:
+                self.ues_seq += 1
+            if truth is not None and truth != self.truth:
                 self.truth = truth
+                self.ues_seq += 1
             if target is not None:
                 self.target = target
             self.seq += 1
@@ -242,13 +245,17 @@ class ViewState:
             return self.seq
 
     # -- reader --------------------------------------------------------------------------------------------------
-    def snapshot(self, track_from: int = 0, events_from: int = 0) -> dict[str, Any]:
+    def snapshot(self, track_from: int = 0, events_from: int = 0, ues_seq: int | None = None) -> dict[str, Any]:
         """The state as one JSON-able message, with the track points and timeline entries from the given indices
-        (``track_next``/``events_next``: where the next call starts)."""
+        (``track_next``/``events_next``: where the next call starts); ``ues`` and ``truth`` only when they changed
+        since ``ues_seq`` (None: always; ``ues_seq`` in the message: the next call's)."""
         with self._lock:
             ti = max(0, track_from - self._track0)
             ei = max(0, events_from - self._events0)
-            return {"type": "state", "seq": self.seq, "wall_ms": self.wall_ms, "uav": self.uav,
-                    "status": dict(self.status), "ues": list(self.ues), "truth": list(self.truth),
-                    "target": self.target, "track": self._track[ti:], "track_next": self._track0 + len(self._track),
-                    "events": self._events[ei:], "events_next": self._events0 + len(self._events)}
+            out = {"type": "state", "seq": self.seq, "wall_ms": self.wall_ms, "uav": self.uav,
+                   "status": dict(self.status), "ues_seq": self.ues_seq,
+                   "target": self.target, "track": self._track[ti:], "track_next": self._track0 + len(self._track),
+                   "events": self._events[ei:], "events_next": self._events0 + len(self._events)}
+            if ues_seq is None or ues_seq != self.ues_seq:
+                out["ues"], out["truth"] = list(self.ues), list(self.truth)
+            return out

@@ -172,7 +172,7 @@ def test_old_subprotocol_is_refused_and_port_in_use_is_an_error(tmp_path, capsys
             connect(live.url, subprotocols=["foxglove.websocket.v1"], open_timeout=5)
         with pytest.raises(LiveError):
             FoxgloveLive(port=live.port)
-        assert runner.main(["ci_smoke", "--out", str(tmp_path), "--quiet", "--foxglove", str(live.port)]) == 2
+        assert runner.main(["ci_smoke", "--out", str(tmp_path), "--quiet", "--foxglove-port", str(live.port)]) == 2
         assert "--foxglove" in capsys.readouterr().err
         assert not (tmp_path / "world.mcap").exists()
 

@@ -59,7 +59,7 @@ def live_run(tmp_path_factory):
     """A realtime ci_smoke run with its live page: (process, view URL, ground-station port, run dir)."""
     out = tmp_path_factory.mktemp("view-run") / "run"
     cmd = [sys.executable, "-m", "tools.cli", "run", "ci_smoke", "--clock", "realtime", "--speedup", "10",
-           "--gcs", "tcpin:127.0.0.1:0", "--view", "0", "--out", str(out), "--quiet"]
+           "--gcs", "tcpin:127.0.0.1:0", "--view-port", "0", "--out", str(out), "--quiet"]
     env = dict(os.environ, JSBSIM_DEBUG="0")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines: list[str] = []

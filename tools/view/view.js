@@ -4,12 +4,15 @@
 (function () {
   const NS = "http://www.w3.org/2000/svg";
   const $ = (id) => document.getElementById(id);
-  const TRACK_MAX = 20000, EVENTS_MAX = 2000, LAT_MAX = 5000;
-  const stats = { latencies: [], server: [], transit: [], updates: 0, lastSeq: -1 };
+  // Bounded memory through a whole run: the track is capped (older half thinned), the timeline keeps EVENTS_MAX
+  // entries and LIST_MAX list items, the latency figures LAT_MAX samples.
+  const TRACK_MAX = 4000, EVENTS_MAX = 2000, LIST_MAX = 300, LAT_MAX = 5000, GAMMA_RANGE_DB = 30;
+  const stats = { latencies: [], server: [], transit: [], updates: 0, frames: 0, lastSeq: -1 };
   window.viewStats = stats;
   let scene = null, unit = 1, mode = "live", rec = null;
   let track = [], events = [];
-  const drawn = { track: null, ues: null };
+  const drawn = { track: null, ues: null, gamma: null, tlT: null };
+  let lastUes = [], lastTruth = [];
 
   function el(tag, attrs, parent) {
     const e = document.createElementNS(NS, tag);
@@ -37,6 +40,12 @@
     const svg = $("map");
     svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`);
     svg.style.fontSize = `${(1.7 * unit).toFixed(3)}px`;
+    for (const t of (s.basemap && s.basemap.tiles) || []) {  // the site under everything (--basemap)
+      el("image", { href: t.href, x: t.x, y: t.y, width: t.w, height: t.h, preserveAspectRatio: "none",
+        class: "tile", "data-z": t.z }, $("l-basemap"));
+    }
+    if (!(s.basemap && s.basemap.tiles && s.basemap.tiles.length)) $("layer-basemap-row").style.display = "none";
+    if (s.field) $("layer-truth-row").style.display = "none";  // a field log: no truth
     if (s.area && s.area.length) el("polygon", { points: pts(s.area), class: "area" }, $("l-area"));
     for (const o of s.obstacles || []) {
       const p = el("polygon", { points: pts(o.polygon), class: "obstacle" }, $("l-obstacles"));
@@ -51,16 +60,18 @@
     el("circle", { cx: s.home[0], cy: -s.home[1], r: 1.6 * unit, class: "home" }, h);
     el("text", { x: s.home[0] + 2 * unit, y: -s.home[1] + 1 * unit }, h).textContent = "H";
     // gNB: its bearing from the mission origin as a ray to the map's edge, labelled with bearing and distance
-    const g = s.gnb, o = s.mission_origin, gg = $("l-gnb");
+    const g = s.gnb || { position: s.mission_origin, bearing_deg: 0 }, o = s.mission_origin, gg = $("l-gnb");
     const dx = g.position[0] - o[0], dy = g.position[1] - o[1], d = Math.hypot(dx, dy);
     const inside = g.position[0] > x0 && g.position[0] < x1 && g.position[1] > y0 && g.position[1] < y1;
     const reach = inside ? d : 0.95 * Math.min(Math.abs((dx > 0 ? x1 - o[0] : o[0] - x0) / (dx / d || 1e-9)),
       Math.abs((dy > 0 ? y1 - o[1] : o[1] - y0) / (dy / d || 1e-9)));
     const ex = o[0] + dx / d * reach, ey = o[1] + dy / d * reach;
-    el("line", { x1: o[0], y1: -o[1], x2: ex, y2: -ey, class: "gnb-ray" }, gg);
-    el("circle", { cx: ex, cy: -ey, r: 1.2 * unit, class: "gnb" }, gg);
-    el("text", { x: ex + 1.5 * unit, y: -ey, id: "gnb-label" }, gg).textContent =
-      `gNB ${g.bearing_deg.toFixed(0)}° ${d.toFixed(0)} m`;
+    if (s.gnb && d > 0) {  // a field log knows no gNB
+      el("line", { x1: o[0], y1: -o[1], x2: ex, y2: -ey, class: "gnb-ray" }, gg);
+      el("circle", { cx: ex, cy: -ey, r: 1.2 * unit, class: "gnb" }, gg);
+      el("text", { x: ex + 1.5 * unit, y: -ey, id: "gnb-label" }, gg).textContent =
+        `gNB ${g.bearing_deg.toFixed(0)}° ${d.toFixed(0)} m`;
+    }
     $("uav").firstElementChild.setAttribute("transform", `scale(${(0.7 * unit).toFixed(3)})`);
     // scale bar: a round length near a fifth of the view
     const nice = [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000].find((v) => v >= span / 6) || 5000;
@@ -90,13 +101,23 @@
       tl.setAttribute("x1", u.east); tl.setAttribute("y1", -u.north);
       tl.setAttribute("x2", st.target[0]); tl.setAttribute("y2", -st.target[1]);
     } else tl.style.display = "none";
-    const tkey = track.length ? `${track.length}:${track[track.length - 1][0]}` : "";
-    if (tkey !== drawn.track) {  // only what changed is redrawn: the page keeps up with 20 updates/s
-      $("track").setAttribute("points", track.map((p) => `${p[1]},${-p[2]}`).join(" "));
-      drawn.track = tkey;
+    if (mode === "live") {
+      if (st.track && st.track.length) appendTrack(st.track);
+    } else {
+      const tkey = track.length ? `${track.length}:${track[track.length - 1][0]}` : "";
+      if (tkey !== drawn.track) {  // playback: the track up to the slider's time
+        $("track").setAttribute("points", track.map((p) => `${p[1]},${-p[2]}`).join(" "));
+        drawn.track = tkey;
+      }
     }
-    const ukey = JSON.stringify([st.ues, st.truth]);
-    if (ukey !== drawn.ues) { drawUes(st.ues || [], st.truth || []); drawn.ues = ukey; }
+    if (st.ues !== undefined) lastUes = st.ues || [];  // the server sends them only when they changed
+    if (st.truth !== undefined) lastTruth = st.truth || [];
+    if (st.ues !== undefined || st.truth !== undefined || drawn.ues === null) {
+      const ukey = JSON.stringify([lastUes.map((u) => [u.id, u.found, u.n, u.mean_shift, u.path_loss, u.ellipse]),
+        lastTruth]);
+      if (ukey !== drawn.ues) { drawUes(lastUes, lastTruth); drawn.ues = ukey; }
+      drawGamma();
+    }
     const s = st.status || {};
     $("st-phase").textContent = s.phase || "-";
     $("st-mission").textContent = fmtT(s.mission_t);
@@ -109,6 +130,57 @@
     const gn = s.gnss;
     $("st-gnss").textContent = gn ? `${gn.fix} (${gn.satellites} sats)` : "-";
     if (mode === "live" && s.ended) setConn("ended", "run ended");
+  }
+
+  // the flown track, live: points appended to the polyline's own list (no re-parse of the whole track per update)
+  function appendTrack(points) {
+    const poly = $("track"), list = poly.points, svg = $("map");
+    for (const p of points) {
+      track.push(p);
+      const q = svg.createSVGPoint(); q.x = p[1]; q.y = -p[2];
+      list.appendItem(q);
+    }
+    if (track.length > TRACK_MAX) {  // thin the older half: every other point
+      const half = track.length >> 1;
+      track = track.slice(0, half).filter((_, i) => i % 2 === 0).concat(track.slice(half));
+      poly.setAttribute("points", track.map((p) => `${p[1]},${-p[2]}`).join(" "));
+    }
+  }
+
+  // per UE, its γ map (the identification metric over the area: each cell's largest γ̂, dB below the UE's best)
+  function gammaColour(rel) {  // rel in [0, 1]: 0 = GAMMA_RANGE_DB below the best, 1 = the best
+    const h = 240 - 240 * rel;
+    return `hsl(${h.toFixed(0)}, 90%, ${(35 + 20 * rel).toFixed(0)}%)`;
+  }
+
+  function gammaOptions(ids) {
+    const sel = $("gamma-ue"), have = new Set([...sel.options].map((o) => o.value));
+    for (const id of ids) {
+      if (have.has(id)) continue;
+      const opt = document.createElement("option");
+      opt.value = id; opt.textContent = id;
+      sel.appendChild(opt);
+    }
+  }
+
+  function drawGamma() {
+    const sel = $("gamma-ue"), id = sel.value, layer = $("l-gamma");
+    gammaOptions(lastUes.filter((u) => u.gamma).map((u) => u.id));
+    const u = lastUes.find((x) => x.id === id), g = u && u.gamma;
+    const key = g ? `${id}:${g.cells.length}:${g.cells.reduce((a, c) => a + c[2], 0).toFixed(1)}` : `${id}:-`;
+    if (key === drawn.gamma) return;
+    drawn.gamma = key;
+    layer.replaceChildren();
+    $("gamma-legend").textContent = "";
+    if (!g || !g.cells.length) return;
+    const best = Math.max(...g.cells.map((c) => c[2])), c = g.cell_m;
+    for (const [i, j, v] of g.cells) {
+      const rel = Math.max(0, Math.min(1, 1 + (v - best) / GAMMA_RANGE_DB));
+      const r = el("rect", { x: g.east0 + i * c, y: -(g.north0 + (j + 1) * c), width: c, height: c,
+        fill: gammaColour(rel), class: "gamma-cell" }, layer);
+      r.dataset.g = v;
+    }
+    $("gamma-legend").textContent = `${id}: ${g.cells.length} cells, best γ ${best.toFixed(1)} dB (blue: ${GAMMA_RANGE_DB} dB below)`;
   }
 
   function drawUes(ues, truth) {
@@ -161,8 +233,8 @@
     const ol = $("timeline-list"), bar = $("timeline-bar");
     ol.replaceChildren(); bar.replaceChildren();
     const T = Math.max(tEnd || 0, tNow || 0, 1);
-    const colour = { fault_start: "#ff8a7a", fault_end: "#f5c070", operator: "#7fd4ff", phase: "#9fe39f", failsafe: "#ff5050", mode: "#d8b4ff" };
-    for (let i = list.length - 1; i >= Math.max(0, list.length - 300); i--) {
+    const colour = TICK;
+    for (let i = list.length - 1; i >= Math.max(0, list.length - LIST_MAX); i--) {
       const ev = list[i], li = document.createElement("li");
       li.className = `ev k-${ev.kind}` + (tNow !== null && ev.t > tNow ? " future" : "");
       li.dataset.kind = ev.kind; li.dataset.name = ev.name;
@@ -176,6 +248,31 @@
       el("title", {}, r).textContent = evText(ev);
     }
     if (tNow !== null) el("rect", { x: 1000 * tNow / T - 0.5, y: 0, width: 1.5, height: 24, fill: "#fff", id: "tl-now" }, bar);
+  }
+  const TICK = { fault_start: "#ff8a7a", fault_end: "#f5c070", operator: "#7fd4ff", phase: "#9fe39f", failsafe: "#ff5050", mode: "#d8b4ff" };
+
+  // live: only the new entries are added (list items prepended, ticks appended) on a fixed time scale
+  function appendTimeline(newEvents, tNow) {
+    const ol = $("timeline-list"), bar = $("timeline-bar");
+    const T = Math.max(scene.time_limit_s || 0, tNow || 0, 1);
+    if (drawn.tlT !== null && T > drawn.tlT * 1.0001) { drawTimeline(events, null, T); drawn.tlT = T; return; }
+    drawn.tlT = T;
+    for (const ev of newEvents) {
+      const li = document.createElement("li");
+      li.className = `ev k-${ev.kind}`;
+      li.dataset.kind = ev.kind; li.dataset.name = ev.name;
+      li.textContent = evText(ev);
+      ol.insertBefore(li, ol.firstChild);
+      if (TICK[ev.kind]) {
+        const r = el("rect", { x: 1000 * ev.t / T - 1, y: 2, width: 2, height: 20, fill: TICK[ev.kind] }, bar);
+        el("title", {}, r).textContent = evText(ev);
+      }
+    }
+    while (ol.childElementCount > LIST_MAX) ol.removeChild(ol.lastChild);
+    while (bar.childElementCount > EVENTS_MAX) bar.removeChild(bar.firstChild);
+    let now = $("tl-now");
+    if (!now) now = el("rect", { y: 0, width: 1.5, height: 24, fill: "#fff", id: "tl-now" }, bar);
+    now.setAttribute("x", 1000 * (tNow || 0) / T - 0.5);
   }
 
   function setConn(cls, text) {
@@ -193,27 +290,52 @@
       if (last && last.status && last.status.ended) setConn("ended", "run ended — connection closed");
       else setConn("lost", "connection lost — reconnecting…");
     };
+    // Coalesced per animation frame: every message is parsed as it comes, the page draws once per frame with
+    // the newest state and all the track points and timeline entries that arrived since the last frame.
+    let pending = null, queued = [], frameAsked = false;
+    const frame = () => {
+      frameAsked = false;
+      const st = pending, got = queued;
+      pending = null; queued = [];
+      if (!st) return;
+      drawState(st);
+      if (st.reset) { $("timeline-list").replaceChildren(); $("timeline-bar").replaceChildren(); drawn.tlT = null; }
+      const fresh = st.events;
+      for (const e of fresh) events.push(e);
+      if (events.length > EVENTS_MAX) events.splice(0, events.length - EVENTS_MAX);
+      appendTimeline(fresh, st.status.sim_t);
+      stats.frames++;
+      requestAnimationFrame(() => {  // drawn: server state time → the frame after the DOM changed
+        const now = Date.now();
+        for (const g of got) {
+          stats.latencies.push(now - g.wall_ms);  // the whole way
+          stats.server.push(g.sent_ms - g.wall_ms);  // waiting in the server
+          stats.transit.push(g.received - g.sent_ms);  // socket and the browser's event loop
+        }
+        for (const k of ["latencies", "server", "transit"]) if (stats[k].length > LAT_MAX) stats[k].splice(0, stats[k].length - LAT_MAX);
+      });
+    };
     es.addEventListener("state", (m) => {
       const received = Date.now();
       const st = JSON.parse(m.data);
-      if (st.reset) { track = []; events = []; }
-      if (!$("conn").classList.contains("live") && !st.status.ended) setConn("live", "live");
-      for (const p of st.track) track.push(p);
-      if (track.length > TRACK_MAX) track.splice(0, track.length - TRACK_MAX);
-      for (const e of st.events) events.push(e);
-      if (events.length > EVENTS_MAX) events.splice(0, events.length - EVENTS_MAX);
-      last = st;
-      drawState(st);
-      if (st.events.length || st.reset || stats.updates % 10 === 0) {
-        drawTimeline(events, null, st.status.sim_t);
+      if (st.reset) {
+        track = []; events = []; lastUes = []; lastTruth = []; drawn.ues = null;
+        $("track").setAttribute("points", "");
+        pending = null;
       }
+      if (!$("conn").classList.contains("live") && !st.status.ended) setConn("live", "live");
+      if (pending) {  // merge into the state not yet drawn
+        st.track = pending.track.concat(st.track);
+        st.events = pending.events.concat(st.events);
+        if (st.ues === undefined && pending.ues !== undefined) st.ues = pending.ues;
+        if (st.truth === undefined && pending.truth !== undefined) st.truth = pending.truth;
+        st.reset = st.reset || pending.reset;
+      }
+      pending = st;
+      queued.push({ wall_ms: st.wall_ms, sent_ms: st.sent_ms, received });
+      last = st;
       stats.updates++; stats.lastSeq = st.seq;
-      requestAnimationFrame(() => {  // drawn: server state time → the frame after the DOM changed
-        stats.latencies.push(Date.now() - st.wall_ms);  // the whole way
-        stats.server.push(st.sent_ms - st.wall_ms);  // waiting in the server
-        stats.transit.push(received - st.sent_ms);  // socket and the browser's event loop
-        for (const k of ["latencies", "server", "transit"]) if (stats[k].length > LAT_MAX) stats[k].shift();
-      });
+      if (!frameAsked) { frameAsked = true; requestAnimationFrame(frame); }
     });
   }
 
@@ -251,6 +373,8 @@
       cb.onchange = apply; apply();
     };
     layer("layer-truth", "l-truth"); layer("layer-track", "l-track"); layer("layer-planned", "l-planned");
+    layer("layer-basemap", "l-basemap");
+    $("gamma-ue").onchange = () => { drawn.gamma = null; drawGamma(); };
   }
 
   // ---------------------------------------------------------------------------------------------------- playback
@@ -261,17 +385,35 @@
   }
   const at = (series, t) => { const i = bisect(series.map((x) => x.t), t); return i >= 0 ? series[i] : null; };
 
+  function gammaAt(t) {  // each UE's γ map at t from its history of new cell maxima (tools.view_playback)
+    const G = rec.gamma;
+    if (!G) return {};
+    const out = {};
+    for (const id in G.ues) {
+      const h = G.ues[id], n = bisect(h.t, t) + 1;
+      if (n <= 0) continue;
+      const cells = new Map();
+      for (let q = 0; q < n; q++) cells.set(h.k[q], h.g[q]);
+      out[id] = { east0: G.grid.east0, north0: G.grid.north0, cell_m: G.grid.cell_m,
+        cells: [...cells].map(([k, g]) => [k % G.grid.nx, Math.floor(k / G.grid.nx), g]) };
+    }
+    return out;
+  }
+
   function frameAt(t) {
     const U = rec.uav, i = bisect(U.t, t);
     const uav = i >= 0 ? { t: U.t[i], east: U.east[i], north: U.north[i], up: U.up[i], yaw_deg: U.yaw_deg[i] } : null;
     track = [];
     for (let k = 0; k <= i; k += rec.track_stride || 1) track.push([U.t[k], U.east[k], U.north[k]]);
     if (i >= 0) track.push([U.t[i], U.east[i], U.north[i]]);
+    const gm = gammaAt(t);
     const est = at(rec.estimates, t), ph = at(rec.phases, t), md = at(rec.modes, t), gn = at(rec.gnss, t);
     const bi = i >= 0 ? i : 0;
     const tgt = at(rec.targets || [], t);
     return {
-      uav, ues: est ? est.ues : [], truth: rec.truth.map((u) => { const j = Math.max(0, bisect(u.t, t)); return { id: u.id, east: u.east[j], north: u.north[j] }; }),
+      uav, ues: (est ? est.ues : []).map((u) => ({ ...u, gamma: gm[u.id] }))
+        .concat(Object.keys(gm).filter((id) => !(est && est.ues.some((u) => u.id === id)))
+          .map((id) => ({ id, found: false, n: 0, mean_shift: null, path_loss: null, ellipse: null, gamma: gm[id] }))), truth: rec.truth.map((u) => { const j = Math.max(0, bisect(u.t, t)); return { id: u.id, east: u.east[j], north: u.north[j] }; }),
       target: tgt ? tgt.target : null,
       status: { phase: ph ? ph.phase : "-", mission_t: null, sim_t: t, rtf: null,
         battery: U.t.length ? { voltage_v: U.battery_voltage[bi], remaining_pct: U.battery_pct[bi], sag_v: U.sag_v[bi] } : null,
