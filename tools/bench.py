@@ -18,9 +18,10 @@ import json
 import sys
 from pathlib import Path
 
-BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime", "ratio", "campaign"]
+BENCHES = ["dsp", "rf", "sitl", "iiod", "mission", "realtime", "ratio", "campaign", "view"]
 #: What ``hil bench`` with no name runs: ``realtime`` (120 s of wall time by design), ``ratio`` (it is ``sitl`` and
-#: ``mission`` again) and ``campaign`` (six whole missions) are left out.
+#: ``mission`` again), ``campaign`` (six whole missions) and ``view`` (a whole real-time run in a browser) are left
+#: out.
 DEFAULT_BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
 TOP = 25  # functions printed by --profile
 
@@ -50,7 +51,8 @@ def _run_one(name: str, quick: bool, profile_dir: Path | None = None) -> dict:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil bench", description=__doc__)
     parser.add_argument("names", nargs="*",
-                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime, campaign)")
+                        help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all but realtime, ratio, campaign, "
+                             "view)")
     parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
     parser.add_argument("--profile", metavar="DIR", type=Path,
                         help="run each benchmark under cProfile: DIR/bench-NAME.pstats and the top functions")

@@ -116,6 +116,12 @@ def test_live_page(live_run, page, tmp_path):
     page.locator("#layer-truth").check()
     assert page.locator("#l-truth").is_visible() and page.locator("#l-truth .truth-ue").count() == 2
     page.locator("#layer-truth").uncheck()
+    # per UE, its γ map as a layer: onboard's telemetry carries it; the cells appear once the UE is measured
+    page.wait_for_selector("#gamma-ue option[value='UE1']", state="attached", timeout=60_000)
+    page.select_option("#gamma-ue", "UE1")
+    page.wait_for_function("() => document.querySelectorAll('#l-gamma rect.gamma-cell').length > 3", timeout=30_000)
+    assert "UE1" in page.locator("#gamma-legend").inner_text()
+    page.screenshot(path=str(tmp_path / "gamma.png"))
     # a fault button: through the control socket onto the event stream, into the timeline
     page.select_option("#fault-name", "gnss_glitch")
     page.fill("#fault-duration", "5")
@@ -195,6 +201,84 @@ def test_playback_slider(live_run, page, tmp_path):
     r = subprocess.run([sys.executable, "-m", "tools.cli", "view", str(tmp_path)], cwd=ROOT, capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and "no world.mcap" in r.stderr
+
+
+def test_playback_gamma_basemap_and_scenario_toml(live_run, page, tmp_path):
+    """``hil view`` with ``--basemap``: the tiles drawn under the map, fetched from the page's own server; the γ map
+    at the slider's time has the cells flight.mcap's measurements reached by then; the run wrote scenario.toml."""
+    from tests.tools.test_view_basemap import make_mbtiles
+    from tools import scenario as scenario_mod
+    from tools.view_basemap import add_to_scene
+    from tools.view_playback import recording
+    from tools.view_server import ViewServer
+
+    proc, _, _, out = live_run
+    if proc.poll() is None:
+        proc.wait(timeout=120)
+    assert scenario_mod.load(out / "scenario.toml").to_dict()["ues"] == scenario_mod.load("ci_smoke").to_dict()["ues"]
+    rec = recording(out)
+    o = rec["origin"]
+    bm = add_to_scene(rec["scene"], make_mbtiles(tmp_path / "site.mbtiles", o[0], o[1]), o)
+    srv = ViewServer(rec["scene"], recording=rec, basemap=bm).start()
+    try:
+        page.goto(srv.url)
+        page.wait_for_function("() => document.getElementById('conn').textContent === 'playback'")
+        n_tiles = len(rec["scene"]["basemap"]["tiles"])
+        assert n_tiles > 0 and page.locator("#l-basemap image").count() == n_tiles
+        status = page.evaluate("() => fetch(document.querySelector('#l-basemap image').getAttribute('href'))"
+                               ".then(r => [r.status, r.headers.get('content-type')])")
+        assert status == [200, "image/png"]
+        h = rec["gamma"]["ues"]["UE1"]
+        page.select_option("#gamma-ue", "UE1")
+        for t in (h["t"][len(h["t"]) // 3], rec["t_end"]):
+            page.locator("#slider").fill(f"{t:.1f}")
+            want = len({k for tk, k in zip(h["t"], h["k"], strict=True) if tk <= round(t, 1) + 1e-9})
+            got = page.locator("#l-gamma rect.gamma-cell").count()
+            assert got == want > 0, (t, got, want)
+        page.screenshot(path=str(tmp_path / "basemap-gamma.png"))
+    finally:
+        srv.stop()
+
+
+def test_field_log_playback(live_run, page, tmp_path):
+    """A flight.mcap alone (a field log: no world.mcap): played from the mission's area, no truth layer, the UAV
+    at the slider's time where the log's /uav/fix put it."""
+    import shutil
+
+    from onboard.log import iter_topic
+    from onboard.mission_config import load_mission
+    from tools.view_playback import recording
+    from tools.view_server import ViewServer
+
+    proc, _, _, out = live_run
+    if proc.poll() is None:
+        proc.wait(timeout=120)
+    field = tmp_path / "field"
+    field.mkdir()
+    for name in ("flight.mcap", "mission.toml"):
+        shutil.copy(out / name, field / name)
+    area = load_mission(field / "mission.toml").area
+    fixes = [(ns * 1e-9, v) for ns, v in iter_topic(field / "flight.mcap", "/uav/fix")]
+    rec = recording(field)
+    assert rec["field"] and rec["truth"] == [] and rec["scene"]["gnb"] is None
+    srv = ViewServer(rec["scene"], recording=rec).start()
+    try:
+        page.goto(srv.url)
+        page.wait_for_function("() => document.getElementById('conn').textContent === 'playback'")
+        assert not page.locator("#layer-truth-row").is_visible() and page.locator("#l-truth .truth-ue").count() == 0
+        t0, fix = fixes[len(fixes) // 2]
+        page.locator("#slider").fill(f"{t0 + 0.05:.1f}")
+        want = [v for t, v in fixes if t <= round(t0 + 0.05, 1) + 1e-9][-1]
+        e, n = area.to_enu(want["latitude"], want["longitude"])
+        ue, un, _ = _uav(page)
+        assert (ue, un) == (pytest.approx(float(e), abs=0.01), pytest.approx(float(n), abs=0.01))
+        assert page.locator("#l-ues .ue-est").count() >= 1
+        page.screenshot(path=str(tmp_path / "field.png"))
+    finally:
+        srv.stop()
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "view", str(field / "flight.mcap"), "--for", "0.5"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "http://127.0.0.1:" in r.stderr, r.stderr
 
 
 def test_debrief_file(live_run, page, tmp_path):

@@ -281,6 +281,13 @@
   }
 
   // ---------------------------------------------------------------------------------------------------- live
+  // a task posted from a frame callback runs once that frame's rendering (style, layout, paint) is done
+  function afterPaint(cb) {
+    const ch = new MessageChannel();
+    ch.port1.onmessage = () => { ch.port1.close(); cb(); };
+    ch.port2.postMessage(0);
+  }
+
   function live() {
     mode = "live";
     let last = null;
@@ -305,7 +312,7 @@
       if (events.length > EVENTS_MAX) events.splice(0, events.length - EVENTS_MAX);
       appendTimeline(fresh, st.status.sim_t);
       stats.frames++;
-      requestAnimationFrame(() => {  // drawn: server state time → the frame after the DOM changed
+      afterPaint(() => {  // drawn: server state time → this frame painted
         const now = Date.now();
         for (const g of got) {
           stats.latencies.push(now - g.wall_ms);  // the whole way
