@@ -1,4 +1,4 @@
-"""World log, live: every ``world.mcap`` topic on a Foxglove WebSocket server (``hil run --foxglove [PORT]``).
+"""World log, live: every ``world.mcap`` topic on a Foxglove WebSocket server (``hil run --foxglove``).
 
 :class:`FoxgloveLive` is the world log's *tee* (``tools.worldlog.WorldLog(tee=...)``): the log hands it each channel
 as it registers it (topic, schema name, JSON Schema bytes) and each message as it writes it (the same JSON bytes, the

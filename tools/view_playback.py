@@ -118,6 +118,8 @@ def recording(run_dir: str | Path) -> dict[str, Any]:
         from tools.view_field import field_recording
 
         return field_recording(run_dir)  # a flight.mcap named on the command line
+    if run_dir.is_file() and run_dir.name == "world.mcap":
+        run_dir = run_dir.parent
     wp = run_dir / "world.mcap"
     if not wp.is_file():
         if (run_dir / "flight.mcap").is_file():
