@@ -118,6 +118,14 @@ def test_gcs_datagrams_during_the_flight(flown):
     phases = {d["phase"] for d in datagrams}
     assert {"PERIMETER", "REFINE"} <= phases
     assert all(d["v"] == 1 for d in datagrams)
+    # per UE its γ map: cells of the area's grid, more of them as the UAV covers the area
+    grid = final["gamma_grid"]
+    assert 0 < grid["nx"] <= 32 and 0 < grid["ny"] <= 32
+    for u in final["ues"]:
+        cells = u["gamma_map"]
+        assert cells and all(0 <= i < grid["nx"] and 0 <= j < grid["ny"] for i, j, _ in cells)
+        early = next(len(x["gamma_map"]) for d in datagrams for x in d["ues"] if x["id"] == u["id"] and x["gamma_map"])
+        assert len(cells) > early
 
 
 def test_onboard_fly_rejects_a_bad_mission(tmp_path):
