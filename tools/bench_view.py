@@ -70,7 +70,8 @@ def run(quick: bool = False, scenario: str | None = None, speedup: float = 10.0)
             return {"error": "no live view address: " + " | ".join(x.strip() for x in lines[-5:])}
         threading.Thread(target=proc.stderr.read, daemon=True).start()
         out_text: list[str] = []
-        threading.Thread(target=lambda: out_text.append(proc.stdout.read()), daemon=True).start()
+        reader = threading.Thread(target=lambda: out_text.append(proc.stdout.read()), daemon=True)
+        reader.start()
         heap, nodes = [], []
         t0 = time.monotonic()
         with sync_playwright() as p:
@@ -94,6 +95,7 @@ def run(quick: bool = False, scenario: str | None = None, speedup: float = 10.0)
                                   "transit: viewStats.transit, updates: viewStats.updates, frames: viewStats.frames})")
             b.close()
         proc.wait()
+        reader.join(timeout=10)
         import json
 
         try:
