@@ -69,8 +69,7 @@ def run(quick: bool = False, scenario: str | None = None, speedup: float = 10.0)
             proc.wait()
             return {"error": "no live view address: " + " | ".join(x.strip() for x in lines[-5:])}
         threading.Thread(target=proc.stderr.read, daemon=True).start()
-        out_text: list[str] = []
-        reader = threading.Thread(target=lambda: out_text.append(proc.stdout.read()), daemon=True)
+        reader = threading.Thread(target=proc.stdout.read, daemon=True)
         reader.start()
         heap, nodes = [], []
         t0 = time.monotonic()
@@ -99,8 +98,8 @@ def run(quick: bool = False, scenario: str | None = None, speedup: float = 10.0)
         import json
 
         try:
-            summary = json.loads(out_text[0]) if out_text and out_text[0].strip() else {}
-        except ValueError:
+            summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
+        except (OSError, ValueError):
             summary = {}
     n = len(stats["all"])
     second = stats["all"][n // 2:]
@@ -113,6 +112,7 @@ def run(quick: bool = False, scenario: str | None = None, speedup: float = 10.0)
                     "last": round(heap[-1], 2) if heap else None, "samples": len(heap)},
         "dom_nodes": {"max": max(nodes) if nodes else None, "last": nodes[-1] if nodes else None},
         "sim_s": summary.get("sim_time_s"), "wall_s": round(wall, 1),
-        "realtime_factor": summary.get("realtime_factor"),
+        "realtime_factor": summary.get("realtime_factor"), "phase": summary.get("phase"),
+        "note": summary.get("note"),
         "goal_p99_ms": 200, "meets_p99": (_fig(stats["all"])["p99"] or 1e9) <= 200,
     }
