@@ -599,12 +599,12 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         warning = exposure(parse_link_url(url))
         if warning:
             print(f"hil run: warning: {warning}", file=sys.stderr, flush=True)
-    live = None
+    fox = None
     if foxglove is not None:
         from tools.foxglove_live import FoxgloveLive
 
-        live = FoxgloveLive(foxglove)
-        print(f"foxglove: {live.url} (Foxglove or Lichtblick >= 1.22: open connection, Foxglove WebSocket; "
+        fox = FoxgloveLive(foxglove)
+        print(f"foxglove: {fox.url} (Foxglove or Lichtblick >= 1.22: open connection, Foxglove WebSocket; "
               "docs/rehearsal.md)", file=sys.stderr, flush=True)
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
@@ -617,11 +617,11 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     try:
         world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
                                       speedup=speedup, on_capture=on_capture, events=events, gcs=links,
-                                      signing_key=key, log_tee=live)
+                                      signing_key=key, log_tee=fox)
     except BaseException:
         prog.close()
-        if live is not None:
-            live.close()
+        if fox is not None:
+            fox.close()
         raise
     for url, addr in world.gcs_addresses[:len(world.gcs_addresses) - (view is not None and
                                                                  scenario.uav.autopilot == "builtin")]:
@@ -661,8 +661,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         if control is not None:
             control.stop()
         world.close()
-        if live is not None:
-            live.close()
+        if fox is not None:
+            fox.close()
         prog.close()
         events.close()
     wall = time.perf_counter() - wall0

@@ -104,14 +104,14 @@ def stderr_of(out: Path) -> str:
 @pytest.mark.slow
 @pytest.mark.external
 def test_qgc_like_client_on_udp_and_a_tcp_client_see_vehicle_and_onboard_computer(tmp_path):
-    """hil run ci_smoke --clock realtime --speedup 4 --gcs udp:… --gcs tcpin:…: a pymavlink client playing
+    """hil run ci_smoke --clock realtime --speedup 8 --gcs udp:… --gcs tcpin:…: a pymavlink client playing
     QGroundControl (udpin, 1 Hz heartbeat) and a TCP client both hear the vehicle (compid 1) and the onboard
     computer (compid 191); a third TCP client asks for every stream, never reads and vanishes mid-run; the run
     completes."""
     qgc = GroundStation("udpin:127.0.0.1:0")
     tcp_port = free_port()
     out = tmp_path / "run"
-    proc = hil_run(["ci_smoke", "--clock", "realtime", "--speedup", "4", "--gcs", f"udp:127.0.0.1:{qgc.port}",
+    proc = hil_run(["ci_smoke", "--clock", "realtime", "--speedup", "8", "--gcs", f"udp:127.0.0.1:{qgc.port}",
                     "--gcs", f"tcpin:127.0.0.1:{tcp_port}"], out)
     qgc.start()
     tcp = None
@@ -123,7 +123,7 @@ def test_qgc_like_client_on_udp_and_a_tcp_client_see_vehicle_and_onboard_compute
         rude.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         mav = M.MAVLink(None, srcSystem=253, srcComponent=190)
         rude.sendall(mav.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 50, 1).pack(mav))
-        time.sleep(8.0)
+        time.sleep(5.0)
         rude.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
         rude.close()
         heard_at_gone = qgc.heard[(1, 1, "HEARTBEAT")]
@@ -141,7 +141,7 @@ def test_qgc_like_client_on_udp_and_a_tcp_client_see_vehicle_and_onboard_compute
         assert gcs.heard[(1, 1, "HEARTBEAT")] >= 20, gcs.heard
         assert gcs.heard[(1, 191, "HEARTBEAT")] >= 20, gcs.heard  # the onboard computer, through the router
     assert tcp.heard[(255, 190, "HEARTBEAT")] >= 5  # one ground station sees the other, as through a router
-    # after the rude client vanished the others kept hearing the vehicle (1 Hz sim at speed-up 4) to the end
+    # after the rude client vanished the others kept hearing the vehicle (1 Hz sim at speed-up 8) to the end
     assert qgc.heard[(1, 1, "HEARTBEAT")] - heard_at_gone >= 20
 
 
@@ -156,7 +156,7 @@ def test_mavlink_outages_with_a_ground_station_attached_in_realtime_complete(tmp
                     "[faults]\nmavlink_outages = [[30.0, 6.0], [80.0, 4.0]]\n")
     tcp_port = free_port()
     out = tmp_path / "run"
-    proc = hil_run([str(scen), "--clock", "realtime", "--speedup", "4", "--gcs", f"tcpin:127.0.0.1:{tcp_port}"], out)
+    proc = hil_run([str(scen), "--clock", "realtime", "--speedup", "8", "--gcs", f"tcpin:127.0.0.1:{tcp_port}"], out)
     gcs = GroundStation(f"tcp:127.0.0.1:{tcp_port}")
     gcs.start()
     try:

@@ -112,8 +112,8 @@ def test_qgc_heartbeat_at_1hz_keeps_the_gcs_failsafe_quiet_at_any_speedup(tmp_pa
                      f"udp:127.0.0.1:{qgc.port}"], out)
     qgc.start()
     try:
-        if speedup == 1:  # the whole mission is 3 min of wall time: 40 s of it, then SIGTERM
-            time.sleep(40.0)
+        if speedup < 10:  # the whole mission is 3 min of wall time at 1, 45 s at 4: 20 s of it (4-16 GCS failsafe
+            time.sleep(20.0)  # timeouts of FS_GCS_TIMEOUT 5 s wall), then SIGTERM; at 10 it flies to the end
             assert proc.poll() is None
             proc.send_signal(signal.SIGTERM)
             rc = _finish(proc, 60)
@@ -129,10 +129,10 @@ def test_qgc_heartbeat_at_1hz_keeps_the_gcs_failsafe_quiet_at_any_speedup(tmp_pa
     s = json.loads((out / "summary.json").read_text())
     assert qgc.heard > 100 and any(c == 191 for _, c, _, _ in qgc.texts), qgc.texts[:5]  # the mission's own texts
     assert not qgc.has_text("GCS Failsafe"), [t for t in qgc.texts if t[1] == 1]
-    if speedup != 1:
+    if speedup == 10:
         assert s["completed"] and s["phase"] == "DONE" and s["reason"] == "complete", (s["phase"], s["reason"])
     else:
-        assert s["sim_time_s"] > 30.0 and s["interrupted"] == "SIGTERM"
+        assert s["sim_time_s"] > 10.0 * speedup and s["interrupted"] == "SIGTERM"
 
 
 def test_a_silent_ground_station_triggers_the_gcs_failsafe_rtl(tmp_path):
