@@ -11,6 +11,9 @@ everything. Figures (ms):
   autopilot step (400 Hz) of the batch was reached (p50, p99, max);
 - ``capture_lateness_ms``: how long after the wall time of its end each capture was handed to onboard.
 
+The live page's server side is on (``view=True``), as ``hil run --clock realtime`` has it by default: its HTTP
+server, its 10 Hz poller and its own MAVLink ground station on a link of the vehicle (no browser attached).
+
 The goal (issue #13) is p99 ≤ 5 ms for both.
 """
 
@@ -70,7 +73,7 @@ class _Gcs:
 
 
 def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1.0,
-        onboard: str = "subprocess") -> dict:
+        onboard: str = "subprocess", view: bool = True) -> dict:
     from tools import runner
     from tools import scenario as scenario_mod
     from tools import world as world_mod
@@ -83,11 +86,20 @@ def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1
 
     with tempfile.TemporaryDirectory(prefix="lawnhil-bench-rt-") as tmp:
         out = Path(tmp)
-        world = world_mod.build_world(sc, out / "world.mcap", realtime=True, speedup=speedup)
-        gcs = []
+        from tools.view_live import VIEW_GCS_URL
+
+        world = world_mod.build_world(sc, out / "world.mcap", realtime=True, speedup=speedup,
+                                      gcs=[VIEW_GCS_URL] if view else ())
+        gcs, live = [], None
+        prog = runner.Progress(enabled=False)
         try:
             host, port = world.vehicle.addresses["tcp"]
             gcs = [_Gcs(f"tcp:{host}:{port}", 255), _Gcs(f"tcp:{host}:{port}", 254)]
+            if view:  # as `hil run --clock realtime` has it by default: the page's server, poller and link
+                from tools.view_live import LiveView
+
+                live = LiveView(world, out, lambda: prog.last,
+                                gcs_url="tcp:{}:{}".format(*world.gcs_addresses[-1][1])).start()
             if onboard == "inprocess":
                 cfg = MissionConfig.from_dict(sc.mission_dict(), source=sc.source)
                 flight = Flight(world.pluto, world.mavlink_url, cfg, log_path=out / "flight.mcap")
@@ -98,12 +110,11 @@ def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1
             else:
                 mission_path = out / "mission.toml"
                 mission_path.write_text(scenario_mod.dump_toml(sc.mission_dict()))
-                prog = runner.Progress(enabled=False)
-                try:
-                    runner._run_subprocess(world, mission_path, out, prog)
-                finally:
-                    prog.close()
+                runner._run_subprocess(world, mission_path, out, prog)
         finally:
+            if live is not None:
+                live.stop()
+            prog.close()
             for g in gcs:
                 g.stop()
             world.close()
@@ -115,6 +126,7 @@ def run(quick: bool = False, duration_s: float | None = None, speedup: float = 1
         "wall_s": duration,
         "sim_time_s": round(tl.t, 3),
         "ground_stations": len(gcs),
+        "live_view": view,
         "gcs_messages_received": [g.received for g in gcs],
         "autopilot_lateness_ms": tl.step_lateness.stats_ms(),
         "capture_lateness_ms": tl.capture_lateness.stats_ms(),

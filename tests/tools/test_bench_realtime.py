@@ -14,6 +14,7 @@ from tools import bench_realtime
 def test_bench_realtime_measures_the_clock_with_two_ground_stations():
     r = bench_realtime.run(duration_s=6.0, onboard="inprocess")
     assert r["ground_stations"] == 2 and all(n > 50 for n in r["gcs_messages_received"]), r
+    assert r["live_view"] is True  # the page's server side, as hil run has it in real time
     assert 5.0 <= r["sim_time_s"] <= 6.5, r  # paced to the wall clock at speed-up 1
     ap, cap = r["autopilot_lateness_ms"], r["capture_lateness_ms"]
     # the clock thread wakes once per due autopilot step or batch of them: hundreds of samples a second
