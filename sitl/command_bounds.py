@@ -85,3 +85,54 @@ def target_refusal(params, home_distance_m: float, alt_above_home_m: float, *,
     if alt_above_home_m > max_alt_m:
         return f"target {alt_above_home_m:.4g} m above home is above the harness's {max_alt_m:g} m ceiling"
     return None
+
+
+# ------------------------------------------------------------------------------------------------------------
+# mission upload (AP_Mission::mavlink_int_to_mission_cmd, ArduCopter 4.6)
+
+# AP_Mission::stored_in_location: the commands whose x, y, z are a location
+STORED_IN_LOCATION = frozenset({16, 17, 18, 19, 21, 22, 30, 31, 82, 84, 85, 92, 94, 179, 188, 189, 191, 195, 201,
+                                5000, 5001, 5002, 5003, 5004, 5100})
+# AP_Mission::sanity_check_params: the params that may be NaN (0-based); inf is never accepted
+_NAN_OK = {16: {3}, 17: {3}, 21: {3}, 22: {3}, 84: {3}, 85: {2, 3}}
+FRAMES_ABSOLUTE = frozenset({0, 5})  # MAV_FRAME_GLOBAL(_INT): z is AMSL; 3, 6 relative to home; 10, 11 terrain
+# MAV_MISSION_RESULT values (common.xml)
+MISSION_INVALID_PARAM1, MISSION_INVALID_PARAM5_X, MISSION_INVALID_PARAM6_Y, MISSION_INVALID_PARAM7 = 6, 10, 11, 12
+
+
+def mission_item_refusal(command: int, frame: int, params: tuple[float, float, float, float], x: int, y: int,
+                         z: float, home: tuple[float, float, float], *, reach: bool = True,
+                         max_distance_m: float = MAX_TARGET_DISTANCE_M,
+                         max_alt_m: float = MAX_TARGET_ALT_M) -> tuple[int, str | None] | None:
+    """Why one uploaded mission item (MISSION_ITEM_INT fields: x, y in degE7, z in m) is refused, as
+    (MAV_MISSION_RESULT, STATUSTEXT or None), or None when it is accepted.
+
+    ArduCopter 4.6 (``AP_Mission::sanity_check_params``, ``mavlink_int_to_mission_cmd``): an infinite param, or a
+    NaN one other than the yaw (param4) of WAYPOINT, LOITER_UNLIM, LAND, TAKEOFF (and param3 of VTOL_LAND), is
+    INVALID_PARAMn; for a command stored as a location, a latitude beyond ±90° is INVALID_PARAM5_X, a longitude
+    beyond ±180° INVALID_PARAM6_Y, a NaN altitude or one of 83 km or more INVALID_PARAM7. ArduCopter checks no fence
+    at upload (the fence acts in flight, as a breach). The harness adds its reach (:func:`target_refusal`'s limits,
+    fence aside): a location (not 0, 0: "here") more than ``max_distance_m`` from ``home`` (lat °, lon °, alt m
+    AMSL) is INVALID_PARAM5_X, one more than ``max_alt_m`` above it INVALID_PARAM7, each with a STATUSTEXT
+    (``reach=False``: item 0, the home a ground station sends, is not held to it)."""
+    nan_ok = _NAN_OK.get(command, set())
+    for i, v in enumerate(params):
+        if math.isinf(v) or (math.isnan(v) and i not in nan_ok):
+            return MISSION_INVALID_PARAM1 + i, None
+    if command not in STORED_IN_LOCATION:
+        return None
+    if abs(x) > 900_000_000:
+        return MISSION_INVALID_PARAM5_X, None
+    if abs(y) > 1_800_000_000:
+        return MISSION_INVALID_PARAM6_Y, None
+    if math.isnan(z) or abs(z) >= LOCATION_ALT_MAX_M:
+        return MISSION_INVALID_PARAM7, None
+    if not reach or (x == 0 and y == 0):
+        return None
+    d = distance_m(home[0], home[1], x / 1e7, y / 1e7)
+    if d > max_distance_m:
+        return MISSION_INVALID_PARAM5_X, f"Mission: item {d / 1000:.4g} km from home > {max_distance_m / 1000:g} km"
+    above = z - home[2] if frame in FRAMES_ABSOLUTE else z
+    if above > max_alt_m:
+        return MISSION_INVALID_PARAM7, f"Mission: item {above:.4g} m above home > {max_alt_m:g} m"
+    return None

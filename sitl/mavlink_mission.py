@@ -2,15 +2,15 @@
 
 Upload (MISSION_COUNT → MISSION_REQUEST_INT per item, retried after 1 s of sim time, cancelled after 5 tries →
 MISSION_ACK), download (MISSION_REQUEST_LIST → MISSION_COUNT → MISSION_ITEM_INT; item 0 is home), clear, set
-current (MISSION_CURRENT to every link), MISSION_ITEM_REACHED from the autopilot's events. Only
+current (MISSION_CURRENT to every link), MISSION_ITEM_REACHED from the autopilot's events. Each uploaded item is
+checked as ArduCopter 4.6 checks it, plus the harness's reach (:func:`sitl.command_bounds.mission_item_refusal`). Only
 MAV_MISSION_TYPE_MISSION is stored; fences and rally points are answered UNSUPPORTED. ``MissionProtocol`` is a mixin
 of :class:`sitl.mavlink_endpoint.MavlinkEndpoint`.
 """
 
 from __future__ import annotations
 
-import math
-
+from . import command_bounds as cb
 from .autopilot import MissionItem
 from .mavlink_messages import M
 
@@ -67,15 +67,16 @@ class MissionProtocol:
         if msg.seq != len(up["items"]):
             self._request_item(up)
             return
-        x, y = (int(round(msg.x * 1e7)), int(round(msg.y * 1e7))) if scale_ints else (msg.x, msg.y)
-        vals = (msg.param1, msg.param2, msg.param3, msg.param4, msg.z)
-        err = None
-        if not all(math.isfinite(v) for v in vals):
-            err = M.MAV_MISSION_INVALID
-        elif msg.frame in (0, 3, 5, 6, 10, 11) and (abs(x) > 900_000_000 or abs(y) > 1_800_000_000):
-            err = M.MAV_MISSION_INVALID_PARAM5_X if abs(x) > 900_000_000 else M.MAV_MISSION_INVALID_PARAM6_Y
-        elif msg.frame not in (0, 2, 3, 5, 6, 10, 11):
+        # MISSION_ITEM's float degrees become degE7 as ArduPilot's (int32_t) cast makes them (NaN: INT32_MIN)
+        x, y = (cb.int32_of(msg.x * 1e7), cb.int32_of(msg.y * 1e7)) if scale_ints else (msg.x, msg.y)
+        refusal = cb.mission_item_refusal(msg.command, msg.frame, (msg.param1, msg.param2, msg.param3, msg.param4),
+                                          x, y, msg.z, self.ap.home, reach=msg.seq > 0,
+                                          max_distance_m=self.max_target_distance_m, max_alt_m=self.max_target_alt_m)
+        err = refusal[0] if refusal else None
+        if err is None and msg.frame not in (0, 2, 3, 5, 6, 10, 11):
             err = M.MAV_MISSION_UNSUPPORTED_FRAME
+        if refusal and refusal[1]:
+            self._text(link, 4, refusal[1])
         if err is not None:
             self._send(link, link.mav.mission_ack_encode(up["sys"], up["comp"], err, up["type"]))
             self.mission_upload = None

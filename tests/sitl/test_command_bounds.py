@@ -232,3 +232,69 @@ def test_the_arducopter_relay_caps_its_clients():
     finally:
         relay.close()
         upstream.close()
+
+
+def _upload(c, items, legacy=False):
+    """Upload ``items`` (MISSION_ITEM_INT field tuples from ``frame``; item 0 is home) as a ground station does;
+    the MISSION_ACK that ends it and the STATUSTEXTs sent meanwhile."""
+    c.inbox.clear()
+    c.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+    texts = []
+    while True:
+        m = c.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK", "STATUSTEXT"), 3.0)
+        assert m is not None, "no answer to the upload"
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        elif m.get_type() == "MISSION_ACK":
+            return m.type, texts
+        else:
+            frame, cmd, p1, p2, p3, p4, x, y, z = items[m.seq]
+            if legacy:
+                c.mav.mission_item_send(1, 1, m.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z)
+            else:
+                c.mav.mission_item_int_send(1, 1, m.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z)
+
+
+def test_mission_upload_is_checked_as_arducopter_and_held_to_the_reach():
+    """AP_Mission::mavlink_int_to_mission_cmd (sanity_check_params, check_lat/lng, LOCATION_ALT_MAX_M) at upload, and
+    the harness's reach, which DO_REPOSITION already had; the mission stored before a refused upload stays."""
+    v = SitlVehicle(HOME, np.random.default_rng(3), tcp_port=0)
+    c = LockstepClient(v)
+    try:
+        c.run(1.0)
+        home = (0, 0, 0, 0, 0, 0, *latlon_int(0, 0), HOME[2])
+        wp = lambda n, e, z, frame=6, p=(0, 0, 0, 0): (frame, 16, *p, *latlon_int(n, e), z)  # noqa: E731
+        good = [home, wp(100, 0, 20), wp(0, 0, 30, p=(0, 0, 0, NAN)), (6, 178, 1, 5, -1, 0, 0, 0, NAN)]
+        assert _upload(c, good) == (M.MAV_MISSION_ACCEPTED, [])
+        stored = list(v.autopilot.mission)
+        far_lat = int(round((HOME[0] - 90) * 1e7))  # ~15,000 km south: ArduCopter without a fence would fly it
+        cases = [
+            ([home, (6, 16, 0, 0, 0, 0, far_lat, 0, 20)], M.MAV_MISSION_INVALID_PARAM5_X, "km from home > 10 km"),
+            ([home, wp(12_000, 0, 20)], M.MAV_MISSION_INVALID_PARAM5_X, "item 12 km from home > 10 km"),
+            ([home, wp(0, 0, 1500)], M.MAV_MISSION_INVALID_PARAM7, "item 1500 m above home > 1000 m"),
+            ([home, wp(0, 0, 1120 + 20, frame=0)], M.MAV_MISSION_INVALID_PARAM7, "1020 m above home"),  # AMSL frame
+            ([home, wp(0, 0, 1e30)], M.MAV_MISSION_INVALID_PARAM7, None),  # ≥ 83 km: ArduCopter's own
+            ([home, wp(0, 0, NAN)], M.MAV_MISSION_INVALID_PARAM7, None),
+            ([home, wp(0, 0, 20, p=(NAN, 0, 0, 0))], M.MAV_MISSION_INVALID_PARAM1, None),
+            ([home, wp(0, 0, 20, p=(0, 0, INF, 0))], M.MAV_MISSION_INVALID_PARAM3, None),
+            ([home, wp(0, 0, 20, p=(0, 0, 0, INF))], M.MAV_MISSION_INVALID_PARAM4, None),
+            ([home, (6, 178, 1, NAN, -1, 0, 0, 0, 0)], M.MAV_MISSION_INVALID_PARAM2, None),  # DO_*: no NaN
+            ([home, (6, 16, 0, 0, 0, 0, 0, 1_800_000_001, 20)], M.MAV_MISSION_INVALID_PARAM6_Y, None),
+        ]
+        for items, code, text in cases:
+            got, texts = _upload(c, items)
+            assert got == code, (items[1], got)
+            assert (text is None and not texts) or (text is not None and any(text in t for t in texts)), texts
+            assert v.autopilot.mission == stored
+        # MISSION_ITEM (float degrees): NaN latitude is INT32_MIN after ArduPilot's cast: INVALID_PARAM5_X, an ACK
+        assert _upload(c, [(6, 16, 0, 0, 0, 0, HOME[0], HOME[1], 0), (6, 16, 0, 0, 0, 0, NAN, HOME[1], 20)],
+                       legacy=True)[0] == M.MAV_MISSION_INVALID_PARAM5_X
+        # the fence is not checked at upload (ArduCopter: a breach in flight); lat/lon 0/0 is "here"
+        assert v.autopilot.params.set("FENCE_RADIUS", 300.0)[0] and v.autopilot.params.set("FENCE_ENABLE", 1)[0]
+        assert _upload(c, [home, wp(2000, 0, 20), (6, 16, 0, 0, 0, 0, 0, 0, 20)])[0] == M.MAV_MISSION_ACCEPTED
+        # a larger reach set on the endpoint takes 12 km
+        v.endpoint.max_target_distance_m = 20_000.0
+        assert _upload(c, [home, wp(12_000, 0, 20)])[0] == M.MAV_MISSION_ACCEPTED
+    finally:
+        c.close()
+        v.close()
