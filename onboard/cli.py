@@ -57,6 +57,11 @@ def die_with_parent(pid: int) -> bool:
 
 
 def _fly(args) -> int:
+    # SIGTERM (and SIGINT) before anything slow: while it starts (imports, SDR, receiver, MAVLink) a signal is held
+    # and the flight, once built, is closed at once (flight.mcap finished with its /result); in the loop it ends it
+    held: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: held.append(signum))
+    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
     from onboard.flight import Flight
     from onboard.mission_config import MissionConfigError, load_mission
     from onboard.sdr import SdrUnreachable
@@ -92,8 +97,11 @@ def _fly(args) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     last = None
     try:
+        if held:  # a signal came while it started
+            raise KeyboardInterrupt
         while args.max_turns is None or flight.turn < args.max_turns:
             alive = flight.step()
             if not args.quiet and flight.mission.phase != last:

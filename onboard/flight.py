@@ -95,6 +95,15 @@ class Flight:
 
             sdr = open_sdr_within(sdr, sdr_timeout_s)
         self.log = FlightLog(log_path) if log_path else None
+        try:
+            self._start(sdr, mavlink_url, mission, gcs, receiver, configure_sdr)
+        except BaseException:  # a start that fails after the log opened leaves a finished (empty) flight.mcap
+            if self.log is not None:
+                self.log.close()
+            raise
+
+    def _start(self, sdr, mavlink_url, mission, gcs, receiver, configure_sdr) -> None:
+        """The rest of ``__init__``, after the log is open."""
         self.sdr = sdr
         self.configure_sdr = configure_sdr
         self.radio = self._configure_sdr() if configure_sdr else self._read_radio()
