@@ -630,7 +630,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     if control is not None and progress:
         print(f"control socket: {control.path} (hil inject {out_dir} FAULT ...; hil inject {out_dir} --list)",
               file=sys.stderr)
-    live = _live_view(view, world, out_dir, prog)
+    page = _live_view(view, world, out_dir, prog)  # the live page; ``live`` is the Foxglove server
     completed, note = False, ""
     flight_result: dict | None = None
     interrupted: Interrupted | None = None
@@ -656,8 +656,8 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     except Interrupted as exc:
         interrupted, note, completed = exc, str(exc), False
     finally:
-        if live is not None:
-            live.stop()
+        if page is not None:
+            page.stop()
         if control is not None:
             control.stop()
         world.close()
