@@ -41,7 +41,7 @@ SEED = 16_007
 N_RANDOM_BLOBS = 40  # random byte strings (1..200 bytes, 5 % MAVLink start markers), per link
 N_BAD_CRC = 120  # valid frames with one CRC byte flipped, per link
 N_TRUNCATED = 120  # valid frames cut short (followed by the next frame), per link
-N_HOSTILE_PER_ID = 6  # frames with hostile field values per handled message id, per link
+N_HOSTILE_PER_ID = 10  # frames with hostile field values per handled message id, per link
 N_BAD_SIGNED = 90  # signed frames: wrong key, corrupted signature, replayed (a third each)
 N_DROPS = 12  # TCP clients that connect, send half a frame and vanish
 RECORDED = ("WPNAV_SPEED", 740.0)  # set by the clean client before the fuzz; must read back unchanged
@@ -126,6 +126,18 @@ def clean_client(tcp: int, key: bytes | None = None):
     if key is not None:
         c.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda mav, mid: mid in (109, 166))
     return c
+
+
+def heartbeat(c, timeout: float = 10.0):
+    """The vehicle's HEARTBEAT, ours sent every second meanwhile (a signed link signs only after a signed
+    message from us, as ArduPilot's GCS_Signing)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = c.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0, condition="HEARTBEAT.get_srcSystem()==1")
+        if m is not None:
+            return m
+    return None
 
 
 def read_param(c, name: str, timeout: float = 20.0) -> float | None:
@@ -284,14 +296,14 @@ def test_mavlink_fuzz_against_hil_sitl(sitl_pair):
                (3, 16, home_x + 900, home_y + 1300, 25.0)]
     # the clean clients record state before the fuzz
     c = clean_client(p_tcp)
-    assert c.wait_heartbeat(timeout=10) is not None
+    assert heartbeat(c) is not None
     c.mav.param_set_send(1, 1, RECORDED[0].encode(), RECORDED[1], M.MAV_PARAM_TYPE_REAL32)
     assert read_param(c, RECORDED[0]) == pytest.approx(RECORDED[1])
     assert upload(c, mission) == M.MAV_MISSION_ACCEPTED
     recorded_mission = download(c)
     assert len(recorded_mission) == len(mission)
     cs = clean_client(s_tcp, KEY)
-    assert cs.wait_heartbeat(timeout=10) is not None
+    assert heartbeat(cs) is not None
     angle_max = read_param(cs, "ANGLE_MAX")
     assert angle_max is not None
 
@@ -309,12 +321,11 @@ def test_mavlink_fuzz_against_hil_sitl(sitl_pair):
     for i in range(0, n, 20):
         for link in links:
             _paced(link, link.frames[i:i + 20], t0, 3 << 10)
-        if i % 200 == 0 and figures["disconnects"] < N_DROPS:  # a client that drops mid-frame
-            for _ in range(N_DROPS // 6):
-                s = socket.create_connection(("127.0.0.1", p_tcp))
-                s.sendall(mav.param_request_list_encode(1, 1).pack(mav)[:7])
-                s.close()
-                figures["disconnects"] += 1
+        if figures["disconnects"] < N_DROPS:  # a client that drops mid-frame
+            s = socket.create_connection(("127.0.0.1", p_tcp))
+            s.sendall(mav.param_request_list_encode(1, 1).pack(mav)[:7])
+            s.close()
+            figures["disconnects"] += 1
         assert plain.poll() is None, "hil sitl died during the fuzz"
     pack = lambda m: m.pack(mav)  # noqa: E731
     for link in links:
@@ -332,11 +343,11 @@ def test_mavlink_fuzz_against_hil_sitl(sitl_pair):
     right.signing.timestamp = int((time.time() - 1_420_070_400) * 100_000)
     acts = [lambda: M.MAVLink_param_set_message(1, 1, b"ANGLE_MAX", 2000.0, M.MAV_PARAM_TYPE_REAL32),
             lambda: M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
-            lambda: M.MAVLink_setup_signing_message(1, 1, 3, list(bytes(32)), 0)]
+            lambda: M.MAVLink_setup_signing_message(1, 1, list(bytes(32)), 0)]
     replayed = None
     frames = []
     for i in range(N_BAD_SIGNED):
-        act = acts[i % len(acts)]()
+        act = acts[(i // 3) % len(acts)]()  # every act in every kind
         kind = i % 3
         if kind == 0:
             frames.append(act.pack(wrong))
@@ -359,14 +370,14 @@ def test_mavlink_fuzz_against_hil_sitl(sitl_pair):
     bad.close()
 
     # both servers still serve a clean client, and nothing recorded is lost
-    assert c.wait_heartbeat(timeout=10) is not None
+    assert heartbeat(c) is not None
     assert read_param(c, RECORDED[0]) == pytest.approx(RECORDED[1]), "the recorded parameter changed"
     assert download(c) == recorded_mission, "the recorded mission changed"
     assert read_param(c, "ANGLE_MAX") == 3000.0  # the bad-CRC PARAM_SETs did nothing
     fresh = clean_client(p_tcp)
-    assert fresh.wait_heartbeat(timeout=10) is not None and read_param(fresh, "SYSID_THISMAV") == 1.0
+    assert heartbeat(fresh) is not None and read_param(fresh, "SYSID_THISMAV") == 1.0
     fresh.close()
-    assert cs.wait_heartbeat(timeout=10) is not None
+    assert heartbeat(cs) is not None
     assert read_param(cs, "ANGLE_MAX") == angle_max, "a badly signed PARAM_SET took effect"
     cs.mav.param_set_send(1, 1, b"ANGLE_MAX", 2500.0, M.MAV_PARAM_TYPE_REAL32)  # a signed one does
     assert read_param(cs, "ANGLE_MAX") == 2500.0

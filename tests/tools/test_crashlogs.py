@@ -66,12 +66,16 @@ def _plain(path: Path) -> int:
         return sum(1 for _ in make_reader(f).iter_messages())
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ref")
+def complete_run(out: Path) -> dict:
+    """A complete lockstep ``hil run ci_smoke`` into ``out``: its messages per log (:func:`_messages`)."""
     r = _hil("run", "ci_smoke", "--out", str(out), "--quiet", timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     return {name: _messages(out / name, out) for name in ("world.mcap", "flight.mcap")}
+
+
+@pytest.fixture
+def reference(ci_smoke_reference):
+    return ci_smoke_reference  # tests/conftest.py: one complete run per session, shared with tests/fuzz
 
 
 def _check_prefix(killed: Path, reference: dict, t_reached: float | None) -> dict:
