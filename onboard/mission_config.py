@@ -22,6 +22,7 @@ import numpy as np
 import pymap3d
 
 from onboard.antennas import LegAntennas
+from onboard.baseline_config import BaselinesConfig, parse_baselines
 
 __all__ = [
     "AreaConfig",
@@ -315,6 +316,7 @@ class MissionConfig:
     mavlink: MavlinkConfig = MavlinkConfig()
     gcs: GcsConfig = GcsConfig()
     antennas: LegAntennas = LegAntennas()
+    baselines: BaselinesConfig = BaselinesConfig()
     name: str = "mission"
     source: str = "<mission>"
 
@@ -345,13 +347,14 @@ class MissionConfig:
         safety = _safety(top.table("safety"))
         mavlink = _mavlink(top.table("mavlink"), source)
         antennas = _antennas(top.table("antennas"))
+        baselines = parse_baselines(top.table("baselines"))
         g = top.table("gcs")
         gcs = GcsConfig(period_s=g.number("period_s", 1.0, lo=0.0, lo_open=True))
         g.finish()
         top.finish()
         return cls(
             area=area, ues=ues, localise=localise, flight=flight, refine=refine, radio=radio, detection=detection,
-            safety=safety, mavlink=mavlink, gcs=gcs, antennas=antennas, name=name, source=source,
+            safety=safety, mavlink=mavlink, gcs=gcs, antennas=antennas, baselines=baselines, name=name, source=source,
         )  # fmt: skip
 
 
