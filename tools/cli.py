@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("tools.report:main", "pictures and error CDF from run directories"),
     "bench": ("tools.bench:main", "benchmarks; each prints a JSON line"),
     "sweep": ("tools.sweep:main", "run a scenario over many seeds"),
+    "figure": ("tools.figures:main", "the paper's figures (`hil figure cdf rural|urban`)"),
     "demo": ("tools.demo:main", "the signal chain on a synthetic 6-UE scene"),
 }
 

@@ -1,0 +1,239 @@
+"""``hil figure cdf rural|urban``: the localisation-error CDF of paper §V-C, Fig. "CDF of the localisation error".
+
+The proposed method (Alg. 2, ``estimates.mean_shift``), the physics estimator (``estimates.path_loss``) and the two
+baselines on the same flights: each flight is a ``hil run`` of ``rural_4ue`` / ``urban_4ue`` at one seed (or a run
+directory given with ``--runs``); the baselines fly along with it: from world.mcap's captures and 10 Hz UAV truth,
+at each capture's first SRS occasion, the RF emulator synthesises the 40 MHz SRS at the N-element array from the
+run's own scene (same seed: the same UEs, scatterers, shadowing and LOS fields; ``rf_emulator.wideband``), and
+``onboard.baselines.BaselineLocaliser`` localises every UE (its pose input: the truth interpolated at the occasion,
+as the 10 Hz telemetry would give it). Writes OUT/cdf-SCENE.json (errors, ALE, σ, CDF points, the paper's
+values, the assumptions) and OUT/cdf-SCENE.png (the four CDFs, the paper's ALEs as markers). docs/baselines.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+SCENES = {"rural": "rural_4ue", "urban": "urban_4ue"}
+#: §V-C: ALE / σ (m) of the proposed method, AoA (Scazzoli et al.) and TDoA (Esrafilian et al.)
+PAPER = {"rural": {"proposed": (6.1, 5.1), "aoa": (11.5, 7.1), "tdoa": (12.6, 7.4)},
+         "urban": {"proposed": (7.1, 7.4), "aoa": (11.6, 8.7), "tdoa": (13.8, 7.5)}}  # fmt: skip
+METHODS = ("proposed", "physics", "aoa", "tdoa")
+
+
+def fly(scenario_name: str, seed: int, out: Path) -> Path:
+    """One ``hil run`` (lockstep, no I/Q in flight.mcap) into ``out`` unless its summary.json exists."""
+    if not (out / "summary.json").exists():
+        cmd = [sys.executable, "-m", "tools.cli", "run", scenario_name, "--seed", str(seed), "--out", str(out),
+               "--no-iq", "--quiet"]  # fmt: skip
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return out
+
+
+def _truth(world: Path):
+    from tools.worldlog import iter_topic
+
+    caps, states = [], []
+    for topic, _, v in iter_topic(world, None):
+        if topic == "/captures":
+            caps.append(v)
+        elif topic == "/uav/state":
+            states.append(v)
+    states.sort(key=lambda s: s["t"])
+    return caps, states
+
+
+def _pose_at(states, times, t):
+    from rf_emulator.pose import UavPose
+
+    i = int(np.clip(np.searchsorted(times, t) - 1, 0, len(states) - 2))
+    a, b = states[i], states[i + 1]
+    f = float(np.clip((t - a["t"]) / max(b["t"] - a["t"], 1e-9), 0.0, 1.0))
+
+    def lin(k):
+        return a[k] + f * (b[k] - a[k])
+
+    def ang(k):
+        return a[k] + f * math.remainder(b[k] - a[k], 2 * math.pi)
+
+    pos = np.array([lin("east"), lin("north"), lin("up")])
+    vel = np.array([lin("v_east"), lin("v_north"), lin("v_up")])
+    return UavPose(position_enu=pos, velocity_enu=vel, roll=ang("roll"), pitch=ang("pitch"), yaw=ang("yaw"))
+
+
+def baselines_for_run(run: Path, args) -> dict[str, dict[str, float]]:
+    """{ue_id: {"aoa": error_m, "tdoa": error_m}} of one flown run (scenario and seed from its summary.json)."""
+    from onboard.baseline_config import AoaConfig, BaselinesConfig
+    from onboard.baselines import BaselineLocaliser
+    from onboard.nr import SrsConfig
+    from rf_emulator.array import UavArray
+    from rf_emulator.channel import C
+    from rf_emulator.wideband import WidebandArrayReceiver, WidebandSettings
+    from tools import scenario as sc_mod
+    from tools.world import build_rf_scene, streams
+
+    summary = json.loads((run / "summary.json").read_text())
+    scenario = sc_mod.load(summary["scenario"]).with_seed(int(summary["seed"]))
+    scene = build_rf_scene(scenario, streams(scenario)["scene"])
+    r_arr, r_noise = np.random.default_rng([int(summary["seed"]), 15]).spawn(2)  # the baselines' own streams
+    array = UavArray.build(args.geometry, args.elements, args.spacing_m, args.phase_error_deg, args.gain_error_db,
+                           r_arr)  # fmt: skip
+    home = np.array(scenario.uav.home, float)
+    d0 = [(np.linalg.norm(home + [0, 0, 25.0] - st.ue.position(0.0)) - np.linalg.norm(scene.gnb - st.ue.position(0.0)))
+          / C for st in scene._states]  # the offset the receiver acquired: the UEs' mean arrival at take-off
+    rx = WidebandArrayReceiver(scene, array, WidebandSettings(rx_offset_s=float(np.mean(d0)),
+                                                              power_offset_db=args.power_offset_db), r_noise)
+    cfg = BaselinesConfig(methods=("aoa", "tdoa"), aoa=AoaConfig(args.geometry, args.elements, args.spacing_m))
+    loc = BaselineLocaliser(cfg, {st.ue.ue_id: st.cfg for st in scene._states}, scene.carrier_hz,
+                            ue_z_m=float(np.mean([u.path[0][3] for u in scenario.ues])))  # fmt: skip
+    caps, states = _truth(run / "world.mcap")
+    times = np.array([s["t"] for s in states])
+    cfg0 = next(iter(rx.configs.values()))
+    t_slot = 1e-3 / 2**cfg0.mu
+    spf = 10 * 2**cfg0.mu
+    for cap in caps[:: max(args.capture_step, 1)]:
+        k = int(math.ceil(cap["t_start"] / t_slot))
+        while not cfg0.occasion(k // spf, k % spf):
+            k += 1
+        t_occ = rx.symbol_start_s(k, cfg0.start_symbol)
+        if t_occ > cap["t_start"] + cap["duration_s"]:
+            continue
+        pose = _pose_at(states, times, t_occ)
+        if pose.position_enu[2] < 5.0:  # on the ground: not part of the search
+            continue
+        y, t_win = rx.occasion(k, pose)
+        loc.add(y, t_win, rx.cp_samples(cfg0.start_symbol), k % spf, k // spf, pose.position_enu,
+                (pose.roll, pose.pitch, pose.yaw))  # fmt: skip
+    out = {}
+    for u in summary["ues"]:
+        est = loc.estimate(u["id"])
+        tr = np.array([u["true"]["east"], u["true"]["north"]])
+        out[u["id"]] = {m: float(np.hypot(*(np.array(est[m]) - tr))) for m in ("aoa", "tdoa") if m in est}
+        out[u["id"]]["n"] = len(loc.rows[u["id"]])
+    del SrsConfig
+    return out
+
+
+def stats(errors) -> dict:
+    e = np.sort(np.asarray(errors, float))
+    if not len(e):
+        return {"n": 0}
+    return {"n": int(len(e)), "ale_m": float(e.mean()), "std_m": float(e.std(ddof=1)) if len(e) > 1 else 0.0,
+            "median_m": float(np.median(e)), "cdf": [[float(x), (i + 1) / len(e)] for i, x in enumerate(e)]}
+
+
+def plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    colours = {"proposed": "C0", "physics": "C2", "aoa": "C1", "tdoa": "C3"}
+    labels = {"proposed": "proposed (Alg. 2)", "physics": "physics estimator", "aoa": "AoA triangulation",
+              "tdoa": "motion-based TDoA"}  # fmt: skip
+    for m in METHODS:
+        s = result["methods"][m]
+        if s["n"]:
+            c = np.array(s["cdf"])
+            ax.step(c[:, 0], c[:, 1], where="post", color=colours[m],
+                    label=f"{labels[m]}: ALE {s['ale_m']:.1f} m, σ {s['std_m']:.1f}")
+        if m in result["paper"]:
+            ale = result["paper"][m]["ale_m"]
+            ax.axvline(ale, color=colours[m], ls=":", lw=1)
+            ax.plot([ale], [0.5], marker="D", color=colours[m], ls="none")
+    ax.plot([], [], "kD:", label="paper ALE (§V-C)")
+    ax.set_xlabel("localisation error (m)")
+    ax.set_ylabel("CDF")
+    ax.set_ylim(0, 1)
+    ax.set_xlim(left=0)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{result['scene']}: {result['flights']} flights × {result['ues_per_flight']} UEs")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    scene = args.scene
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [Path(r) for r in args.runs] if args.runs else [
+        fly(SCENES[scene], s, out / "runs" / f"{SCENES[scene]}-seed{s}") for s in range(args.seed, args.seed + args.flights)]
+    errors = {m: [] for m in METHODS}
+    per_run = []
+    for r in runs:
+        summary = json.loads((r / "summary.json").read_text())
+        base = baselines_for_run(r, args)
+        rec = {"run": r.name, "seed": summary["seed"], "ues": {}}
+        for u in summary["ues"]:
+            e = {"proposed": (u.get("estimates", {}).get("mean_shift") or {}).get("error_m"),
+                 "physics": (u.get("estimates", {}).get("path_loss") or {}).get("error_m"),
+                 **{m: base[u["id"]].get(m) for m in ("aoa", "tdoa")}}  # fmt: skip
+            for m, v in e.items():
+                if v is not None:
+                    errors[m].append(v)
+            rec["ues"][u["id"]] = e
+        per_run.append(rec)
+    result = {
+        "figure": "cdf", "scene": scene, "scenario": SCENES[scene], "flights": len(runs),
+        "ues_per_flight": len(per_run[0]["ues"]) if per_run else 0,
+        "methods": {m: stats(errors[m]) for m in METHODS},
+        "paper": {m: {"ale_m": a, "std_m": s} for m, (a, s) in PAPER[scene].items()},
+        "assumptions": {
+            "wideband": "40 MHz SRS: C_SRS 25 (104 RBs, 37.44 MHz), K_TC 2, 106-RB grid, 61.44 MS/s (FFT 2048)",
+            "array": {"geometry": args.geometry, "elements": args.elements, "spacing_m": args.spacing_m,
+                      "phase_error_deg": args.phase_error_deg, "gain_error_db": args.gain_error_db},
+            "power_offset_db": args.power_offset_db,
+            "occasions": f"the first SRS occasion of every {args.capture_step}. capture above 5 m",
+            "pose": "UAV truth at 10 Hz interpolated to the occasion (what telemetry gives)",
+            "ue_clock": "0.05 ppm drift, TA update every 0.5 s (unknown to the TDoA fit)",
+        },
+        "runs": per_run,
+    }
+    (out / f"cdf-{scene}.json").write_text(json.dumps(result, indent=1))
+    plot(result, out / f"cdf-{scene}.png")
+    for m in METHODS:
+        s = result["methods"][m]
+        paper = PAPER[scene].get(m)
+        ref = f"   paper {paper[0]:.1f} / {paper[1]:.1f}" if paper else ""
+        if s["n"]:
+            print(f"{m:<9} n={s['n']:<4} ALE {s['ale_m']:6.2f} m  σ {s['std_m']:6.2f} m{ref}")
+    print(f"wrote {out / f'cdf-{scene}.json'} and {out / f'cdf-{scene}.png'}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hil figure cdf", description=__doc__.split("\n\n")[0])
+    p.add_argument("scene", choices=sorted(SCENES))
+    p.add_argument("--flights", type=int, default=20, help="flights (seeds) to fly (default 20)")
+    p.add_argument("--seed", type=int, default=1, help="first seed (default 1)")
+    p.add_argument("--runs", nargs="+", default=None, metavar="RUN_DIR", help="use these flown runs instead")
+    p.add_argument("--out", default="figures", help="output directory (default figures/)")
+    p.add_argument("--geometry", choices=("uca", "ula"), default="uca")
+    p.add_argument("--elements", type=int, default=6)
+    p.add_argument("--spacing-m", type=float, default=0.0625)
+    p.add_argument("--phase-error-deg", type=float, default=5.0, help="σ of the array's uncalibrated phases")
+    p.add_argument("--gain-error-db", type=float, default=0.5, help="σ of the array's uncalibrated gains")
+    p.add_argument("--power-offset-db", type=float, default=0.0, help="wideband SRS power over the narrowband's")
+    p.add_argument("--capture-step", type=int, default=1, help="use every N-th capture (default 1)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    if args.flights < 1:
+        parser().error("--flights must be >= 1")
+    return run(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
