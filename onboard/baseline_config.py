@@ -4,7 +4,7 @@
 
     [baselines]
     methods = ["aoa", "tdoa"]     # which baselines the UAV computes beside the proposed method ([]: none)
-    c_srs = 25                    # the wideband SRS: C_SRS (B_SRS = 0), 25 → 104 RBs = 37.44 MHz (TS 38.211 Table 6.4.1.4.3-1)
+    c_srs = 25                    # wideband SRS: C_SRS (B_SRS 0), 25 → 104 RBs = 37.44 MHz (Table 6.4.1.4.3-1)
     n_rb_grid = 106               # its grid (a 40 MHz carrier at 30 kHz)
     sample_rate_hz = 61.44e6      # ≤ 61.44e6, the AD9361's limit
     min_snr_db = 10.0             # occasions whose delay-profile peak is below this are not used

@@ -13,8 +13,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from onboard.baseline_config import BaselinesConfig
 from onboard.antennas import body_to_enu
+from onboard.baseline_config import BaselinesConfig
 from onboard.localise_aoa import C, array_positions, directions_body, triangulate
 from onboard.localise_tdoa import fit as tdoa_fit
 from onboard.nr import SrsConfig
@@ -24,9 +24,10 @@ from onboard.wideband_rx import cyclic_shift_gate_s, measure
 def wideband_config(narrow: SrsConfig, c_srs: int, n_rb_grid: int) -> SrsConfig:
     """The UE's wideband SRS as the UAV expects it: its comb, shift, sequence id and timing on C_SRS, centred."""
     probe = SrsConfig(mu=narrow.mu, c_srs=c_srs, b_srs=0, k_tc=narrow.k_tc, n_cs=narrow.n_cs, n_id=narrow.n_id)
-    return SrsConfig(mu=narrow.mu, c_srs=c_srs, b_srs=0, k_tc=narrow.k_tc, k_tc_bar=narrow.k_tc_bar, n_cs=narrow.n_cs,
+    return SrsConfig(mu=narrow.mu, c_srs=c_srs, b_srs=0, k_tc=narrow.k_tc, k_tc_bar=narrow.k_tc_bar,
+                     n_cs=narrow.n_cs,
                      n_id=narrow.n_id, n_shift=max((n_rb_grid - probe.m_srs_b) // 2, 0),
-                     start_symbol=narrow.start_symbol, periodicity=narrow.periodicity, offset=narrow.offset)  # fmt: skip
+                     start_symbol=narrow.start_symbol, periodicity=narrow.periodicity, offset=narrow.offset)
 
 
 class BaselineLocaliser:

@@ -5,9 +5,9 @@ here the UE is identified by its own SRS (comb, sequence, cyclic shift: ``onboar
 comes from the receiver's timing. For each element n: Y_n[k] = DFT of the useful part on the SRS subcarriers,
 de-spread by the UE's sequence, Z_n[k] = Y_n[k]·conj(r_u[k]). The delay profile P(τ) = Σ_n |Σ_k Z_n[k]
 e^{j2πf_kτ}|² is searched within ±``gate_s`` (half the cyclic-shift spacing: the other UEs of the comb sit at
-multiples of it), first on an 8× oversampled IDFT over the comb and then refined (bounded scalar search); the ToA is the strongest
-peak (s, relative to the window start; + = later). The snapshot a_n = Σ_k Z_n[k] e^{j2πf_kτ̂} / M is the array
-response at that delay: multipath more than ~1/B (27 ns, 8 m) away from the direct path is filtered out.
+multiples of it), first on an 8× oversampled IDFT over the comb, then refined (bounded scalar search); the ToA is
+the strongest peak (s, relative to the window start; + = later). The snapshot a_n = Σ_k Z_n[k] e^{j2πf_kτ̂} / M is the
+array response at that delay: multipath more than ~1/B (27 ns, 8 m) away from the direct path is filtered out.
 """
 
 from __future__ import annotations

@@ -72,7 +72,6 @@ def baselines_for_run(run: Path, args) -> dict[str, dict[str, float]]:
     """{ue_id: {"aoa": error_m, "tdoa": error_m}} of one flown run (scenario and seed from its summary.json)."""
     from onboard.baseline_config import AoaConfig, BaselinesConfig
     from onboard.baselines import BaselineLocaliser
-    from onboard.nr import SrsConfig
     from rf_emulator.array import UavArray
     from rf_emulator.channel import C
     from rf_emulator.wideband import WidebandArrayReceiver, WidebandSettings
@@ -117,7 +116,6 @@ def baselines_for_run(run: Path, args) -> dict[str, dict[str, float]]:
         tr = np.array([u["true"]["east"], u["true"]["north"]])
         out[u["id"]] = {m: float(np.hypot(*(np.array(est[m]) - tr))) for m in ("aoa", "tdoa") if m in est}
         out[u["id"]]["n"] = len(loc.rows[u["id"]])
-    del SrsConfig
     return out
 
 
@@ -166,8 +164,9 @@ def run(args) -> int:
     scene = args.scene
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    seeds = range(args.seed, args.seed + args.flights)
     runs = [Path(r) for r in args.runs] if args.runs else [
-        fly(SCENES[scene], s, out / "runs" / f"{SCENES[scene]}-seed{s}") for s in range(args.seed, args.seed + args.flights)]
+        fly(SCENES[scene], s, out / "runs" / f"{SCENES[scene]}-seed{s}") for s in seeds]
     errors = {m: [] for m in METHODS}
     per_run = []
     for r in runs:
