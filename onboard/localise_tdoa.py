@@ -56,6 +56,11 @@ def fit(times_s: np.ndarray, positions_enu: np.ndarray, toa_s: np.ndarray, ue_z_
     def rng_of(xy):
         return np.sqrt((p[:, 0] - xy[0]) ** 2 + (p[:, 1] - xy[1]) ** 2 + (p[:, 2] - ue_z_m) ** 2)
 
+    box_lo, box_hi = lo - span, hi + span  # the UE lies near the flown area: keeps a flat fit from running off
+
+    def bounds(n):
+        return (np.r_[box_lo, np.full(n - 2, -np.inf)], np.r_[box_hi, np.full(n - 2, np.inf)])
+
     def resid_for(saw):
         def resid(v):
             m = rng_of(v[:2]) + v[2]
@@ -72,15 +77,15 @@ def fit(times_s: np.ndarray, positions_enu: np.ndarray, toa_s: np.ndarray, ue_z_
     best = None  # stage 1: every start, the sawtooth left out
     for s in starts:
         v0 = [s[0], s[1], float(np.median(r - rng_of(s)))] + ([0.0] if fit_slope else [])
-        sol = least_squares(resid_for(None), v0, loss=loss, f_scale=f_scale_m, x_scale="jac")
+        sol = least_squares(resid_for(None), v0, loss=loss, f_scale=f_scale_m, x_scale="jac", bounds=bounds(len(v0)))
         if best is None or sol.cost < best[0].cost:
             best = (sol, None)
     if ta_period_s > 0:  # stage 2: the TA phase on a grid, from the stage-1 solution, δ fitted
-        v1 = list(best[0].x)
+        v1 = list(np.clip(best[0].x, *bounds(len(best[0].x))))
         best = None
         for phi in phases:
             sol = least_squares(resid_for(np.mod(t - phi, ta_period_s)), v1 + [0.0], loss=loss, f_scale=f_scale_m,
-                                x_scale="jac")  # fmt: skip
+                                x_scale="jac", bounds=bounds(len(v1) + 1))  # fmt: skip
             if best is None or sol.cost < best[0].cost:
                 best = (sol, phi)
     sol, phi = best
