@@ -603,12 +603,12 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         warning = exposure(parse_link_url(url))
         if warning:
             print(f"hil run: warning: {warning}", file=sys.stderr, flush=True)
-    live = None
+    fox = None
     if foxglove is not None:
         from tools.foxglove_live import FoxgloveLive
 
-        live = FoxgloveLive(foxglove)
-        print(f"foxglove: {live.url} (Foxglove or Lichtblick >= 1.22: open connection, Foxglove WebSocket; "
+        fox = FoxgloveLive(foxglove)
+        print(f"foxglove: {fox.url} (Foxglove or Lichtblick >= 1.22: open connection, Foxglove WebSocket; "
               "docs/rehearsal.md)", file=sys.stderr, flush=True)
     prog = Progress(enabled=progress)
     wall0 = time.perf_counter()
@@ -621,11 +621,11 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     try:
         world = world_mod.build_world(scenario, out_dir / "world.mcap", realtime=(clock == "realtime"),
                                       speedup=speedup, on_capture=on_capture, events=events, gcs=links,
-                                      signing_key=key, log_tee=live)
+                                      signing_key=key, log_tee=fox)
     except BaseException:
         prog.close()
-        if live is not None:
-            live.close()
+        if fox is not None:
+            fox.close()
         raise
     for url, addr in world.gcs_addresses[:len(world.gcs_addresses) - (view is not None and
                                                                  scenario.uav.autopilot == "builtin")]:
@@ -634,7 +634,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     if control is not None and progress:
         print(f"control socket: {control.path} (hil inject {out_dir} FAULT ...; hil inject {out_dir} --list)",
               file=sys.stderr)
-    live = _live_view(view, world, out_dir, prog)
+    page = _live_view(view, world, out_dir, prog)  # the live page; ``live`` is the Foxglove server
     completed, note = False, ""
     flight_result: dict | None = None
     interrupted: Interrupted | None = None
@@ -660,13 +660,13 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     except Interrupted as exc:
         interrupted, note, completed = exc, str(exc), False
     finally:
-        if live is not None:
-            live.stop()
+        if page is not None:
+            page.stop()
         if control is not None:
             control.stop()
         world.close()
-        if live is not None:
-            live.close()
+        if fox is not None:
+            fox.close()
         prog.close()
         events.close()
     wall = time.perf_counter() - wall0
