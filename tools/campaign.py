@@ -329,3 +329,64 @@ def run(scenario: str, seeds: list[int], out: Path, *, engine: str = "local", jo
         for stale in out.glob(f".seed{seed}.part-*"):
             shutil.rmtree(stale, ignore_errors=True)
     return summaries, failed
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the second task type: chunks of link-level trials (hil figure), a function applied to picklable tasks
+
+
+def _task_env() -> None:
+    """One BLAS/OpenMP thread in a local worker process (each worker is one core's worth of trials)."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
+
+
+def run_tasks(fn: Callable[[Any], Any], tasks: list[Any], on_result: Callable[[Any, Any], None], *,
+              engine: str = "local", jobs: int = 1, retries: int = 2, address: str | None = None,
+              log: Callable[[str], None] = print) -> None:
+    """Apply ``fn`` to every task and call ``on_result(task, result)`` in the calling thread as results arrive.
+
+    ``fn`` and the tasks must be picklable (a module-level function, frozen dataclasses): the link-level trials of
+    ``hil figure`` are ``tools.linklevel.run_chunk`` over ``Chunk``s. Local engine: in this process when ``jobs``
+    is 1, else a pool of ``jobs`` worker processes; dask: one task per item on the scheduler at ``address`` (as
+    :func:`dask_address`) or a LocalCluster of ``jobs`` single-threaded workers, ``retries`` extra attempts (a
+    worker lost mid-task makes the scheduler run it elsewhere). A task that still fails raises its exception.
+    """
+    if engine == "local":
+        if jobs <= 1:
+            for t in tasks:
+                on_result(t, fn(t))
+            return
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(jobs, initializer=_task_env) as pool:
+            pending = {pool.submit(fn, t): t for t in tasks}
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    on_result(pending.pop(fut), fut.result())
+        return
+    if engine != "dask":
+        raise ValueError(f"engine {engine!r}: not 'local' or 'dask'")
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SystemExit("--engine dask needs Dask distributed: pip install 'lawn-hil[dask]'") from None
+    address = dask_address(address)
+    cluster = None
+    if address is None:
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, scheduler_port=0, silence_logs=logging.CRITICAL)
+        address = cluster.scheduler_address
+        log(f"dask: LocalCluster at {address} with {jobs} single-threaded workers")
+    try:
+        with Client(address, timeout=30) as client:
+            run_id = uuid.uuid4().hex[:8]
+            futures = {client.submit(fn, t, key=f"task-{run_id}-{i}", pure=False, retries=retries): t
+                       for i, t in enumerate(tasks)}
+            for fut in as_completed(futures):
+                on_result(futures[fut], fut.result())
+                fut.release()
+    finally:
+        if cluster is not None:
+            cluster.close()

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("tools.bench:main", "benchmarks; each prints a JSON line"),
     "sweep": ("tools.sweep:main", "run a scenario over many seeds"),
     "demo": ("tools.demo:main", "the signal chain on a synthetic 6-UE scene"),
+    "figure": ("tools.figures:main", "the paper's figures (link-level trials through the campaign engine)"),
 }
 
 

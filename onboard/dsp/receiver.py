@@ -69,6 +69,9 @@ class Measurement:
         ε̂ in samples: arrival of that component relative to ``sample_index`` (positive = later).
     snr_db : float
         Subband SNR estimate √M/(1−√M) at this occasion (paper §IV-A), in dB; shared by the subband's UEs.
+    metric : float
+        M[n0] = |P|²/R² of the subband at this occasion's window (paper §IV-A, eq. M), the synchronisation metric
+        the SNR is derived from (in [0, 1]; NaN when built by hand without it).
     """
 
     capture_time: float
@@ -80,18 +83,20 @@ class Measurement:
     gamma_db: float
     epsilon: float
     snr_db: float
+    metric: float = float("nan")
 
 
 _new = object.__new__
 _set = object.__setattr__
 
 
-def _measurement(capture_time, sample_index, antenna, subband, ue_id, eta, gamma_db, epsilon, snr_db) -> Measurement:
+def _measurement(capture_time, sample_index, antenna, subband, ue_id, eta, gamma_db, epsilon, snr_db, metric
+                 ) -> Measurement:  # fmt: skip
     """Measurement(...) without the frozen dataclass __init__ (half the cost; thousands per second are made)."""
     m = _new(Measurement)
     _set(m, "__dict__", {"capture_time": capture_time, "sample_index": sample_index, "antenna": antenna,
                          "subband": subband, "ue_id": ue_id, "eta": eta, "gamma_db": gamma_db, "epsilon": epsilon,
-                         "snr_db": snr_db})  # fmt: skip
+                         "snr_db": snr_db, "metric": metric})  # fmt: skip
     return m
 
 
@@ -712,7 +717,7 @@ class SrsReceiver:
         times = self._buf_time + rel / self.sample_rate
         out.extend(map(_measurement, times.tolist(), rel.tolist(), ant[rk].tolist(), sbk.tolist(),
                        self._ue_table[sbk, ss].tolist(), self._eta_table[sbk, ss].tolist(), res.gamma[rk, jk].tolist(),
-                       res.eps[rk, jk].tolist(), res.snr_db[rk].tolist()))  # fmt: skip
+                       res.eps[rk, jk].tolist(), res.snr_db[rk].tolist(), res.metric[rk].tolist()))  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
