@@ -27,6 +27,8 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float, float]:
     """Estimate k/n and its Wilson score interval (95 % by default); (nan, 0, 1) for n = 0."""
     if n <= 0:
         return float("nan"), 0.0, 1.0
+    if k == 0:  # exactly 0 below (the formula leaves a rounding residue)
+        return 0.0, 0.0, z * z / n / (1 + z * z / n)
     p = k / n
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
