@@ -1,7 +1,8 @@
 """What the link-level figures of ``hil figure`` share: options, Wilson intervals, the trial campaign, outputs.
 
 Trials run through the campaign engine (:func:`tools.campaign.run_tasks`) in chunks of ``--chunk`` trials; each
-finished chunk is kept in ``OUT/trials/KEY.json`` with the code version, so running a figure again (or another
+finished chunk is kept in ``OUT/trials/KEY.json`` with the digest of the code trials depend on
+(:func:`tools.linklevel.trial_code_digest`), so running a figure again (or another
 figure over the same trials: ``misid-diameter`` and ``sync-diameter`` share theirs) computes only what is missing.
 """
 
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from tools import campaign
-from tools.linklevel import Chunk, LinkConfig, Trial, chunks_of, run_chunk
+from tools.linklevel import Chunk, LinkConfig, Trial, chunks_of, run_chunk, trial_code_digest
 
 DIAMETERS_M = (100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0, 20000.0, 40000.0)
 
@@ -69,7 +70,7 @@ def run_curves(configs: list[LinkConfig], points: list[dict[str, float]], args: 
     """Every configuration at every point, ``args.trials`` trials each → {(config index, point index): trials}."""
     cache = Path(args.out) / "trials"
     cache.mkdir(parents=True, exist_ok=True)
-    code = campaign.code_version()
+    code = trial_code_digest()
     found: dict[str, list[dict]] = {}
     owner: dict[str, int] = {}
     todo: list[Chunk] = []

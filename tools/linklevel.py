@@ -30,6 +30,7 @@ import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -124,6 +125,21 @@ class Drawn:
 
     paths: list[SceneUe]
     owner: dict[str, str] = field(default_factory=dict)
+
+
+#: The code a trial's outcome depends on (relative to the code root): its digest keys the figures' trial cache.
+TRIAL_CODE = ("tools/linklevel.py", "tools/synthetic_scene.py", "rf_emulator/channel.py", "onboard/dsp", "onboard/nr")
+
+
+def trial_code_digest() -> str:
+    """SHA-256 (16 hex) of the files in :data:`TRIAL_CODE`: equal digests give equal trials."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for entry in TRIAL_CODE:
+        path = root / entry
+        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def point_digest(cfg: LinkConfig, point: dict[str, float]) -> int:
