@@ -119,9 +119,7 @@ class Autopilot(AutoMission, AttitudeControl):
         self.thrust = 0.0
         self.iv = [0.0, 0.0]
         self.iz = 0.0
-        self.ir = [0.0, 0.0, 0.0]
-        self.dlp = [0.0, 0.0]
-        self.prev_rate = [0.0, 0.0]
+        self._att_init()  # rate integrators (self.ir), derivative filter, previous rates
         self.v_ratio = 1.0
         self.takeoff_alt = None
         self.rtl_alt = 0.0  # m above home RTL returns at (computed on entry)
@@ -154,6 +152,7 @@ class Autopilot(AutoMission, AttitudeControl):
         self.k_rate_i = (p["ATC_RAT_RLL_I"] * k["ATC_RAT_RLL_I"], p["ATC_RAT_PIT_I"] * k["ATC_RAT_PIT_I"],
                          p["ATC_RAT_YAW_I"] * k["ATC_RAT_YAW_I"])
         self.k_rate_d = (p["ATC_RAT_RLL_D"] * k["ATC_RAT_RLL_D"], p["ATC_RAT_PIT_D"] * k["ATC_RAT_PIT_D"])
+        self._att_load_gains()
         # vertical: velocity P → acceleration; acceleration P scales it into thrust; the thrust integrator
         # (ArduCopter's PSC_ACCZ_I, plus PSC_VELZ_I) learns the hover thrust
         self.k_velz = p["PSC_VELZ_P"] * k["PSC_VELZ_P"]
