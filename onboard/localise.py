@@ -26,7 +26,7 @@ from functools import partial
 import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
 from onboard.mission_config import FIT_MODELS
@@ -378,6 +378,16 @@ POLARIMETRIC_FLOOR = 0.3
 #: The Localiser refits a UE's polarimetric model once its samples have grown by this fraction (and always for
 #: the final estimates): a few per cent more data moves the solution by far less than its uncertainty.
 REFIT_GROWTH = 0.05
+
+_THREADPOOLS: list[ThreadpoolController] = []
+
+
+def _blas_one_thread():
+    """A context limiting BLAS/OpenMP pools to one thread. The pools are found once (a ``threadpool_limits`` scans
+    every loaded library, ~4 ms in a mission's process: a tenth of the estimator's time) and reused."""
+    if not _THREADPOOLS:
+        _THREADPOOLS.append(ThreadpoolController())
+    return _THREADPOOLS[0].limit(limits=1)
 
 
 def _axis_starts() -> list[tuple[float, float]]:
@@ -844,7 +854,7 @@ class Localiser:
         else:
             start, starts = last[1].position, [last[1].ue_axis or (0.0, 0.0)]
         try:
-            with threadpool_limits(limits=1):  # small matrices: BLAS threads only contend with the receiver
+            with _blas_one_thread():  # small matrices: BLAS threads only contend with the receiver
                 fit = fit_path_loss_polarimetric(
                     pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db,
                     self.bounds_xy, starts=starts, shadowing_sigma_db=lc.shadowing_sigma_db,

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -631,6 +632,10 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
         print(f"control socket: {control.path} (hil inject {out_dir} FAULT ...; hil inject {out_dir} --list)",
               file=sys.stderr)
     live = _live_view(view, world, out_dir, prog)
+    # The heap built so far (modules, the world) lives as long as the run: frozen, the collector stops re-scanning
+    # it in every full collection (~3 % of a lockstep mission's CPU time; issue #18). Unfrozen when the run ends.
+    gc.collect()
+    gc.freeze()
     completed, note = False, ""
     flight_result: dict | None = None
     interrupted: Interrupted | None = None
@@ -665,6 +670,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
             live.close()
         prog.close()
         events.close()
+        gc.unfreeze()
     wall = time.perf_counter() - wall0
     rows, logged = _flight_rows(out_dir / "flight.mcap")
     if flight_result is None:

@@ -189,3 +189,25 @@ def test_isotropic_ue_model_for_handsets():
     assert np.hypot(*(np.array(loc.estimate(ue).path_loss) - UE[:2])) < 0.5
     with pytest.raises(MissionConfigError, match="localise.ue_antenna"):
         MissionConfig.from_dict(mission_dict(localise={"ue_antenna": "patch"}))
+
+
+def test_blas_limit_is_found_once_and_reused(monkeypatch):
+    """The estimator limits BLAS to one thread without re-scanning the loaded libraries on every fit (issue #18)."""
+    from threadpoolctl import ThreadpoolController
+
+    from onboard import localise
+
+    made = []
+
+    class Counting(ThreadpoolController):
+        def __init__(self):
+            made.append(1)
+            super().__init__()
+
+    monkeypatch.setattr(localise, "ThreadpoolController", Counting)
+    monkeypatch.setattr(localise, "_THREADPOOLS", [])
+    for _ in range(5):
+        with localise._blas_one_thread():
+            inside = ThreadpoolController().info()
+    assert len(made) == 1
+    assert all(p["num_threads"] == 1 for p in inside if p["user_api"] == "blas")
