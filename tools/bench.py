@@ -25,11 +25,12 @@ DEFAULT_BENCHES = ["dsp", "rf", "sitl", "iiod", "mission"]
 TOP = 25  # functions printed by --profile
 
 
-def _run_one(name: str, quick: bool, profile_dir: Path | None = None) -> dict:
+def _run_one(name: str, quick: bool, profile_dir: Path | None = None, continuous: bool = False) -> dict:
     module = importlib.import_module(f"tools.bench_{name}")
     extra = {}
+    kwargs = {"quick": quick, **({"continuous": True} if continuous else {})}
     if profile_dir is None:
-        result = module.run(quick=quick)
+        result = module.run(**kwargs)
     else:
         import cProfile
         import pstats
@@ -37,7 +38,7 @@ def _run_one(name: str, quick: bool, profile_dir: Path | None = None) -> dict:
         profile_dir.mkdir(parents=True, exist_ok=True)
         path = profile_dir / f"bench-{name}.pstats"
         prof = cProfile.Profile()
-        result = prof.runcall(module.run, quick=quick)
+        result = prof.runcall(module.run, **kwargs)
         prof.dump_stats(path)
         print(f"hil bench {name}: profile in {path}; top {TOP} by own time:", file=sys.stderr)
         pstats.Stats(str(path), stream=sys.stderr).sort_stats("tottime").print_stats(TOP)
@@ -54,7 +55,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
     parser.add_argument("--profile", metavar="DIR", type=Path,
                         help="run each benchmark under cProfile: DIR/bench-NAME.pstats and the top functions")
+    parser.add_argument("--continuous", action="store_true",
+                        help="dsp only: the receiver on a continuous stream in 38400-sample buffers, on one core")
     args = parser.parse_args(argv)
+    if args.continuous and args.names != ["dsp"]:
+        parser.error("--continuous applies to the dsp benchmark alone: hil bench dsp --continuous")
     unknown = [n for n in args.names if n not in BENCHES]
     if unknown:
         parser.error(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHES)}")
@@ -62,7 +67,7 @@ def main(argv: list[str]) -> int:
     results = {}
     for name in names:
         try:
-            results[name] = _run_one(name, args.quick, args.profile)
+            results[name] = _run_one(name, args.quick, args.profile, args.continuous)
         except ModuleNotFoundError as exc:
             print(f"hil bench: {name} is not available ({exc})", file=sys.stderr)
             results[name] = {"error": str(exc)}

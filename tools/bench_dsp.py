@@ -16,7 +16,9 @@ of 6 ppm at 866 MHz.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sys
 import time
 
@@ -119,12 +121,50 @@ def _time_mission(cfgs, captures, repeats: int) -> dict:
     }
 
 
-def run(quick: bool = False) -> dict:
+CONTINUOUS_BUFFER = 38400  # the missions' rx() buffer (radio.buffer_size of helifly_6ue): 10 ms at 3.84 MS/s
+
+
+@contextlib.contextmanager
+def _one_core():
+    """Pin this process to one CPU (Linux) and limit the BLAS/OpenMP pools to one thread while inside; yields what
+    was done. The previous affinity is restored on leaving."""
+    from threadpoolctl import threadpool_limits
+
+    before = os.sched_getaffinity(0) if hasattr(os, "sched_setaffinity") else None
+    cpu = max(before) if before else None
+    try:
+        if before:
+            os.sched_setaffinity(0, {cpu})
+        with threadpool_limits(limits=1):
+            yield {"cpu": cpu, "threads": 1}
+    finally:
+        if before:
+            os.sched_setaffinity(0, before)
+
+
+def run_continuous(quick: bool = False) -> dict:
+    """``hil bench dsp --continuous``: the receiver on a continuous two-antenna 3.84 MS/s stream (6 UEs in two
+    subbands, SRS in every slot: 2000 occasions per second per subband) in the missions' 38400-sample rx() buffers,
+    on one core (the process pinned to one CPU, BLAS/OpenMP pools at one thread). ``realtime_factor`` = stream
+    seconds per wall second, ``cpu_realtime_factor`` per CPU second (steadier on a shared machine); best of 3
+    (1 with ``quick``) over 2 s of stream (0.2 s with ``quick``). Goal (issue #18): ≥ 20×.
+    """
+    cfgs, scene = _scene(400 if quick else 4000)
+    with _one_core() as core:
+        out = _time_receiver(cfgs, scene, CONTINUOUS_BUFFER, 1 if quick else 3)
+    return {**out, "continuous": True, "antennas": 2, "sample_rate": SAMPLE_RATE, "ues": len(cfgs), "subbands": 2,
+            "srs_period_slots": 1, "one_core": core, "quick": quick}
+
+
+def run(quick: bool = False, continuous: bool = False) -> dict:
     """Benchmark the chain; returns a dict whose ``realtime_factor`` is for 65536-sample buffers (continuous
     stream) and whose ``capture_ms`` / ``mission_realtime_factor`` are for the mission's discontinuous captures.
+    ``continuous``: :func:`run_continuous` instead.
 
     The machine may be shared: the best of a few repeats is reported (wall and CPU time).
     """
+    if continuous:
+        return run_continuous(quick)
     n_slots = 400 if quick else 4000
     repeats = 1 if quick else 3
     cfgs, scene = _scene(n_slots)
@@ -147,7 +187,7 @@ def run(quick: bool = False) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    print(json.dumps(run(quick="--quick" in argv)))
+    print(json.dumps(run(quick="--quick" in argv, continuous="--continuous" in argv)))
     return 0
 
 

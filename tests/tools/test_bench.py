@@ -40,3 +40,24 @@ def test_unknown_benchmark_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as exc:
         bench.main(["nope"])
     assert exc.value.code == 2 and "unknown benchmark 'nope'" in capsys.readouterr().err
+
+
+def test_dsp_continuous_runs_the_receiver_on_one_core_and_restores_the_affinity(capsys):
+    import os
+
+    before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    assert bench.main(["dsp", "--continuous", "--quick"]) == 0
+    (r,) = _json_lines(capsys.readouterr().out)
+    assert r["bench"] == "dsp" and r["continuous"] is True and r["buffer_samples"] == 38400
+    assert r["realtime_factor"] > 0 and r["cpu_realtime_factor"] > 0
+    # 6 UEs × 2 antennas × 2000 occasions/s: every occasion measured once locked (acquisition costs a few)
+    assert 0.9 * 24000 <= r["measurements_per_stream_s"] <= 24000
+    assert r["one_core"]["threads"] == 1
+    if before is not None:
+        assert r["one_core"]["cpu"] in before and os.sched_getaffinity(0) == before
+
+
+def test_continuous_is_refused_for_other_benchmarks(capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["sitl", "--continuous"])
+    assert exc.value.code == 2 and "--continuous applies to the dsp benchmark" in capsys.readouterr().err
