@@ -82,12 +82,15 @@ def axis_from_angles(azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1)
 
 
-def dipole_field(axis: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def dipole_field(axis: np.ndarray, directions: np.ndarray, polarisation: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray | None]:  # fmt: skip
     """Half-wave dipole amplitude pattern F (…,) and unit transverse polarisation (…, 3) toward ``directions``
-    (…, 3 unit vectors); ``axis`` (3,) or (…, 3) unit."""
+    (…, 3 unit vectors); ``axis`` (3,) or (…, 3) unit. ``polarisation=False`` skips the polarisation (None)."""
     cos_t = np.clip(np.einsum("...i,...i->...", directions, np.broadcast_to(axis, directions.shape)), -1.0, 1.0)
     sin_t = np.sqrt(np.maximum(1.0 - cos_t**2, 1e-12))
     f = np.sqrt(DIPOLE_PEAK_GAIN) * np.cos(0.5 * np.pi * cos_t) / sin_t
+    if not polarisation:
+        return f, None
     trans = axis - cos_t[..., None] * directions
     trans = trans / np.maximum(np.linalg.norm(trans, axis=-1), 1e-12)[..., None]
     return f, trans
@@ -106,10 +109,10 @@ def link_gain_db(ue_axis: np.ndarray | None, ue_pos: np.ndarray, ant_pos: np.nda
     u = v / np.maximum(d, 1e-9)[..., None]
     g = np.ones(d.shape)
     if ue_axis is not None:
-        fu, pu = dipole_field(ue_axis, u)
+        fu, pu = dipole_field(ue_axis, u, ant_axes is not None)
         g = g * fu
     if ant_axes is not None:
-        fa, pa = dipole_field(ant_axes, -u)
+        fa, pa = dipole_field(ant_axes, -u, ue_axis is not None)  # the polarisation matters only between dipoles
         g = g * fa
         if ue_axis is not None:
             g = g * np.einsum("...i,...i->...", pu, pa)

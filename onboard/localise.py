@@ -467,8 +467,12 @@ def fit_path_loss_polarimetric(
         gain, d = link_gain_db(axis, ue, ant_pos[None], None if ant_axes is None else ant_axes[None], floor)
         return 10.0 * np.log10(np.maximum(d, 1e-3)), gain
 
+    last = {}  # the geometry of the point the residuals were last evaluated at: the Jacobian's base point
+
     def model_full(th):
-        ld, gain = geometry(th[[0, 1, 4, 5]])
+        base = th[[0, 1, 4, 5]]
+        ld, gain = geometry(base)
+        last["key"], last["value"] = base.tobytes(), (ld, gain)
         return th[2] - th[3] * ld[0] + gain[0]  # (R, 2)
 
     def model(th):
@@ -512,12 +516,23 @@ def fit_path_loss_polarimetric(
         return transform(g0 - model_full(th))
 
     def jac(th):
-        """Forward differences for the geometry (one batched evaluation of five points), exact for P₀ and n."""
+        """Forward differences for the geometry (one batched evaluation of the stepped points; the base point's
+        geometry is the residuals' when least_squares asks at the point it just evaluated), exact for P₀ and n.
+        Without the UE's dipole the axis does not enter the model: its columns are exactly zero, not evaluated."""
         base = th[[0, 1, 4, 5]]
-        ld, gain = geometry(np.vstack([base, base + np.diag(steps)]))
+        n_var = 4 if ue_dipole else 2
+        stepped = base + np.diag(steps)[:n_var]
+        if last.get("key") == base.tobytes():
+            (ld0, gain0), (lds, gains) = last["value"], geometry(stepped)
+            ld, gain = np.concatenate([ld0, lds]), np.concatenate([gain0, gains])
+        else:
+            ld, gain = geometry(np.vstack([base, stepped]))
         dm = np.empty((6,) + ld.shape[1:])
         m = -th[3] * ld + gain
-        dm[[0, 1, 4, 5]] = (m[1:] - m[0]) / steps[:, None, None]
+        cols = [0, 1, 4, 5][:n_var]
+        dm[cols] = (m[1:] - m[0]) / steps[:n_var, None, None]
+        if not ue_dipole:
+            dm[[4, 5]] = 0.0
         dm[2] = 1.0
         dm[3] = -ld[0]
         return -transform(dm).T  # (n, 6)

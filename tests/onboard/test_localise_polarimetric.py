@@ -211,3 +211,27 @@ def test_blas_limit_is_found_once_and_reused(monkeypatch):
             inside = ThreadpoolController().info()
     assert len(made) == 1
     assert all(p["num_threads"] == 1 for p in inside if p["user_api"] == "blas")
+
+
+@pytest.mark.parametrize("ue_dipole", [False, True])
+def test_jacobian_reuses_the_residuals_geometry_and_skips_the_axis_of_an_isotropic_ue(monkeypatch, ue_dipole):
+    """Issue #18: per Jacobian, only the stepped points are evaluated (the base point is the residuals' last one),
+    and without the UE's dipole the axis steps (which cannot change the model) are not evaluated at all."""
+    from onboard import localise
+
+    pos, att, g = _flight(axis_from_angles(0.4, 1.3) if ue_dipole else None, noise_db=0.5)
+    ref = fit_path_loss_polarimetric(pos, att, g, np.array([-10.0, 10.0]), ue_height=1.0, ue_dipole=ue_dipole,
+                                     starts=[(0.3, 1.0)])  # fmt: skip
+    points = []
+
+    def counting(ue_axis, ue_pos, *a, **k):
+        points.append(ue_pos.shape[0])
+        return link_gain_db(ue_axis, ue_pos, *a, **k)
+
+    monkeypatch.setattr(localise, "link_gain_db", counting)
+    f = fit_path_loss_polarimetric(pos, att, g, np.array([-10.0, 10.0]), ue_height=1.0, ue_dipole=ue_dipole,
+                                   starts=[(0.3, 1.0)])  # fmt: skip
+    assert f.position.tobytes() == ref.position.tobytes()  # counting changes nothing
+    batches = [k for k in points if k > 1]
+    assert batches and max(batches) == (4 if ue_dipole else 2), points
+    assert np.hypot(*(f.position - UE[:2])) < 1.0
