@@ -63,9 +63,12 @@ class CrashCheck:
         acc = math.sqrt(sum(a * a for a in self.acc_f))
         phi, theta, psi = ap._phi(), ap._theta(), ap._psi()
         lean = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(theta)))))
+        if acc >= ACCEL_MAX or lean <= ANGLE_MIN_DEG:  # flying normally: the attitude error is not needed
+            self.crash_s = 0.0
+            return
         err = attitude_error_deg((ap.roll_d, ap.pitch_d, ap.tgt_yaw), (phi, theta, psi))
         speed = math.sqrt(sum(v * v for v in vel))
-        if acc >= ACCEL_MAX or lean <= ANGLE_MIN_DEG or err <= ANGLE_DEVIATION_DEG or speed >= SPEED_MAX:
+        if err <= ANGLE_DEVIATION_DEG or speed >= SPEED_MAX:
             self.crash_s = 0.0
             return
         self.crash_s += dt
