@@ -1,10 +1,12 @@
 """The live page's ground station: a pymavlink link to one of the vehicle's ground-station ports.
 
-It is what an operator's QGroundControl or MAVProxy is (docs/rehearsal.md): system 255, a 1 Hz HEARTBEAT (so the
-vehicle's GCS failsafe sees it), the streams it needs asked for with MAV_CMD_SET_MESSAGE_INTERVAL (SYS_STATUS,
-GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT at 2 Hz), and the operator's commands: RTL and LAND by SET_MODE, pause
-and resume by COMMAND_LONG MAV_CMD_DO_PAUSE_CONTINUE (param1 0 / 1) to the onboard computer (system 1, component
-191). It reads on a thread of its own and never touches the simulation.
+It is what an operator's QGroundControl or MAVProxy is (docs/rehearsal.md), with one difference: it is system
+250, not MAV_GCS_SYSID (255), so its 1 Hz HEARTBEAT never feeds the vehicle's GCS failsafe — a page open beside
+the run (on by default in real time) must not keep the failsafe of the team's own ground station quiet when that
+one goes silent (ArduCopter takes commands from any system id while SYSID_ENFORCE is 0, its default). The streams it needs are
+asked for with MAV_CMD_SET_MESSAGE_INTERVAL (SYS_STATUS, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT at 2 Hz), and the
+operator's commands: RTL and LAND by SET_MODE, pause and resume by COMMAND_LONG MAV_CMD_DO_PAUSE_CONTINUE
+(param1 0 / 1) to the onboard computer (system 1, component 191). It reads on a thread of its own and never touches the simulation.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import time
 from typing import Any
 
 ONBOARD_COMPID = 191
-GCS_SYSID = 255
+GCS_SYSID = 250  # not MAV_GCS_SYSID (255): the page never feeds the GCS failsafe (module docstring)
 STREAMS_HZ = {"SYS_STATUS": 2.0, "GPS_RAW_INT": 2.0, "POSITION_TARGET_GLOBAL_INT": 2.0}
 HEARTBEAT_TIMEOUT_S = 3.0  # no HEARTBEAT for this long (wall): the link is shown lost
 ACTIONS = ("rtl", "land", "pause", "resume")
