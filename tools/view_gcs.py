@@ -3,10 +3,11 @@
 It is what an operator's QGroundControl or MAVProxy is (docs/rehearsal.md), with one difference: it is system
 250, not MAV_GCS_SYSID (255), so its 1 Hz HEARTBEAT never feeds the vehicle's GCS failsafe — a page open beside
 the run (on by default in real time) must not keep the failsafe of the team's own ground station quiet when that
-one goes silent (ArduCopter takes commands from any system id while SYSID_ENFORCE is 0, its default). The streams it needs are
-asked for with MAV_CMD_SET_MESSAGE_INTERVAL (SYS_STATUS, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT at 2 Hz), and the
-operator's commands: RTL and LAND by SET_MODE, pause and resume by COMMAND_LONG MAV_CMD_DO_PAUSE_CONTINUE
-(param1 0 / 1) to the onboard computer (system 1, component 191). It reads on a thread of its own and never touches the simulation.
+one goes silent (ArduCopter takes commands from any system id while SYSID_ENFORCE is 0, its default). The streams
+it needs are asked for with MAV_CMD_SET_MESSAGE_INTERVAL (SYS_STATUS, GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT at
+2 Hz); the operator's commands are RTL and LAND by SET_MODE, pause and resume by COMMAND_LONG
+MAV_CMD_DO_PAUSE_CONTINUE (param1 0 / 1) to the onboard computer (system 1, component 191). It reads on a thread
+of its own and never touches the simulation.
 """
 
 from __future__ import annotations
