@@ -27,7 +27,7 @@ from functools import partial
 import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from onboard.alg2 import select as alg2_select
 from onboard.antennas import LegAntennas, axis_from_angles, link_gain_db
@@ -381,6 +381,16 @@ POLARIMETRIC_FLOOR = 0.3
 #: the final estimates): a few per cent more data moves the solution by far less than its uncertainty.
 REFIT_GROWTH = 0.05
 
+_THREADPOOLS: list[ThreadpoolController] = []
+
+
+def _blas_one_thread():
+    """A context limiting BLAS/OpenMP pools to one thread. The pools are found once (a ``threadpool_limits`` scans
+    every loaded library, ~4 ms in a mission's process: a tenth of the estimator's time) and reused."""
+    if not _THREADPOOLS:
+        _THREADPOOLS.append(ThreadpoolController())
+    return _THREADPOOLS[0].limit(limits=1)
+
 
 def _axis_starts() -> list[tuple[float, float]]:
     """UE axis (azimuth, elevation) starts of the polarimetric fit: 4 azimuths × elevations 10°, 50°, 85°."""
@@ -459,8 +469,12 @@ def fit_path_loss_polarimetric(
         gain, d = link_gain_db(axis, ue, ant_pos[None], None if ant_axes is None else ant_axes[None], floor)
         return 10.0 * np.log10(np.maximum(d, 1e-3)), gain
 
+    last = {}  # the geometry of the point the residuals were last evaluated at: the Jacobian's base point
+
     def model_full(th):
-        ld, gain = geometry(th[[0, 1, 4, 5]])
+        base = th[[0, 1, 4, 5]]
+        ld, gain = geometry(base)
+        last["key"], last["value"] = base.tobytes(), (ld, gain)
         return th[2] - th[3] * ld[0] + gain[0]  # (R, 2)
 
     def model(th):
@@ -504,12 +518,23 @@ def fit_path_loss_polarimetric(
         return transform(g0 - model_full(th))
 
     def jac(th):
-        """Forward differences for the geometry (one batched evaluation of five points), exact for P₀ and n."""
+        """Forward differences for the geometry (one batched evaluation of the stepped points; the base point's
+        geometry is the residuals' when least_squares asks at the point it just evaluated), exact for P₀ and n.
+        Without the UE's dipole the axis does not enter the model: its columns are exactly zero, not evaluated."""
         base = th[[0, 1, 4, 5]]
-        ld, gain = geometry(np.vstack([base, base + np.diag(steps)]))
+        n_var = 4 if ue_dipole else 2
+        stepped = base + np.diag(steps)[:n_var]
+        if last.get("key") == base.tobytes():
+            (ld0, gain0), (lds, gains) = last["value"], geometry(stepped)
+            ld, gain = np.concatenate([ld0, lds]), np.concatenate([gain0, gains])
+        else:
+            ld, gain = geometry(np.vstack([base, stepped]))
         dm = np.empty((6,) + ld.shape[1:])
         m = -th[3] * ld + gain
-        dm[[0, 1, 4, 5]] = (m[1:] - m[0]) / steps[:, None, None]
+        cols = [0, 1, 4, 5][:n_var]
+        dm[cols] = (m[1:] - m[0]) / steps[:n_var, None, None]
+        if not ue_dipole:
+            dm[[4, 5]] = 0.0
         dm[2] = 1.0
         dm[3] = -ld[0]
         return -transform(dm).T  # (n, 6)
@@ -881,7 +906,7 @@ class Localiser:
         else:
             start, starts = last[1].position, [last[1].ue_axis or (0.0, 0.0)]
         try:
-            with threadpool_limits(limits=1):  # small matrices: BLAS threads only contend with the receiver
+            with _blas_one_thread():  # small matrices: BLAS threads only contend with the receiver
                 fit = fit_path_loss_polarimetric(
                     pb, ab, gb, start, self.antennas, lc.ue_height_m, lc.fit_loss, lc.fit_f_scale_db,
                     self.bounds_xy, starts=starts, shadowing_sigma_db=lc.shadowing_sigma_db,

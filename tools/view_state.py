@@ -116,21 +116,39 @@ def scene(scenario) -> dict[str, Any]:
     }
 
 
-def ue_entries(ues: Sequence[Mapping[str, Any]], to_enu: Callable[[Mapping[str, Any]], list[float] | None]
-               ) -> list[dict[str, Any]]:
-    """The page's UE rows from onboard's estimates: GCS telemetry ``ues`` (``id``, ``n``) or
-    ``UeEstimate.to_dict()`` rows (``ue_id``, ``n_measurements``); ``to_enu`` maps an estimate dict (lat/lon or
-    mission east/north) to scenario ENU."""
+def gamma_layer(grid: Mapping[str, Any] | None, cells: Any, origin: Sequence[float]) -> dict[str, Any] | None:
+    """A UE's γ map for the page (scenario ENU): the grid's south-west corner ``east0``/``north0`` moved from the
+    mission frame by the mission origin ``origin`` (scenario ENU of the area centre), ``cell_m``, and ``cells``
+    [[i, j, γ dB], …] (onboard.gamma_map); None without a grid or cells."""
+    if not isinstance(grid, Mapping) or not isinstance(cells, list) or not cells:
+        return None
+    try:
+        return {"east0": float(grid["east0"]) + origin[0], "north0": float(grid["north0"]) + origin[1],
+                "cell_m": float(grid["cell_m"]), "cells": cells}
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def ue_entries(ues: Sequence[Mapping[str, Any]], to_enu: Callable[[Mapping[str, Any]], list[float] | None],
+               gamma_grid: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+    """The page's UE rows from onboard's estimates: GCS telemetry ``ues`` (``id``, ``n``, ``gamma_map`` on the
+    datagram's ``gamma_grid``) or ``UeEstimate.to_dict()`` rows (``ue_id``, ``n_measurements``); ``to_enu`` maps
+    an estimate dict (lat/lon or mission east/north) to scenario ENU (``to_enu.origin``: the mission origin)."""
     out = []
+    origin = getattr(to_enu, "origin", (0.0, 0.0))
     for u in ues or ():
         if not isinstance(u, Mapping):
             continue
         uid = str(u.get("id", u.get("ue_id", "?")))
         ms, pl = u.get("mean_shift"), u.get("path_loss")
-        out.append({"id": uid, "found": bool(u.get("found")), "n": int(u.get("n", u.get("n_measurements", 0)) or 0),
-                    "mean_shift": to_enu(ms) if isinstance(ms, Mapping) else None,
-                    "path_loss": to_enu(pl) if isinstance(pl, Mapping) else None,
-                    "ellipse": ellipse95(u.get("cov"))})
+        row = {"id": uid, "found": bool(u.get("found")), "n": int(u.get("n", u.get("n_measurements", 0)) or 0),
+               "mean_shift": to_enu(ms) if isinstance(ms, Mapping) else None,
+               "path_loss": to_enu(pl) if isinstance(pl, Mapping) else None,
+               "ellipse": ellipse95(u.get("cov"))}
+        gamma = gamma_layer(gamma_grid, u.get("gamma_map"), origin)
+        if gamma is not None:
+            row["gamma"] = gamma
+        out.append(row)
     return out
 
 
@@ -150,6 +168,7 @@ def enu_mapper(scenario) -> Callable[[Mapping[str, Any]], list[float] | None]:
             return None
         return [float(d["east"]) + o[0], float(d["north"]) + o[1]]
 
+    to_enu.origin = (float(o[0]), float(o[1]))
     return to_enu
 
 
@@ -170,6 +189,7 @@ class ViewState:
                                        "mavlink": {"connected": False}, "gnss": None, "ended": False}
         self.ues: list[dict[str, Any]] = []
         self.truth: list[dict[str, Any]] = []
+        self.ues_seq = 0  # bumped when ues or truth change: a stream sends them only then
         self.target: list[float] | None = None
         self._track: list[list[float]] = []
         self._track0 = 0  # index of _track[0]
@@ -194,10 +214,12 @@ class ViewState:
                         self._track0 += drop
             if status:
                 self.status = {**self.status, **status}
-            if ues is not None:
+            if ues is not None and ues != self.ues:
                 self.ues = ues
-            if truth is not None:
+                self.ues_seq += 1
+            if truth is not None and truth != self.truth:
                 self.truth = truth
+                self.ues_seq += 1
             if target is not None:
                 self.target = target
             self.seq += 1
@@ -223,13 +245,17 @@ class ViewState:
             return self.seq
 
     # -- reader --------------------------------------------------------------------------------------------------
-    def snapshot(self, track_from: int = 0, events_from: int = 0) -> dict[str, Any]:
+    def snapshot(self, track_from: int = 0, events_from: int = 0, ues_seq: int | None = None) -> dict[str, Any]:
         """The state as one JSON-able message, with the track points and timeline entries from the given indices
-        (``track_next``/``events_next``: where the next call starts)."""
+        (``track_next``/``events_next``: where the next call starts); ``ues`` and ``truth`` only when they changed
+        since ``ues_seq`` (None: always; ``ues_seq`` in the message: the next call's)."""
         with self._lock:
             ti = max(0, track_from - self._track0)
             ei = max(0, events_from - self._events0)
-            return {"type": "state", "seq": self.seq, "wall_ms": self.wall_ms, "uav": self.uav,
-                    "status": dict(self.status), "ues": list(self.ues), "truth": list(self.truth),
-                    "target": self.target, "track": self._track[ti:], "track_next": self._track0 + len(self._track),
-                    "events": self._events[ei:], "events_next": self._events0 + len(self._events)}
+            out = {"type": "state", "seq": self.seq, "wall_ms": self.wall_ms, "uav": self.uav,
+                   "status": dict(self.status), "ues_seq": self.ues_seq,
+                   "target": self.target, "track": self._track[ti:], "track_next": self._track0 + len(self._track),
+                   "events": self._events[ei:], "events_next": self._events0 + len(self._events)}
+            if ues_seq is None or ues_seq != self.ues_seq:
+                out["ues"], out["truth"] = list(self.ues), list(self.truth)
+            return out
