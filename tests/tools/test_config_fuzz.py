@@ -82,9 +82,9 @@ def mutated(draw, base: dict) -> dict:
         elif op == "scale" and isinstance(parent[last], int | float) and not isinstance(parent[last], bool):
             parent[last] = parent[last] * draw(st.sampled_from([-1, 10, 1000, 1e6])) + draw(st.sampled_from([0, 1]))
         elif op == "unknown" and isinstance(parent[last], dict):
-            parent[last][draw(st.sampled_from(["typo_key", "speed_m_S", "extra"]))] = draw(BAD_VALUES)
-        else:
-            parent[last] = draw(BAD_VALUES)
+            parent[last][draw(st.sampled_from(["typo_key", "speed_m_S", "extra"]))] = _copy(draw(BAD_VALUES))
+        else:  # a copy: sampled_from hands out the same list objects, which a later mutation must not alter
+            parent[last] = _copy(draw(BAD_VALUES))
     return data
 
 
