@@ -94,7 +94,12 @@ def _fly(args) -> int:
         return 2
 
     def stop(signum, frame):  # SIGTERM: finish the log properly, like Ctrl-C
+        ignore_more()
         raise KeyboardInterrupt
+
+    def ignore_more() -> None:  # one SIGTERM ends the flight; a second (the parent watcher's own after the kernel's
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # PR_SET_PDEATHSIG one) must not interrupt close(); a second
+        # Ctrl-C still does, the user's way out of a close that hangs
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -111,6 +116,7 @@ def _fly(args) -> int:
             if not alive:
                 break
     except KeyboardInterrupt:
+        ignore_more()
         print("onboard fly: interrupted; writing the result", file=sys.stderr)
     result = flight.close()
     print(json.dumps(result.to_dict(), separators=(",", ":")), flush=True)
