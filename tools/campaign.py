@@ -14,6 +14,7 @@ docs/sweep.md); ``--resume`` skips the seeds recorded done there for the same sc
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import importlib.metadata
 import json
@@ -222,14 +223,14 @@ def dask_address(address: str | None) -> str | None:
     return dask.config.get("scheduler-address", None) or None
 
 
-def run_dask(missions: Iterable[Mission], jobs: int, retries: int, on_result: OnResult,
-             address: str | None = None, log: Callable[[str], None] = print) -> None:
-    """Submit the missions to the scheduler at ``address`` (or a LocalCluster of ``jobs`` 1-thread workers)."""
+@contextlib.contextmanager
+def dask_client(address: str | None, jobs: int, log: Callable[[str], None] = print):
+    """A ``distributed.Client`` of the scheduler at ``address`` (``DASK_SCHEDULER_ADDRESS`` when None), or of a
+    LocalCluster on 127.0.0.1 with ``jobs`` single-threaded worker processes, closed on exit."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
     except ImportError:
-        raise SystemExit("hil sweep: --engine dask needs Dask distributed: pip install 'lawn-hil[dask]'") from None
-    missions = list(missions)
+        raise SystemExit("--engine dask needs Dask distributed: pip install 'lawn-hil[dask]'") from None
     address = dask_address(address)
     cluster = None
     if address is None:
@@ -241,25 +242,35 @@ def run_dask(missions: Iterable[Mission], jobs: int, retries: int, on_result: On
         with Client(address, timeout=30) as client:
             if cluster is None:
                 log(f"dask: scheduler {address} with {len(client.scheduler_info()['workers'])} workers")
-            run_id = uuid.uuid4().hex[:8]
-            futures = {}
-            for m in missions:
-                tag = f"mission-{run_id}-seed{m.seed}"
-                fut = client.submit(_dask_task, m, tag, key=tag, pure=False, retries=retries)
-                futures[fut] = (m, tag)
-            for fut in as_completed(futures):
-                m, tag = futures[fut]
-                attempts = sum(1 for _, ev in client.get_events(EVENT_TOPIC) if ev.get("tag") == tag)
-                if fut.status == "finished":
-                    on_result(m, {"status": "done", "attempts": max(attempts, 1), **fut.result()})
-                else:
-                    exc = fut.exception()
-                    on_result(m, {"status": "failed", "attempts": max(attempts, 1), "host": None,
-                                  "error": f"{type(exc).__name__}: {exc}"})
-                fut.release()
+            yield client
     finally:
         if cluster is not None:
             cluster.close()
+
+
+def run_dask(missions: Iterable[Mission], jobs: int, retries: int, on_result: OnResult,
+             address: str | None = None, log: Callable[[str], None] = print) -> None:
+    """Submit the missions to the scheduler at ``address`` (or a LocalCluster of ``jobs`` 1-thread workers)."""
+    missions = list(missions)
+    with dask_client(address, jobs, log) as client:  # it says when distributed is missing
+        from distributed import as_completed
+
+        run_id = uuid.uuid4().hex[:8]
+        futures = {}
+        for m in missions:
+            tag = f"mission-{run_id}-seed{m.seed}"
+            fut = client.submit(_dask_task, m, tag, key=tag, pure=False, retries=retries)
+            futures[fut] = (m, tag)
+        for fut in as_completed(futures):
+            m, tag = futures[fut]
+            attempts = sum(1 for _, ev in client.get_events(EVENT_TOPIC) if ev.get("tag") == tag)
+            if fut.status == "finished":
+                on_result(m, {"status": "done", "attempts": max(attempts, 1), **fut.result()})
+            else:
+                exc = fut.exception()
+                on_result(m, {"status": "failed", "attempts": max(attempts, 1), "host": None,
+                              "error": f"{type(exc).__name__}: {exc}"})
+            fut.release()
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -368,25 +379,12 @@ def run_tasks(fn: Callable[[Any], Any], tasks: list[Any], on_result: Callable[[A
         return
     if engine != "dask":
         raise ValueError(f"engine {engine!r}: not 'local' or 'dask'")
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise SystemExit("--engine dask needs Dask distributed: pip install 'lawn-hil[dask]'") from None
-    address = dask_address(address)
-    cluster = None
-    if address is None:
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, scheduler_port=0, silence_logs=logging.CRITICAL)
-        address = cluster.scheduler_address
-        log(f"dask: LocalCluster at {address} with {jobs} single-threaded workers")
-    try:
-        with Client(address, timeout=30) as client:
-            run_id = uuid.uuid4().hex[:8]
-            futures = {client.submit(fn, t, key=f"task-{run_id}-{i}", pure=False, retries=retries): t
-                       for i, t in enumerate(tasks)}
-            for fut in as_completed(futures):
-                on_result(futures[fut], fut.result())
-                fut.release()
-    finally:
-        if cluster is not None:
-            cluster.close()
+    with dask_client(address, jobs, log) as client:
+        from distributed import as_completed
+
+        run_id = uuid.uuid4().hex[:8]
+        futures = {client.submit(fn, t, key=f"task-{run_id}-{i}", pure=False, retries=retries): t
+                   for i, t in enumerate(tasks)}
+        for fut in as_completed(futures):
+            on_result(futures[fut], fut.result())
+            fut.release()

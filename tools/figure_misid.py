@@ -176,16 +176,27 @@ def main_spread(argv: list[str]) -> int:
     return 0
 
 
-def main_diameter(argv: list[str]) -> int:
-    p = _parser("misid-diameter", 1000, "relative")
+def add_diameter_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of the figures over network diameter (misid-diameter, sync-diameter)."""
     p.add_argument("--u-b", type=_ints, default=[1, 2, 4, 8], help="UEs per subband (default 1,2,4,8)")
     p.add_argument("--diameters", type=_floats, default=list(fc.DIAMETERS_M), help="network diameters, m")
     p.add_argument("--model", choices=("RMa", "UMa", "UMi"), default="RMa", help="TR 38.901 scenario (default RMa)")
+
+
+def parse_diameter_arguments(p: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """Parse and check the options of :func:`add_diameter_arguments` (and figure_common's)."""
     args = p.parse_args(argv)
     fc.check_arguments(p, args)
     _check_ub(p, args.u_b)
     if any(d <= 0 for d in args.diameters):
         p.error("--diameters must be > 0")
+    return args
+
+
+def main_diameter(argv: list[str]) -> int:
+    p = _parser("misid-diameter", 1000, "relative")
+    add_diameter_arguments(p)
+    args = parse_diameter_arguments(p, argv)
     data = diameter(args)
     js, png = fc.write_outputs(args.out, "misid-diameter", data, plot_diameter(data))
     print(f"wrote {js} and {png}")

@@ -14,7 +14,7 @@ import argparse
 from typing import Any
 
 from tools import figure_common as fc
-from tools.figure_misid import COLOURS, _channel_text, _check_ub, _floats, _ints, _noise_text
+from tools.figure_misid import COLOURS, _channel_text, _noise_text, add_diameter_arguments, parse_diameter_arguments
 from tools.linklevel import LinkConfig
 
 M_TH = 0.6
@@ -66,14 +66,8 @@ def plot(data: dict[str, Any]):
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="hil figure sync-diameter", description=__doc__.split("\n\n")[0])
     fc.add_arguments(p, trials=1000, noise="both")
-    p.add_argument("--u-b", type=_ints, default=[1, 2, 4, 8], help="UEs per subband (default 1,2,4,8)")
-    p.add_argument("--diameters", type=_floats, default=list(fc.DIAMETERS_M), help="network diameters, m")
-    p.add_argument("--model", choices=("RMa", "UMa", "UMi"), default="RMa", help="TR 38.901 scenario (default RMa)")
-    args = p.parse_args(argv)
-    fc.check_arguments(p, args)
-    _check_ub(p, args.u_b)
-    if any(d <= 0 for d in args.diameters):
-        p.error("--diameters must be > 0")
+    add_diameter_arguments(p)
+    args = parse_diameter_arguments(p, argv)
     data = sync(args)
     js, png = fc.write_outputs(args.out, "sync-diameter", data, plot(data))
     print(f"wrote {js} and {png}")

@@ -26,7 +26,6 @@ vehicle routes between them and onboard's own link (docs/rehearsal.md, "Ground-s
 
 from __future__ import annotations
 
-import gc
 import json
 import math
 import os
@@ -65,6 +64,7 @@ from tools.summary import (
     summarise,
     version,
 )
+from tools.timeline import freeze_heap, thaw_heap
 
 #: tools.runner stays the public name of the summary's parts (tools.summary) and of `hil run` (tools.cmd_run)
 __all__ = ["BUDGET_STEPS", "DEFAULT_GCS", "EXIT_CODES", "EXIT_USAGE", "MISID_EXCESS_DB", "MISID_MAX_FRACTION",
@@ -332,8 +332,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     page = _live_view(view, world, out_dir, prog)  # the live page; ``fox`` is the Foxglove server
     # The heap built so far (modules, the world) lives as long as the run: frozen, the collector stops re-scanning
     # it in every full collection (~3 % of a lockstep mission's CPU time; issue #18). Unfrozen when the run ends.
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     completed, note = False, ""
     flight_result: dict | None = None
     interrupted: Interrupted | None = None
@@ -368,7 +367,7 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
             fox.close()
         prog.close()
         events.close()
-        gc.unfreeze()
+        thaw_heap()
     wall = time.perf_counter() - wall0
     rows, logged = _flight_rows(out_dir / "flight.mcap")
     if flight_result is None:

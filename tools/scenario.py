@@ -27,6 +27,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from rf_emulator.car import Car
 from tools.scenario_checks import Checks, check_ues_in_area, parse_checks
 from tools.scenario_faults import Faults, parse_faults
 
@@ -147,6 +148,10 @@ class Interferer:
     coherence_s: float
 
 
+#: rf_emulator.car.Car's defaults (a C-segment hatchback, with their sources there): the one place they are set
+_CAR = {f.name: f.default for f in dataclasses.fields(Car) if f.default is not dataclasses.MISSING}
+
+
 @dataclass(frozen=True)
 class CarSpec:
     """``[environment.car]``: the car of the UEs placed in one. ``model`` "constant" (TR 38.901 §7.4.3.2: one loss
@@ -155,18 +160,18 @@ class CarSpec:
 
     model: str = "constant"
     centre: tuple[float, float] = (0.0, 0.0)
-    heading_deg: float = 0.0
-    length_m: float = 4.26
-    width_m: float = 1.80
-    height_m: float = 1.45
-    floor_m: float = 0.30
-    belt_m: float = 0.95
-    glass_m: float = 0.004
-    ground: str = "medium_dry_ground"
-    windscreen_x_m: float = 0.98
-    windscreen_rake_deg: float = 60.0
-    rear_x_m: float = -1.90
-    rear_rake_deg: float = 35.0
+    heading_deg: float = _CAR["heading_deg"]
+    length_m: float = _CAR["length_m"]
+    width_m: float = _CAR["width_m"]
+    height_m: float = _CAR["height_m"]
+    floor_m: float = _CAR["floor_m"]
+    belt_m: float = _CAR["belt_m"]
+    glass_m: float = _CAR["glass_m"]
+    ground: str = _CAR["ground"]
+    windscreen_x_m: float = _CAR["windscreen_x_m"]
+    windscreen_rake_deg: float = _CAR["windscreen_rake_deg"]
+    rear_x_m: float = _CAR["rear_x_m"]
+    rear_rake_deg: float = _CAR["rear_rake_deg"]
 
 
 CAR_MODELS = ("constant", "geometry")
@@ -853,8 +858,6 @@ def _check_in_car(top: _Table, ues, car: CarSpec | None) -> None:
     """With the car as geometry every UE placed in it must start inside its box (else the geometry is wrong)."""
     if car is None or car.model != "geometry":
         return
-    from rf_emulator.car import Car
-
     try:
         geo = Car(**car_geometry(car))
     except ValueError as e:

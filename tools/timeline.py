@@ -37,6 +37,34 @@ class SimulationOver(BaseException):  # noqa: N818 - a control-flow signal like 
 # truth history and pose
 
 
+_freezes = 0  # freeze_heap() calls not yet thawed
+_freeze_lock = threading.Lock()
+
+
+def freeze_heap() -> None:
+    """Leave everything built so far out of the cyclic garbage collector's full passes (``gc.freeze``: each pass
+    over the SITL, the scene, numba and scipy — ~10⁶ objects — stops every thread ~0.2 s and costs ~3 % of a
+    lockstep mission's CPU). Nested calls (the run, then its real-time clock) freeze once; the last
+    :func:`thaw_heap` unfreezes."""
+    global _freezes
+    with _freeze_lock:
+        _freezes += 1
+        if _freezes == 1:
+            gc.collect()
+            gc.freeze()
+
+
+def thaw_heap() -> None:
+    """Undo one :func:`freeze_heap`."""
+    global _freezes
+    with _freeze_lock:
+        if _freezes == 0:
+            return
+        _freezes -= 1
+        if _freezes == 0:
+            gc.unfreeze()
+
+
 @dataclass(frozen=True)
 class TruthSample:
     """The UAV's true state at sim time ``t``: ENU position (m), ENU velocity (m/s), attitude (rad, NED
@@ -276,8 +304,7 @@ class RealtimeTimeline(LockstepTimeline):
             return
         # what was built so far (the SITL, the scene, numba, scipy: ~10⁶ objects) is left out of the cyclic
         # garbage collector's full passes, each of which would stop every thread ~0.2 s; unfrozen at stop()
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         self._frozen = True
         sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._wall0 = time.monotonic()
@@ -346,4 +373,4 @@ class RealtimeTimeline(LockstepTimeline):
         sys.setswitchinterval(self._switch_interval)
         if getattr(self, "_frozen", False):
             self._frozen = False
-            gc.unfreeze()
+            thaw_heap()
