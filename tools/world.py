@@ -67,7 +67,7 @@ def _car(spec):
     if spec is None or spec.model == "constant":
         return None
     from rf_emulator.car import Car
-    from tools.scenario import car_geometry
+    from tools.scenario_car import car_geometry
 
     return Car(**car_geometry(spec))
 
