@@ -420,7 +420,7 @@ def tag_measurements(ms, capture: float, fs: float, vehicle) -> tuple[list[tuple
         known = ro == ro
         rows.append({"t": t, "sample_index": int(m.sample_index), "antenna": ant,
                      "subband": int(m.subband), "ue_id": uid, "eta": float(m.eta), "gamma_db": gamma,
-                     "epsilon": float(m.epsilon), "snr_db": float(m.snr_db),
+                     "epsilon": float(m.epsilon), "snr_db": float(m.snr_db), "metric": float(m.metric),
                      "east": e, "north": n, "up": u, "roll": ro if known else None,
                      "pitch": pi if known else None, "yaw": ya if known else None})  # fmt: skip
     return tagged, rows, untagged

@@ -114,6 +114,7 @@ SCHEMAS: dict[str, dict] = {
                         "gamma_db": {"type": "number"},
                         "epsilon": {"type": "number"},
                         "snr_db": {"type": "number"},
+                        "metric": {"type": "number", "description": "M[n0] = |P|²/R² of the window, 0..1"},
                         "east": {"type": "number"},
                         "north": {"type": "number"},
                         "up": {"type": "number"},

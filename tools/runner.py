@@ -372,8 +372,9 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     rows, logged = _flight_rows(out_dir / "flight.mcap")
     if flight_result is None:
         flight_result = logged or {}
+    labels = _truth_labels(scenario, rows, world.srs_paths, out_dir)
     summary = summarise(scenario, flight_result, links=world.link_tracks, captures=world.capture_positions,
-                        measurements=rows,
+                        measurements=rows, labels=labels,
                         sim_time_s=world.timeline.t, wall_time_s=wall, clock=clock, onboard=onboard,
                         completed=completed and flight_result.get("phase") == "DONE",
                         out_dir=out_dir, note=note, timeline=collector.timeline(onboard_record(flight_result)))
@@ -386,6 +387,16 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
     tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=json_default) + "\n")
     tmp.replace(out_dir / "summary.json")
     return RunResult(summary, out_dir, flight_result)
+
+
+def _truth_labels(scenario: Scenario, rows: list[dict], srs_paths: list[dict], out_dir: Path | None):
+    """Each measurement row's truth label (tools.truth_labels), written to ``out_dir/truth_labels.jsonl``."""
+    from tools.truth_labels import labels_for_run, write_jsonl
+
+    labels = labels_for_run(scenario, rows, srs_paths)
+    if out_dir is not None:
+        write_jsonl(out_dir / "truth_labels.jsonl", rows, labels)
+    return labels
 
 
 def logged_result_ok(result: dict | None) -> bool:
@@ -483,6 +494,8 @@ def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, An
     captures = [(m["t_start"], m["east"], m["north"], m["up"]) for _, _, m in iter_topic(run_dir / "world.mcap",
                                                                                            "/captures")]
     rows, result = _flight_rows(run_dir / "flight.mcap")
+    paths = [m for _, _, m in iter_topic(run_dir / "world.mcap", "/srs_paths")]
+    labels = _truth_labels(sc, rows, paths, None) if paths else None
     bus = EventBus()
     collector = TimelineCollector(bus)
     from tools.events import Event
@@ -490,7 +503,7 @@ def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, An
     for _, _, m in iter_topic(run_dir / "world.mcap", "/events"):
         bus.publish(Event(m["t"], m["kind"], m["name"], m["source"], m.get("detail") or {}))
     new = summarise(sc, result or {}, links=link_tracks(run_dir / "world.mcap"), captures=captures,
-                    measurements=rows, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
+                    measurements=rows, labels=labels, sim_time_s=old["sim_time_s"], wall_time_s=old["wall_time_s"],
                     clock=old["clock"], onboard=old["onboard"], completed=old["completed"],
                     out_dir=Path(old["out_dir"]) if old.get("out_dir") else None, note=old.get("note", ""),
                     timeline=collector.timeline(onboard_record(result)))

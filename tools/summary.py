@@ -80,7 +80,7 @@ def summarise(scenario: Scenario, result: dict, *,
               captures: list[tuple[float, float, float, float]] | None = None,
               measurements: list[dict] | None = None, sim_time_s: float, wall_time_s: float, clock: str,
               onboard: str, completed: bool, out_dir: Path | None = None, note: str = "",
-              timeline: list[dict] | None = None) -> dict[str, Any]:
+              timeline: list[dict] | None = None, labels: list[str | None] | None = None) -> dict[str, Any]:
     """summary.json of a run.
 
     Parameters
@@ -93,6 +93,8 @@ def summarise(scenario: Scenario, result: dict, *,
     timeline : the run's events in time order ({t, kind, name, source, detail}: the event stream's faults,
         ground-station parameters, ..., merged with onboard's own timeline and operator actions,
         ``tools.events.TimelineCollector``); None: onboard's alone (``result["timeline"]``, ``["operator_actions"]``)
+    labels : the truth label of each of ``measurements`` (``tools.truth_labels``: the UE that really sent it, or
+        None), for ``identification_errors_by_truth_label`` (overall and per UE); None: that key is absent
 
     Each UE also gets an ``oracle``: the mean-shift of Algorithm 2 (the mission's h, γ_th) run on the *true*
     best-antenna received SRS power at every capture flown at mission altitude, at the true UAV positions — what a
@@ -133,6 +135,11 @@ def summarise(scenario: Scenario, result: dict, *,
     except (ImportError, ValueError):
         cfg = None
     misid_causes = identification_errors(rows, links, by_cause=True) if links is not None else {}
+    by_truth = None
+    if labels is not None:
+        from tools.truth_labels import misid_by_truth
+
+        by_truth = misid_by_truth(rows, labels)
     ues_out = []
     for ue in scenario.ues:
         est = estimates.get(ue.id) or {}
@@ -172,6 +179,8 @@ def summarise(scenario: Scenario, result: dict, *,
             "measurement_rows": n_rows,
             "identification_errors": misid,
             "identification_errors_by_cause": causes,
+            **({} if by_truth is None else {"identification_errors_by_truth_label": by_truth["per_ue"].get(
+                ue.id, {"measurements": 0, "misidentified": 0, "unlabelled": 0, "rate": None})}),
             "nearest_ue": nearest,
             "estimates": out_est,
             "oracle": oracle,
@@ -205,6 +214,7 @@ def summarise(scenario: Scenario, result: dict, *,
         "n_found": sum(u["found"] for u in ues_out),
         "n_ues": len(ues_out),
         "identification_errors": sum(u["identification_errors"] for u in ues_out),
+        **({} if by_truth is None else {"identification_errors_by_truth_label": by_truth["all"]}),
         "measurements_for_unknown_ues": len([r for r in rows if str(r.get("ue_id")) in unknown]),
         "mean_error_m": {name: {"all": mean_error(name), **{p: mean_error(name, (p,)) for p in placements}}
                          for name in ("mean_shift", "path_loss")},

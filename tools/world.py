@@ -212,6 +212,8 @@ class World:
         self.log = WorldLog(log_path, background=realtime, tee=log_tee) if log_path is not None else None
         self.link_tracks: dict[str, dict[int, list[tuple[float, ...]]]] = {u.id: {} for u in scenario.ues}
         self.capture_positions: list[tuple[float, float, float, float]] = []
+        #: per capture, where each UE's SRS arrived (rf_emulator.srs_paths; world.mcap /srs_paths): truth labels
+        self.srs_paths: list[dict] = []
         self._static_geo: dict[str, tuple[float, float, float]] = {}
         self._user_on_capture = on_capture
         self._parser = None
@@ -306,7 +308,12 @@ class World:
         add_link_rows(self.link_tracks, t, links)
         p = pose.position_enu
         self.capture_positions.append((t, float(p[0]), float(p[1]), float(p[2])))
+        paths = self._srs_paths(cap)
+        if paths is not None:
+            self.srs_paths.append(paths)
         if self.log is not None:
+            if paths is not None:
+                self.log.write("/srs_paths", paths, t)
             self.log.write("/captures", {"index": cap.index, "t_start": t, "duration_s": cap.duration_s,
                                          "east": p[0], "north": p[1], "up": p[2],
                                          "lost_before": cap.lost_before}, t)
@@ -320,6 +327,21 @@ class World:
             self.log.write("/links", {"t": t, "links": [{**lk, "ue_id": str(lk["ue_id"])} for lk in links]}, t)
         if self._user_on_capture is not None:
             self._user_on_capture(cap)
+
+    def _srs_paths(self, cap: Capture) -> dict | None:
+        """The capture's SRS arrivals and paths per UE (``rf_emulator.srs_paths``), at the Pluto's sample rate with
+        its crystal error; None without a scene or a Pluto."""
+        pluto = getattr(self, "pluto", None)
+        if self.scene is None or pluto is None:
+            return None
+        from rf_emulator.srs_paths import srs_paths
+
+        fs_nom = float(pluto.sample_rate)
+        fs = fs_nom * (1.0 + pluto.model.lo_ppm * 1e-6)
+        n = int(round(cap.duration_s * fs_nom))
+        pose = self.timeline.pose(cap.t_start + 0.5 * cap.duration_s)
+        return {"index": cap.index, "t_start": cap.t_start, "n_samples": n, "sample_rate": fs,
+                "ues": srs_paths(self.scene, cap.t_start, n, fs, pose)}
 
     def _on_mavlink(self, t: float, direction: str, raw: bytes) -> None:
         if self.log is None:

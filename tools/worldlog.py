@@ -16,6 +16,8 @@ topic               schema                  payload
 ``/links``          ``lawnhil.Links``         per capture, per UE per antenna: path loss, shadowing, LOS, delay,
                                               SNR, received power, the direct path's antenna gain
 ``/captures``       ``lawnhil.Capture``       each rx() capture: start, duration, UAV pose at its start
+``/srs_paths``      ``lawnhil.SrsPaths``      per capture, per UE: its SRS arrivals (samples from the capture's
+                                              start) and, per antenna, its paths (excess delay, power share)
 ``/mavlink/to_vehicle``    ``lawnhil.MavlinkRaw``  each MAVLink message onboard → vehicle: fields and raw bytes
 ``/mavlink/from_vehicle``  ``lawnhil.MavlinkRaw``  each MAVLink message vehicle → onboard
 ``/events``         ``lawnhil.Event``         the run's event stream (tools.events): faults, operator actions, ...
@@ -149,6 +151,31 @@ SCHEMAS: dict[str, dict] = {
             "lost": {"type": "boolean"},
         },
     },
+    "lawnhil.SrsPaths": {
+        "title": "lawnhil.SrsPaths",
+        "description": "Where each UE's SRS arrived in one capture (rf_emulator.srs_paths): the truth labels' input",
+        "type": "object",
+        "properties": {
+            "index": {"type": "integer"},
+            "t_start": {"type": "number"},
+            "n_samples": {"type": "integer"},
+            "sample_rate": {"type": "number", "description": "S/s, the Pluto's crystal error included"},
+            "ues": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "ue_id": {"type": "string"},
+                        "n_cs": {"type": "integer"},
+                        "k0": {"type": "integer"},
+                        "arrivals": {"type": "array", "items": {"type": "number"},
+                                     "description": "useful part of each SRS symbol, samples from the capture start"},
+                        "paths": {"type": "array", "description": "per antenna: [excess delay samples, power share]"},
+                    },
+                },
+            },
+        },
+    },
     "lawnhil.Event": {
         "title": "lawnhil.Event",
         "description": "One event of the run's event stream (tools.events.Event): a fault starting or ending, an "
@@ -185,6 +212,7 @@ TOPIC_SCHEMAS = {
     "/map": "foxglove.SceneUpdate",
     "/links": "lawnhil.Links",
     "/captures": "lawnhil.Capture",
+    "/srs_paths": "lawnhil.SrsPaths",
     "/mavlink/to_vehicle": "lawnhil.MavlinkRaw",
     "/mavlink/from_vehicle": "lawnhil.MavlinkRaw",
     "/events": "lawnhil.Event",

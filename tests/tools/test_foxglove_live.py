@@ -25,7 +25,7 @@ from websockets.sync.client import connect  # noqa: E402
 
 from tools.events import Event  # noqa: E402
 from tools.foxglove_live import SUBPROTOCOL, FoxgloveLive, LiveError  # noqa: E402
-from tools.worldlog import WorldLog  # noqa: E402
+from tools.worldlog import TOPIC_SCHEMAS, WorldLog  # noqa: E402
 
 
 class ProtocolClient:
@@ -138,11 +138,11 @@ def test_live_channels_and_messages_are_the_logs(tmp_path):
         log = WorldLog(path, tee=live)
         log.write("/map", {"deletions": [], "entities": []}, 0.0)  # before anyone listens: latched
         client = ProtocolClient(live.url)
-        client.pump(lambda c: c.server_info is not None and len(c.subs) == 10)  # every topic, advertised at once
+        client.pump(lambda c: c.server_info is not None and len(c.subs) == len(TOPIC_SCHEMAS))  # every topic, at once
         assert client.server_info["capabilities"] == ["time"]
         assert client.ws.subprotocol == SUBPROTOCOL
         log.write("/custom", {"x": 1}, 0.05)  # a topic beyond TOPIC_SCHEMAS: advertised when first written
-        client.pump(lambda c: len(c.subs) == 11)
+        client.pump(lambda c: len(c.subs) == len(TOPIC_SCHEMAS) + 1)
         time.sleep(0.2)  # the subscriptions reach the server
         log.write("/uav/state", {"t": 0.1, "east": float("nan"), "up": 3}, 0.1)  # NaN → null, in the log too
         log.mavlink(True, 0.1, "HEARTBEAT", {"type": 2}, b"\xfd\x09\x00")
@@ -185,7 +185,7 @@ def test_stalled_and_garbage_clients_never_slow_the_writer(tmp_path):
         log = WorldLog(tmp_path / "world.mcap", tee=live)
         log.write("/links", payload, 0.0)
         stalled = ProtocolClient(live.url)
-        stalled.pump(lambda c: len(c.subs) == 10)
+        stalled.pump(lambda c: len(c.subs) == len(TOPIC_SCHEMAS))
         time.sleep(0.2)
         with socket.create_connection(("127.0.0.1", live.port)) as raw:  # not even HTTP
             raw.sendall(b"\x00\xff garbage \r\n\r\n" * 100)
@@ -206,7 +206,7 @@ def test_stalled_and_garbage_clients_never_slow_the_writer(tmp_path):
             base = time.perf_counter() - t0
         assert elapsed < 3 * base + 1.0, (elapsed, base)  # measured: +8 %; a blocking send would stall for good
         fresh = ProtocolClient(live.url)
-        fresh.pump(lambda c: len(c.subs) == 10)
+        fresh.pump(lambda c: len(c.subs) == len(TOPIC_SCHEMAS))
         time.sleep(0.2)
         log.write("/links", payload, 99.0)
         fresh.pump(lambda c: any(t_ns == 99_000_000_000 for _, t_ns, _ in c.received))
