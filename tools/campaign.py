@@ -350,6 +350,9 @@ def _task_env() -> None:
     """One BLAS/OpenMP thread in a local worker process (each worker is one core's worth of trials)."""
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[name] = "1"
+    from threadpoolctl import threadpool_limits  # a forked worker inherits a BLAS started with its threads:
+
+    threadpool_limits(1)  # the variables alone do not reach it
 
 
 def run_tasks(fn: Callable[[Any], Any], tasks: list[Any], on_result: Callable[[Any, Any], None], *,
