@@ -40,12 +40,9 @@ def fly(scenario_name: str, seed: int, out: Path) -> Path:
 def _truth(world: Path):
     from tools.worldlog import iter_topic
 
-    caps, states = [], []
-    for topic, _, v in iter_topic(world, None):
-        if topic == "/captures":
-            caps.append(v)
-        elif topic == "/uav/state":
-            states.append(v)
+    # the two topics alone: reading every topic parsed each MAVLink message too (15 % of a rural flight's baselines)
+    caps = [v for _, _, v in iter_topic(world, "/captures")]
+    states = [v for _, _, v in iter_topic(world, "/uav/state")]
     states.sort(key=lambda s: s["t"])
     return caps, states
 
@@ -79,7 +76,9 @@ def baselines_for_run(run: Path, args) -> dict[str, dict[str, float]]:
     from tools.world import build_rf_scene, streams
 
     summary = json.loads((run / "summary.json").read_text())
-    scenario = sc_mod.load(summary["scenario"]).with_seed(int(summary["seed"]))
+    flown = run / "scenario.toml"  # hil run's copy of what it flew (extends merged, seed included)
+    scenario = (sc_mod.load(str(flown)) if flown.is_file() else sc_mod.load(summary["scenario"])).with_seed(
+        int(summary["seed"]))
     scene = build_rf_scene(scenario, streams(scenario)["scene"])
     r_arr, r_noise = np.random.default_rng([int(summary["seed"]), 15]).spawn(2)  # the baselines' own streams
     array = UavArray.build(args.geometry, args.elements, args.spacing_m, args.phase_error_deg, args.gain_error_db,
