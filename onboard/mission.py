@@ -97,6 +97,7 @@ class Mission(OperatorAuthority):
         self._k = 0
         self._theta0 = 0.0
         self._hex_centre: tuple[float, float] | None = None
+        self._lap_centre: tuple[float, float] | None = None  # the centre when the current lap began (refine.until)
         self._last_update: float | None = None
         self._sent: dict[str, float] = {}
         self.refine_log: list[tuple[str, float, float]] = []  # (ue, t_start, t_end)
@@ -132,7 +133,10 @@ class Mission(OperatorAuthority):
             return 95.0
         if p == "REFINE":
             total = max(1, len(self._refined) + len(self._queue) + (self.refining is not None))
-            part = self._k / max(1, 6 * self.cfg.refine.laps) if self.refining is not None else 0.0
+            laps = self.cfg.refine.laps
+            if self.cfg.refine.until == "converged":  # at least one lap more than closed so far
+                laps = min(laps, max(1, (self._k - 1) // 6 + 1))
+            part = self._k / max(1, 6 * laps) if self.refining is not None else 0.0
             return 40.0 + 55.0 * min(1.0, (len(self._refined) + part) / total)
         if p == "PERIMETER":
             n = max(1, self._n_waypoints)
@@ -438,8 +442,9 @@ class Mission(OperatorAuthority):
             if self._k == 0:
                 self._hex_t0 = now
                 self.loc.mark_refine(u, now, None, r.radius_m)
+                self._lap_centre = tuple(self._hex_centre)
             self._k += 1
-            if self._k > 6 * r.laps:
+            if self._k > 1 and (self._k - 1) % 6 == 0 and self._lap_done(u, (self._k - 1) // 6):
                 self._next_ue(now)
                 return
         if self.mt - self._refine_mt0 > r.timeout_s:
@@ -447,6 +452,20 @@ class Mission(OperatorAuthority):
             self._next_ue(now)
             return
         self._goto(*hexagon(self._hex_centre, r.radius_m, self._theta0, self._k), now)
+
+    def _lap_done(self, u: str, lap: int) -> bool:
+        """Lap ``lap`` (1, 2, …) of u's hexagon is closed: whether u's refinement ends here (``refine.until``)."""
+        r = self.cfg.refine
+        if r.until != "converged":
+            return lap >= r.laps
+        tol = r.converge_m if r.converge_m is not None else self.cfg.flight.acceptance_radius_m
+        moved = math.hypot(self._hex_centre[0] - self._lap_centre[0], self._hex_centre[1] - self._lap_centre[1])
+        self._lap_centre = tuple(self._hex_centre)
+        converged = moved < tol
+        self._event(f"{u}: lap {lap}: the estimate moved {moved:.1f} m"
+                    + (" (converged)" if converged else f" (≥ {tol:g} m: another lap)" if lap < r.laps
+                       else f" (≥ {tol:g} m; {r.laps} laps flown: the most)"))
+        return converged or lap >= r.laps
 
     def _report(self, now, rtl: bool = True):
         self.estimates = self.loc.estimates(now, final=True)

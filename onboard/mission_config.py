@@ -40,6 +40,10 @@ __all__ = [
     "load_mission",
 ]
 
+#: When a UE's refinement ends (``refine.until``): after ``refine.laps`` laps, or after the first lap over which the
+#: hexagon's centre (the estimate it follows) moved less than ``refine.converge_m`` (at most ``refine.laps`` laps).
+REFINE_UNTIL = ("laps", "converged")
+
 #: The physics estimators behind ``localise.fit_model`` (onboard.localise).
 FIT_MODELS = ("log_distance", "dipole", "polarimetric")
 
@@ -208,13 +212,19 @@ class FlightConfig:
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Per-UE refinement pattern (§IV-E: a small hexagon around the preliminary estimate)."""
+    """Per-UE refinement pattern (§IV-E: a small hexagon around the preliminary estimate).
+
+    ``until = "converged"`` ends a UE's refinement after the first lap over which the centre moved less than
+    ``converge_m`` (None: the flight's ``acceptance_radius_m``: a smaller re-centring cannot change the path the
+    autopilot flies), ``laps`` being then the most laps flown; ``"laps"`` always flies ``laps`` laps."""
 
     radius_m: float = 12.0
     laps: int = 1
     timeout_s: float = 150.0
     update_period_s: float = 3.0
     share_m: float = 0.0
+    until: str = "laps"
+    converge_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -453,6 +463,9 @@ def _refine(t: _Table) -> RefineConfig:
         timeout_s=t.number("timeout_s", 150.0, lo=1.0),
         update_period_s=t.number("update_period_s", 3.0, lo=0.0),
         share_m=t.number("share_m", 0.0, lo=0.0, hi=500.0, why=" (UEs this close share a hexagon)"),
+        until=t.string("until", "laps", choices=REFINE_UNTIL),
+        converge_m=t.number("converge_m", None, lo=0.0, lo_open=True, hi=500.0,
+                            why=" (re-centring below which a lap has converged)"),
     )
     t.finish()
     return c

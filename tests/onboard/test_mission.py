@@ -178,3 +178,25 @@ def test_ues_close_together_share_one_refinement_hexagon():
     for uid, (e, n, _) in ues.items():
         est = shared.estimates[uid]
         assert np.hypot(est.path_loss[0] - e, est.path_loss[1] - n) < 4.0, uid
+
+
+def test_refinement_until_converged_flies_laps_until_the_estimate_settles():
+    """refine.until = "converged": a UE's hexagon ends after the first lap over which its centre moved less than
+    converge_m, at most refine.laps laps. δ larger than any re-centring: one lap each (as laps = 1); δ smaller than
+    any: every UE flies the most laps; the default (the acceptance radius) lies in between."""
+    ues = {"UE1": (-25.0, 18.0, 1.0), "UE3": (5.0, -22.0, 1.0)}
+
+    def spans(refine):
+        res, _, _, f = fly(ues=ues, mission=mission_dict(ues, refine={"radius_m": 10.0, **refine}), max_turns=3000)
+        assert res.phase == "DONE" and res.missing == []
+        return {u: b - a for u, a, b in res.refine_log}, res, f
+
+    one, _, _ = spans({"laps": 1})
+    loose, _, _ = spans({"until": "converged", "laps": 3, "converge_m": 400.0})
+    tight, res, _ = spans({"until": "converged", "laps": 3, "converge_m": 1e-6})
+    for u in ues:
+        assert loose[u] == pytest.approx(one[u], abs=1.5), u  # converged after its first lap
+        assert tight[u] > one[u] + 2 * 0.8 * 6 * 10.0 / 5.0, u  # two more laps of 60 m at ≤ 5 m/s
+    assert all(res.estimates[u].found for u in ues)
+    default, _, _ = spans({"until": "converged", "laps": 3})
+    assert all(one[u] - 1.5 <= default[u] <= tight[u] + 1.5 for u in ues)

@@ -85,6 +85,8 @@ def test_extent_and_polygon_m():
         (lambda d: d["radio"].update(n_rb_grid=20), r"radio\.n_rb_grid: 20 RB .* exceeds the sample rate"),
         (lambda d: d.setdefault("localise", {}).update(steer="magic"), r"localise\.steer: must be one of"),
         (lambda d: d.setdefault("localise", {}).update(h_x_m=-1), r"localise\.h_x_m: must be > 0"),
+        (lambda d: d.setdefault("refine", {}).update(until="forever"), r"refine\.until: must be one of 'laps', 'conv"),
+        (lambda d: d.setdefault("refine", {}).update(converge_m=0), r"refine\.converge_m: must be > 0 \(re-centring"),
     ],
 )
 def test_errors_name_the_key_and_the_reason(edit, match):
