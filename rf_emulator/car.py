@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _car_kernel as _ck
+
 __all__ = ["C", "Car", "fresnel", "knife_edge_db", "material_eta", "slab_transmission"]
 
 C = 299_792_458.0
@@ -152,11 +154,14 @@ class Car:
         return np.array([math.sin(h), math.cos(h)]), np.array([-math.cos(h), math.sin(h)])  # forward, left (E, N)
 
     def to_car(self, p_enu) -> np.ndarray:
-        """ENU (…, 3) → car frame (…, 3): x forward, y left, z up from the ground."""
+        """ENU (…, 3) → car frame (…, 3): x forward, y left, z up from the ground. Element by element (not a
+        matmul, whose BLAS rounding depends on the batch): equal ENU coordinates give equal car coordinates, so a
+        receiver straight above the UE is exactly overhead (the kernel computes it the same way)."""
         p = np.asarray(p_enu, dtype=float)
         f, lft = self._axes()
         d = p[..., :2] - np.asarray(self.centre, float)
-        return np.stack([d @ f, d @ lft, p[..., 2]], axis=-1)
+        return np.stack([d[..., 0] * f[0] + d[..., 1] * f[1], d[..., 0] * lft[0] + d[..., 1] * lft[1], p[..., 2]],
+                        axis=-1)  # fmt: skip
 
     def contains(self, p_enu) -> bool:
         """Whether an ENU point lies inside the cabin."""
@@ -227,9 +232,49 @@ class Car:
         length = np.where(on_glass, dist, d1 + d2)
         return a_te, a_tm, length
 
+    def _kernel_consts(self, f_hz: float) -> tuple:
+        """What the compiled kernel needs of this car at f_hz (planes, geometry, k, 2/λ, η of glass and ground),
+        computed once per frequency (``rf_emulator._car_kernel``)."""
+        cache = self.__dict__.setdefault("_consts", {})
+        got = cache.get(f_hz)
+        if got is None:
+            pn, pc = self._planes()
+            f, lft = self._axes()
+            rx0, rx1 = self.roof_x
+            geo = np.empty(_ck.N_GEO)
+            geo[[_ck.G_HALF_LEN, _ck.G_HALF_WID, _ck.G_HEIGHT, _ck.G_BELT, _ck.G_REAR, _ck.G_WIND]] = (
+                self.length_m / 2, self.width_m / 2, self.height_m, self.belt_m, self.rear_x_m, self.windscreen_x_m)
+            geo[[_ck.G_ROOF0, _ck.G_ROOF1]] = rx0, rx1
+            geo[_ck.G_KQ] = 2 * math.pi * f_hz / C * self.glass_m
+            geo[_ck.G_TWO_OVER_LAM] = 2 / (C / f_hz)
+            geo[_ck.G_K] = 2 * math.pi * f_hz / C
+            geo[[_ck.G_CX, _ck.G_CY]] = self.centre
+            geo[[_ck.G_FX, _ck.G_FY, _ck.G_LX, _ck.G_LY]] = *f, *lft
+            got = (np.ascontiguousarray(pn), np.ascontiguousarray(pc), geo, material_eta("glass", f_hz),
+                   material_eta(self.ground, f_hz))  # fmt: skip
+            cache[f_hz] = got
+        return got
+
+    def _kernel_args(self, ue_enu, rx_enu, f_hz: float):
+        ue = np.ascontiguousarray(np.asarray(ue_enu, float).ravel())
+        if ue.shape != (3,):
+            raise ValueError(f"Car: the UE position must be 3 ENU coordinates (m), got shape {np.shape(ue_enu)}")
+        rx = np.ascontiguousarray(np.atleast_2d(np.asarray(rx_enu, float)))
+        if rx.ndim != 2 or rx.shape[1] != 3:
+            raise ValueError(f"Car: receiver positions must be (N, 3) ENU m, got shape {np.shape(rx_enu)}")
+        return ue, rx, self._kernel_consts(float(f_hz))
+
     def gain(self, ue_enu, rx_enu, f_hz: float) -> np.ndarray:
         """Complex field gain per polarisation (2, N) of the car on the links UE → each receiver position,
-        relative to the free-space direct wave (phase and 1/L spreading of every path included)."""
+        relative to the free-space direct wave (phase and 1/L spreading of every path included); the compiled
+        kernel (``rf_emulator._car_kernel``) of :meth:`gain_reference`, equal to it to rounding."""
+        ue, rx, k = self._kernel_args(ue_enu, rx_enu, f_hz)
+        out = np.empty((2, len(rx)), complex)
+        _ck.gain(ue, rx, *k, out)
+        return out
+
+    def gain_reference(self, ue_enu, rx_enu, f_hz: float) -> np.ndarray:
+        """:meth:`gain` in NumPy over the links: the readable statement of the model (and the kernel's test)."""
         ue = self.to_car(np.asarray(ue_enu, float).reshape(1, 3))[0]
         rx = self.to_car(np.atleast_2d(np.asarray(rx_enu, float)))
         n = len(rx)
@@ -284,6 +329,13 @@ class Car:
 
     def loss_db(self, ue_enu, rx_enu, f_hz: float) -> np.ndarray:
         """The car's loss on each link (N,), dB: −10·log₁₀ of the power gain averaged over the two polarisations."""
-        g = self.gain(ue_enu, rx_enu, f_hz)
+        ue, rx, k = self._kernel_args(ue_enu, rx_enu, f_hz)
+        out = np.empty(len(rx))
+        _ck.loss_db(ue, rx, *k, out)
+        return out
+
+    def loss_db_reference(self, ue_enu, rx_enu, f_hz: float) -> np.ndarray:
+        """:meth:`loss_db` from :meth:`gain_reference`."""
+        g = self.gain_reference(ue_enu, rx_enu, f_hz)
         p = 0.5 * (np.abs(g[0]) ** 2 + np.abs(g[1]) ** 2)
         return -10 * np.log10(np.maximum(p, 1e-12))
