@@ -16,6 +16,7 @@ links at a time and the NumPy form spent ~2.5 ms per call in small-array overhea
 ``consts`` (``Car._kernel_consts``) holds what depends only on the car and the frequency: the cabin's 8 planes,
 the glass and ground permittivities η, k, 2/λ and the glass phase factor 2π·f/c·d. The operations mirror the NumPy
 reference's order, so the two agree to rounding (≲ 1e-13 relative in the gain, tests/rf_emulator/test_car_kernel.py).
+``error_model="numpy"``: a division by zero gives ±inf/NaN as in NumPy (a ray parallel to a face), not an error.
 """
 
 from __future__ import annotations

@@ -28,6 +28,9 @@ depending on the illuminated side (Tanghe et al., "Evaluation of vehicle penetra
 frequencies", IEEE Trans. Veh. Technol. 57(4), 2008). Spreading of the longer paths: 1/L relative to the direct
 ray. Path-length differences of metres are nanoseconds, negligible against a 1.4 MHz subband, so the car acts as
 one complex gain per link.
+
+:meth:`Car.gain` and :meth:`Car.loss_db` run the compiled kernel of ``rf_emulator._car_kernel`` (the same rays link by
+link); :meth:`Car.gain_reference` is this model in NumPy over the links, the kernel's reference.
 """
 
 from __future__ import annotations
