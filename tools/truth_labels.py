@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-from tools.linklevel import truth_labels
+from tools.linklevel import BIG_L, N_CS_MAX
 
 
 def subband_k0(scenario: Any) -> dict[int, int]:
@@ -54,29 +53,44 @@ def label_rows(rows: list[dict], srs_paths: list[dict], subband_k0: dict[int, in
         np.zeros(len(rows), int)  # fmt: skip
     lo = np.maximum(hi - 1, 0)
     idx = np.where(np.abs(starts[lo] - t_buf) <= np.abs(starts[hi] - t_buf), lo, hi)
-    cache: dict[tuple[int, int, int], tuple] = {}
-    out: list[str | None] = []
-    for r, i in zip(rows, idx.tolist()):
-        ant, sb = int(r.get("antenna", 0)), int(r.get("subband", 0))
-        key = (i, ant, sb)
-        if key not in cache:
-            k0 = subband_k0.get(sb)
-            arrivals, owner, shifts = {}, {}, {}
-            for ue in srs_paths[i]["ues"]:
-                if k0 is not None and int(ue["k0"]) != k0:
-                    continue
-                base = np.asarray(ue["arrivals"], float)
-                paths = ue["paths"][ant] if ant < len(ue["paths"]) else []
-                for j, (excess, _share) in enumerate(paths):
-                    pid = f"{ue['ue_id']}/p{j}"
-                    arrivals[pid] = (np.arange(base.size), base + float(excess))
-                    owner[pid] = ue["ue_id"]
-                shifts[ue["ue_id"]] = int(ue["n_cs"])
-            cache[key] = (arrivals, owner, shifts)
-        arrivals, owner, shifts = cache[key]
-        m = SimpleNamespace(sample_index=int(r["sample_index"]), eta=float(r["eta"]), epsilon=float(r["epsilon"]))
-        out.append(truth_labels([m], arrivals, owner, shifts)[0] if arrivals else None)
+    out: list[str | None] = [None] * len(rows)
+    ant = np.array([int(r.get("antenna", 0)) for r in rows])
+    sb = np.array([int(r.get("subband", 0)) for r in rows])
+    w_all = np.array([int(r["sample_index"]) for r in rows])
+    f_all = np.array([(float(r["eta"]) / N_CS_MAX - float(r["epsilon"]) / BIG_L) % 1.0 for r in rows])
+    keys = np.stack([idx, ant, sb], axis=1)
+    groups, inverse = np.unique(keys, axis=0, return_inverse=True)
+    for g, (i, a, b) in enumerate(groups.tolist()):
+        members = np.flatnonzero(inverse.reshape(-1) == g)
+        labels = _group_labels(srs_paths[i]["ues"], subband_k0.get(b), a, w_all[members], f_all[members])
+        for k, lab in zip(members.tolist(), labels):
+            out[k] = lab
     return out
+
+
+def _group_labels(ues: list[dict], k0: int | None, ant: int, w: np.ndarray, f_hat: np.ndarray) -> list[str | None]:
+    """:func:`tools.linklevel.truth_labels` for the rows of one (capture, antenna, subband), vectorised over the
+    rows (the same arithmetic, path by path in the same order, ties to the first path within 1e-12)."""
+    best = np.full(len(w), -1)
+    best_d = np.full(len(w), np.inf)
+    owners: list[str] = []
+    for ue in ues:
+        if k0 is not None and int(ue["k0"]) != k0:
+            continue
+        base = np.asarray(ue["arrivals"], float)
+        paths = ue["paths"][ant] if ant < len(ue["paths"]) else []
+        for excess, _share in paths:
+            times = base + float(excess)
+            if times.size == 0:
+                continue
+            a = times[np.argmin(np.abs(times[None, :] - w[:, None]), axis=1)]
+            f_v = (int(ue["n_cs"]) / N_CS_MAX - (a - w) / BIG_L) % 1.0
+            d = np.abs((f_hat - f_v + 0.5) % 1.0 - 0.5)
+            better = (np.abs(a - w) <= BIG_L / 2) & (d < best_d - 1e-12)
+            best = np.where(better, len(owners), best)
+            best_d = np.where(better, d, best_d)
+            owners.append(ue["ue_id"])
+    return [owners[k] if k >= 0 else None for k in best.tolist()]
 
 
 def labels_for_run(scenario: Any, rows: list[dict], srs_paths: list[dict]) -> list[str | None]:

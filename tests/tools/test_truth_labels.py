@@ -128,3 +128,32 @@ def test_labels_agree_with_a_direct_recomputation_at_one_capture(flight):
                         r["gamma_db"], r["epsilon"], r["snr_db"], r["metric"])
         want = truth_labels([m], arrivals, {u: u for u in arrivals}, shifts)[0]
         assert labels[k]["label"] == want, (k, r, want)
+
+
+@pytest.mark.slow
+def test_vectorised_labels_equal_linklevel_truth_labels_row_by_row(flight):
+    """tools.truth_labels labels a whole flight at once; each row's label must be what tools.linklevel.truth_labels
+    (the link-level figures' function) gives for that row alone, over the same capture's paths."""
+    from types import SimpleNamespace
+
+    from tools.truth_labels import subband_k0
+
+    out, rows = flight["out"], flight["rows"]
+    paths = [m for _, _, m in worldlog.iter_topic(out / "world.mcap", "/srs_paths")]
+    k0s = subband_k0(flight["scenario"])
+    starts = np.array([p["t_start"] for p in paths])
+    for r, lab in zip(rows, flight["labels"]):
+        t_buf = r["t"] - r["sample_index"] / paths[0]["sample_rate"]
+        cap = paths[int(np.argmin(np.abs(starts - t_buf)))]
+        arrivals, owner, shifts = {}, {}, {}
+        for ue in cap["ues"]:
+            if int(ue["k0"]) != k0s.get(int(r.get("subband", 0))):
+                continue
+            base = np.asarray(ue["arrivals"], float)
+            for j, (excess, _) in enumerate(ue["paths"][int(r.get("antenna", 0))]):
+                arrivals[f"{ue['ue_id']}/p{j}"] = (np.arange(base.size), base + float(excess))
+                owner[f"{ue['ue_id']}/p{j}"] = ue["ue_id"]
+            shifts[ue["ue_id"]] = int(ue["n_cs"])
+        m = SimpleNamespace(sample_index=int(r["sample_index"]), eta=float(r["eta"]), epsilon=float(r["epsilon"]))
+        want = truth_labels([m], arrivals, owner, shifts)[0] if arrivals else None
+        assert lab["label"] == want, r
