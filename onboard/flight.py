@@ -28,7 +28,7 @@ from math import isfinite
 
 import numpy as np
 
-from onboard.gamma_map import GammaGrid
+from onboard.gamma_map import GammaCells, GammaGrid
 from onboard.gcs import GcsSender, status_message
 from onboard.gcs_mavlink import MavlinkReporter
 from onboard.localise import Localiser, UeEstimate
@@ -112,6 +112,7 @@ class Flight:
         self.vehicle = Vehicle(mavlink_url, mission, on_receive=self._on_rx, on_send=self._on_tx)
         self.localiser = Localiser(mission)
         self.gamma_grid = GammaGrid.for_area(mission.area.polygon_enu)
+        self._gamma_cells = {u.ue_id: GammaCells(self.gamma_grid) for u in mission.ues}  # γ maps, incremental
         self.mission = Mission(mission, self.vehicle, self.localiser, on_phase=self._on_phase, on_event=self._event,
                                on_text=self._text, on_operator=self._on_operator)  # fmt: skip
         self.reporter = MavlinkReporter(self.vehicle, self.mission, self.localiser, mission, mission.gcs.period_s)
@@ -349,8 +350,11 @@ class Flight:
 
     def _status(self, kind: str, now: float, link_ok: bool = True) -> dict:
         ests = self._estimates(now)
-        maps = {uid: self.gamma_grid.cells(self.localiser.arrays(uid)[2], self.localiser.arrays(uid)[1])
-                for uid in ests}
+        maps = {}
+        for uid in ests:
+            _, gamma_db, pos = self.localiser.arrays(uid)
+            cells = self._gamma_cells.get(uid)
+            maps[uid] = cells.update(pos, gamma_db) if cells is not None else self.gamma_grid.cells(pos, gamma_db)
         return status_message(kind, self.gcs.seq if self.gcs else 0, now, self.cfg.name, self.mission.phase,
                               self.vehicle, ests, link_ok, gamma=(self.gamma_grid, maps))  # fmt: skip
 

@@ -65,3 +65,41 @@ class GammaGrid:
         np.maximum.at(best, flat, g[ok])
         idx = np.flatnonzero(np.isfinite(best))
         return [[int(k % self.nx), int(k // self.nx), round(float(best[k]), 1)] for k in idx]
+
+
+class GammaCells:
+    """:meth:`GammaGrid.cells` of one UE kept up to date as its samples grow (append-only arrays, as the
+    localiser keeps them): each call folds in only the rows added since the last one and re-rounds only the cells
+    whose maximum rose; the result equals ``grid.cells(pos, gamma_db)`` on the whole arrays."""
+
+    def __init__(self, grid: GammaGrid):
+        self.grid = grid
+        self._best = np.full(grid.nx * grid.ny, -np.inf)
+        self._n = 0
+        self._cells: dict[int, list] = {}
+        self._out: list[list] = []
+
+    def update(self, pos: np.ndarray, gamma_db: np.ndarray) -> list[list[float]]:
+        g = self.grid
+        pos = np.asarray(pos, dtype=float).reshape(-1, np.shape(pos)[-1] if np.ndim(pos) > 1 else 2)
+        gam = np.asarray(gamma_db, dtype=float).reshape(-1)
+        if len(gam) != len(pos) or len(gam) < self._n:  # not the arrays this map has seen: start again
+            self.__init__(g)
+        if len(gam) == self._n:
+            return list(self._out)
+        p, v = pos[self._n:], gam[self._n:]
+        self._n = len(gam)
+        i = np.floor((p[:, 0] - g.east0) / g.cell_m)
+        j = np.floor((p[:, 1] - g.north0) / g.cell_m)
+        ok = np.isfinite(i) & np.isfinite(j) & np.isfinite(v) & (i >= 0) & (i < g.nx) & (j >= 0) & (j < g.ny)
+        if not ok.any():
+            return list(self._out)
+        flat = j[ok].astype(int) * g.nx + i[ok].astype(int)
+        before = self._best.copy()
+        np.maximum.at(self._best, flat, v[ok])
+        changed = np.flatnonzero(self._best != before)
+        if changed.size:
+            for k in changed.tolist():
+                self._cells[k] = [int(k % g.nx), int(k // g.nx), round(float(self._best[k]), 1)]
+            self._out = [self._cells[k] for k in sorted(self._cells)]
+        return list(self._out)

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from onboard.gamma_map import MAX_CELLS, GammaGrid
+from onboard.gamma_map import MAX_CELLS, GammaCells, GammaGrid
 from onboard.gcs import MAX_DATAGRAM, GcsReceiver, GcsSender, status_message
 from tests.onboard.test_gcs import _V, _ests
 
@@ -50,3 +50,19 @@ def test_telemetry_carries_the_maps_and_drops_them_first_when_too_big():
     finally:
         tx.close()
         rx.close()
+
+
+def test_incremental_cells_equal_the_whole_recomputation():
+    """GammaCells folds in only new rows; after every growth step it equals GammaGrid.cells on all rows so far
+    (NaN γ, positions off the grid and repeated cells included), and it starts again if the arrays shrink."""
+    grid = GammaGrid.for_area([(-50, -40), (50, -40), (50, 40), (-50, 40)])
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-70, 70, (600, 3))
+    g = rng.normal(-90, 8, 600)
+    g[rng.random(600) < 0.05] = np.nan
+    cells = GammaCells(grid)
+    n = 0
+    for step in (1, 7, 50, 0, 142, 400):
+        n += step
+        assert cells.update(pos[:n], g[:n]) == grid.cells(pos[:n], g[:n]), n
+    assert cells.update(pos[:20], g[:20]) == grid.cells(pos[:20], g[:20])
