@@ -8,6 +8,8 @@
     n_rb_grid = 106               # its grid (a 40 MHz carrier at 30 kHz)
     sample_rate_hz = 61.44e6      # ≤ 61.44e6, the AD9361's limit
     min_snr_db = 10.0             # occasions whose delay-profile peak is below this are not used
+    uri = ""                      # libiio URI of the wideband array ("": the SDR's own URI, `onboard fly --sdr`)
+    device = "lawnhil-array"      # its IIO device (2N scan elements: I and Q of each element)
     [baselines.aoa]
     geometry = "uca"              # "uca" | "ula" (body frame; docs/baselines.md)
     elements = 6
@@ -50,6 +52,8 @@ class BaselinesConfig:
     n_rb_grid: int = 106
     sample_rate_hz: float = 61.44e6
     min_snr_db: float = 10.0
+    uri: str = ""
+    device: str = "lawnhil-array"
     aoa: AoaConfig = field(default_factory=AoaConfig)
     tdoa: TdoaConfig = field(default_factory=TdoaConfig)
 
@@ -82,6 +86,7 @@ def parse_baselines(t) -> BaselinesConfig:
         sample_rate_hz=t.number("sample_rate_hz", 61.44e6, lo=0.0, lo_open=True, hi=61.44e6,
                                 why=" (the AD9361's limit)"),
         min_snr_db=t.number("min_snr_db", 10.0, lo=-20.0, hi=60.0), aoa=aoa, tdoa=tdoa,
+        uri=t.string("uri", ""), device=t.string("device", "lawnhil-array"),
     )  # fmt: skip
     t.finish()
     return c

@@ -25,6 +25,7 @@ from __future__ import annotations
 import errno
 import math
 from collections.abc import Callable
+from typing import Any
 from dataclasses import dataclass, field
 from xml.sax.saxutils import quoteattr
 
@@ -118,6 +119,8 @@ class IioDevice:
     attrs: list[IioAttr] = field(default_factory=list)
     debug_attrs: list[IioAttr] = field(default_factory=list)
     buffer_attrs: list[IioAttr] = field(default_factory=list)
+    #: a device with its own sample source (``rf_emulator.array_device.ArraySource``: ``read(mask, samples)``)
+    source: Any = None
 
     def find_channel(self, cid: str, output: bool) -> IioChannel | None:
         for c in self.channels:

@@ -244,7 +244,7 @@ class _Client:
             return -errno.ENOMEM  # more than the Pluto's DMA buffers can hold
         if dev.id in self.opened or dev.id in self.writers:
             return -errno.EBUSY
-        if dev.name == "cf-ad9361-lpc":
+        if dev.name == "cf-ad9361-lpc" or dev.source is not None:
             if cyclic:
                 return -errno.EINVAL  # cyclic buffers are for output devices
             reader = _Reader(self, mask, n)

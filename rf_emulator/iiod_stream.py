@@ -120,7 +120,7 @@ class _RxStream:
         if changed:
             self.generation += 1
             self.ring.clear()
-        if self.server.realtime:
+        if self.server.realtime and self.dev.source is None:  # a device with its own source has its own queue
             if self.readers and (changed or self.producer is None):
                 self.producer = threading.Thread(target=self._produce, args=(self.generation,),
                                                  name=f"iiod-rt-{self.dev.name}", daemon=True)
@@ -140,6 +140,10 @@ class _RxStream:
         Uses the device's raw ``capture()`` (int16 planes, as ``VirtualPluto`` has it) when there is one, else
         ``rx()`` (complex 12-bit values, any ``adi.ad9361``-like object).
         """
+        if self.dev.source is not None:  # the baselines' array (rf_emulator.array_device): its queued windows
+            buf = self.dev.source.read(mask, samples)
+            self.stats.captured += 1
+            return buf
         comps = [i for i in range(4) if mask >> i & 1]
         chans = sorted({c // 2 for c in comps})
         idx = [(chans.index(c // 2)) * 2 + c % 2 for c in comps]
@@ -257,7 +261,7 @@ class _RxStream:
                 if reader not in self.readers:
                     raise IioError(errno.EBADF)
                 if not self.refilling:
-                    if self.server.realtime:
+                    if self.server.realtime and self.dev.source is None:
                         if self.ring:
                             self._hand_out(self.ring.popleft())
                             continue

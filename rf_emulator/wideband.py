@@ -101,10 +101,22 @@ class WidebandArrayReceiver:
     def cp_samples(self, symbol: int) -> int:
         return int(self._cps[symbol])
 
-    def occasion(self, slot_k: int, pose: UavPose, ue_ids=None) -> tuple[np.ndarray, float]:
+    def first_occasion(self, t_s: float) -> int:
+        """The first absolute slot at or after sim time ``t_s`` in which the first UE has an SRS occasion."""
+        cfg = next(iter(self.configs.values()))
+        spf = 10 * 2**self.mu
+        k = int(math.ceil(t_s / slot_duration(self.mu) - 1e-9))
+        for _ in range(cfg.periodicity + 1):
+            if cfg.occasion(k // spf, k % spf):
+                return k
+            k += 1
+        raise ValueError("wideband receiver: the first UE has no SRS occasion")
+
+    def occasion(self, slot_k: int, pose: UavPose, ue_ids=None,
+                 rng: np.random.Generator | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
         """The SRS symbol of absolute slot ``slot_k`` at every element: (N, CP + N_FFT) complex √W, and the time
         (s) of its first useful sample (window start; the CP precedes it). UEs without an occasion in that slot
-        send nothing."""
+        send nothing. ``rng``: the noise generator of this occasion (default the receiver's own stream)."""
         sc = self.scene
         fs = self.settings.sample_rate
         sym = next(iter(self.configs.values())).start_symbol
@@ -146,7 +158,7 @@ class WidebandArrayReceiver:
                 grid[:, (k - n_sc // 2) % self.nfft] += math.sqrt(p_tx) * beta * h * cfg.sequence(slot, sym)[None]
         td = np.fft.ifft(grid, axis=1) * math.sqrt(self.nfft)
         y = np.concatenate([td[:, -cp:], td], axis=1)
-        z = self.rng.standard_normal((2, n_el, y.shape[1]))
+        z = (self.rng if rng is None else rng).standard_normal((2, n_el, y.shape[1]))
         y += math.sqrt(self.noise_w / 2) * (z[0] + 1j * z[1])
         return y, t_win
 

@@ -26,6 +26,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from tools.scenario_array import ArraySpec, parse_array
 from tools.scenario_car import CarSpec, check_in_car, parse_car
 from tools.scenario_checks import Checks, check_ues_in_area, parse_checks
 from tools.scenario_faults import Faults, parse_faults
@@ -220,6 +221,8 @@ class Radio:
     capture_interval_s: float
     dc_offset: float | None
     full_scale_dbm: float | None
+    #: ``[radio.array]``: the baselines' wideband array as built (calibration errors; tools.scenario_array)
+    array: ArraySpec = ArraySpec()
 
 
 @dataclass(frozen=True)
@@ -706,7 +709,7 @@ def from_dict(data: Mapping[str, Any], source: str = "<dict>", provenance: dict[
                   lo_error_ppm=lo_ppm, capture_interval_s=interval,
                   dc_offset=None if t.raw("dc_offset", None) is None else
                   t.number("dc_offset", lo=0.0, hi=0.1, why="rms fraction of full scale"),
-                  full_scale_dbm=full_scale)
+                  full_scale_dbm=full_scale, array=parse_array(t.table("array")))
     t.finish()
 
     faults = parse_faults(top.table("faults"), tuple(u.id for u in ues))
