@@ -85,12 +85,15 @@ class Flight:
     configure_sdr : write the mission's radio settings to the SDR (default True)
     sdr_timeout_s : how long (s, wall time, start-up only) to keep trying to open an SDR given as a URI before
         ``onboard.sdr.SdrUnreachable``
+    baselines_uri : the wideband array's libiio URI when ``[baselines] methods`` is set (default ``[baselines] uri``,
+        else the SDR's URI; ``onboard.baseline_flight``)
     """
 
     def __init__(self, sdr, mavlink_url, mission: MissionConfig, gcs=None, log_path=None, *, receiver=None,
-                 configure_sdr: bool = True, sdr_timeout_s: float = 0.0):  # fmt: skip
+                 configure_sdr: bool = True, sdr_timeout_s: float = 0.0, baselines_uri: str | None = None):
         self.cfg = mission
         self.sdr_source = sdr if isinstance(sdr, str) else None
+        self._baselines_uri = baselines_uri or mission.baselines.uri or self.sdr_source
         if isinstance(sdr, str):  # before the log: an unreachable SDR (SdrUnreachable) leaves no empty flight.mcap
             from onboard.sdr import open_sdr_within
 
@@ -132,6 +135,13 @@ class Flight:
         self._iq_seq = 0
         self._n_events = 0
         self.result: FlightResult | None = None
+        self.baselines = None  # onboard.baseline_flight.BaselineFeed when [baselines] methods is set
+        if mission.baselines.methods:
+            if not self._baselines_uri:
+                raise ValueError("[baselines] methods need the array's URI: [baselines] uri, or an SDR given by URI")
+            from onboard.baseline_flight import BaselineFeed
+
+            self.baselines = BaselineFeed(mission, self._baselines_uri, self.log)
         if self.log:
             self.log.log(f"onboard flight: mission {mission.name!r} from {mission.source}, {len(mission.ues)} UEs")
 
@@ -223,6 +233,8 @@ class Flight:
             self.log.log(f"phase {prev} → {phase}", t=now)
         if phase == "REPORT":
             self._log_estimates(now, final=True)
+            if self.baselines is not None:
+                self.baselines.report(now)
             if self.gcs is not None:
                 self.gcs.send(self._status("final", now))
 
@@ -248,6 +260,8 @@ class Flight:
         if bufs is not None and len(bufs) > 0:
             self.buffers += 1
             self._process(bufs)
+            if self.baselines is not None:  # the array's window of this capture (one per narrowband buffer)
+                self.baselines.step(self.vehicle, self.mission.collecting)
         if self.sdr_link.lost and now is not None:
             self.mission.sdr_lost(now, "SDR lost")
             if self.clock.since_fresh() > self.cfg.safety.sdr_lost_s:  # and no vehicle time either: nothing moves
@@ -369,7 +383,17 @@ class Flight:
             operator_actions=list(m.auth.actions), timeline=list(m.timeline), sdr_errors=self.sdr_link.errors,
             sdr_reopens=self.sdr_link.reopens, t_initial=self.localiser.t_initial,
             alg2_windows=dict(self.localiser.refine_windows),
+            baselines=self._baseline_result(),
         )  # fmt: skip
+
+    def _baseline_result(self) -> dict:
+        """The baselines' estimates of the result: those of REPORT, else (a flight cut short) the latest."""
+        b = self.baselines
+        if b is None:
+            return {}
+        if b.final:
+            return b.final
+        return b.report(self.clock.now if self.clock.now is not None else 0.0, final=False)
 
     def run(self, max_turns: int | None = None) -> FlightResult:
         """Turn until the mission is over (or ``max_turns``); writes ``/result`` and closes the log."""
@@ -385,6 +409,8 @@ class Flight:
         if self.result is not None:
             return self.result
         self.result = self.make_result()
+        if self.baselines is not None:
+            self.baselines.close()
         if self.log is not None:
             self.log.write("/result", self.result.to_dict())
             self.log.log(f"flight over: phase {self.result.phase}, found {len(self.result.found)}/{len(self.cfg.ues)}")

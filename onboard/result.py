@@ -38,6 +38,8 @@ class FlightResult:
     timeline: list = field(default_factory=list)
     sdr_errors: int = 0
     sdr_reopens: int = 0
+    #: ``[baselines]``: per UE {n, aoa: {east, north, lat, lon}, tdoa: …} (onboard.baseline_flight); {} without
+    baselines: dict = field(default_factory=dict)
     t_initial: float | None = None  # end of the perimeter scan (vehicle time, s): Algorithm 2's initial stage
     alg2_windows: dict = field(default_factory=dict)  # UE → (t_start, t_end, radius_m) of its refined stage
 
@@ -56,6 +58,7 @@ class FlightResult:
             "sdr_errors": self.sdr_errors, "sdr_reopens": self.sdr_reopens, "t_initial": self.t_initial,
             "alg2_windows": {u: list(w) for u, w in self.alg2_windows.items()},
             "estimates": {u: e.to_dict() for u, e in self.estimates.items()},
+            **({"baselines": self.baselines} if self.baselines else {}),  # absent without [baselines]
         }  # fmt: skip
 
     @classmethod
@@ -70,4 +73,5 @@ class FlightResult:
             operator_actions=list(d.get("operator_actions", [])), timeline=list(d.get("timeline", [])),
             sdr_errors=d.get("sdr_errors", 0), sdr_reopens=d.get("sdr_reopens", 0), t_initial=d.get("t_initial"),
             alg2_windows={u: tuple(w) for u, w in d.get("alg2_windows", {}).items()},
+            baselines=dict(d.get("baselines", {})),
         )  # fmt: skip

@@ -342,7 +342,14 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
             from onboard.mission_config import MissionConfig
 
             cfg = MissionConfig.from_dict(mission, source=str(mission_path))
-            flight = Flight(world.pluto, world.mavlink_url, cfg, gcs=prog.addr, log_path=out_dir / "flight.mcap")
+            array_server = _array_server(world)  # the baselines' array is read with libiio, in-process too
+            try:
+                flight = Flight(world.pluto, world.mavlink_url, cfg, gcs=prog.addr, log_path=out_dir / "flight.mcap",
+                                baselines_uri=array_server.uri if array_server is not None else None)
+            except BaseException:
+                if array_server is not None:
+                    array_server.stop()
+                raise
             try:
                 res = flight.run()
                 completed = True
@@ -352,6 +359,9 @@ def run(scenario: Scenario, out_dir: Path, *, clock: str = "lockstep", speedup: 
             except Interrupted as exc:  # flight.run's finally has closed flight.mcap with its /result
                 interrupted, note = exc, str(exc)
                 res = flight.result
+            finally:
+                if array_server is not None:
+                    array_server.stop()
             flight_result = res.to_dict() if res is not None else None
         else:
             completed, note = _run_subprocess(world, mission_path, out_dir, prog)
@@ -437,8 +447,10 @@ def _live_view(view, world, out_dir: Path, prog: Progress):
 def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) -> tuple[bool, str]:
     """``onboard fly`` as a child process against the iiod server and the vehicle's MAVLink TCP port."""
     from rf_emulator.iiod import IiodServer
+    from tools.world_baselines import serving_context
 
-    server = IiodServer(world.pluto, host="127.0.0.1", port=0, realtime=world.realtime).start()
+    ctx = serving_context(world, "ip:127.0.0.1:0") if world.array is not None else None  # + the baselines' array
+    server = IiodServer(world.pluto, host="127.0.0.1", port=0, realtime=world.realtime, context=ctx).start()
     cmd = [sys.executable, "-m", "onboard.cli", "fly", "--sdr", server.uri, "--mavlink", world.mavlink_url,
            "--mission", str(mission_path), "--log", str(out_dir / "flight.mcap"), "--gcs", prog.addr,
            "--parent-pid", str(os.getpid())]  # onboard fly ends with hil run, even after a kill -9 of it
@@ -479,6 +491,19 @@ def _run_subprocess(world, mission_path: Path, out_dir: Path, prog: Progress) ->
         tail = stderr_path.read_text(errors="replace").strip().splitlines()[-5:]
         note = f"onboard fly exited with {rc}: " + " | ".join(tail)
     return rc == 0 and not note, note
+
+
+def _array_server(world):
+    """With the baselines' array (``world.array``): an iiod server of the run's context on a free loopback port, from
+    which an in-process onboard reads the array with libiio (its narrowband buffers come from the object); else
+    None."""
+    if world.array is None:
+        return None
+    from rf_emulator.iiod import IiodServer
+    from tools.world_baselines import serving_context
+
+    return IiodServer(world.pluto, host="127.0.0.1", port=0, realtime=world.realtime,
+                      context=serving_context(world, "ip:127.0.0.1:0")).start()
 
 
 def resummarise(run_dir: Path, scenario: Scenario | None = None) -> dict[str, Any]:

@@ -75,6 +75,9 @@ def _xy(d: dict | None) -> tuple[float, float] | None:
     return float(d["east"]), float(d["north"])
 
 
+BASELINE_NAMES = ("aoa", "tdoa")  # the in-flight baselines' estimates (docs/baselines.md), when flown
+
+
 def summarise(scenario: Scenario, result: dict, *,
               links: dict[str, dict[int, list[tuple[float, float, float]]]] | None = None,
               captures: list[tuple[float, float, float, float]] | None = None,
@@ -157,6 +160,13 @@ def summarise(scenario: Scenario, result: dict, *,
             if name == "path_loss" and est.get("cov") is not None:
                 entry["cov"] = est["cov"]
             out_est[name] = entry
+        base = (result.get("baselines") or {}).get(ue.id) or {}
+        for name in ("aoa", "tdoa"):  # the in-flight baselines (onboard.baseline_flight), when flown
+            xy = to_scenario_enu(base.get(name))
+            if xy is not None:
+                out_est[name] = {"east": xy[0], "north": xy[1], "lat": base[name]["lat"], "lon": base[name]["lon"],
+                                 "error_m": float(math.hypot(xy[0] - true[0], xy[1] - true[1])),
+                                 "windows": int(base.get("n", 0))}  # fmt: skip
         nearest = None
         steer = out_est.get("mean_shift") or out_est.get("path_loss")
         if steer is not None:
@@ -217,7 +227,7 @@ def summarise(scenario: Scenario, result: dict, *,
         **({} if by_truth is None else {"identification_errors_by_truth_label": by_truth["all"]}),
         "measurements_for_unknown_ues": len([r for r in rows if str(r.get("ue_id")) in unknown]),
         "mean_error_m": {name: {"all": mean_error(name), **{p: mean_error(name, (p,)) for p in placements}}
-                         for name in ("mean_shift", "path_loss")},
+                         for name in ("mean_shift", "path_loss") + (BASELINE_NAMES if result.get("baselines") else ())},
         "oracle_mean_error_m": (float(np.mean([u["oracle"]["error_m"] for u in ues_out if u["oracle"]]))
                                 if any(u["oracle"] for u in ues_out) else None),
         "oracle_budget_m": mean_budget([u["oracle"] for u in ues_out if u["oracle"]]),

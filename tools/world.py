@@ -184,6 +184,7 @@ class World:
     Attributes
     ----------
     scenario, streams, scene, vehicle, timeline, pluto, log (``tools.worldlog.WorldLog`` or None)
+    array : ``tools.world_baselines.WorldArray`` (the baselines' array device's queue) or None
     mavlink_url : where onboard connects (``tcp:127.0.0.1:PORT``: the vehicle's own port for the onboard computer,
         role ``onboard``)
     gcs_addresses : (url, (host, port)) of every ground-station link (role ``gcs``): where it listens (``tcpin``,
@@ -270,6 +271,13 @@ class World:
         else:
             self.timeline = LockstepTimeline(scenario, self.vehicle, self.streams["faults"], **kw)
         self.pluto = build_pluto(scenario, self.scene, self.timeline, self.streams["pluto"])
+        #: the baselines' wideband array (tools.world_baselines) when the mission has [baselines] methods
+        self.array = None
+        from tools.world_baselines import WorldArray, baselines_of
+
+        b = baselines_of(scenario) if self.scene is not None else None
+        if b is not None:
+            self.array = WorldArray(scenario, self.scene, b, realtime=realtime)
         if realtime:  # the first capture's kernels loaded before the clock runs, then sim time 0 is now
             if self.scene is not None:
                 self.pluto.warm_up()
@@ -325,6 +333,8 @@ class World:
                         self._static_geo[ue.id] = geo
                 self.log.fix("/ue/truth", ue.id, *geo, t)
             self.log.write("/links", {"t": t, "links": [{**lk, "ue_id": str(lk["ue_id"])} for lk in links]}, t)
+        if getattr(self, "array", None) is not None:
+            self.array.on_capture(cap, self.timeline, self.log)
         if self._user_on_capture is not None:
             self._user_on_capture(cap)
 
