@@ -65,48 +65,71 @@ def _pose_at(states, times, t):
     return UavPose(position_enu=pos, velocity_enu=vel, roll=ang("roll"), pitch=ang("pitch"), yaw=ang("yaw"))
 
 
-def baselines_for_run(run: Path, args) -> dict[str, dict[str, float]]:
-    """{ue_id: {"aoa": error_m, "tdoa": error_m}} of one flown run (scenario and seed from its summary.json)."""
-    from onboard.baseline_config import AoaConfig, BaselinesConfig
-    from onboard.baselines import BaselineLocaliser
-    from rf_emulator.array import UavArray
-    from rf_emulator.channel import C
-    from rf_emulator.wideband import WidebandArrayReceiver, WidebandSettings
+def flown_scenario(run: Path):
+    """The scenario a run flew (its ``scenario.toml`` copy, else the shipped one named in its summary) at its seed."""
     from tools import scenario as sc_mod
-    from tools.world import build_rf_scene, streams
 
     summary = json.loads((run / "summary.json").read_text())
     flown = run / "scenario.toml"  # hil run's copy of what it flew (extends merged, seed included)
-    scenario = (sc_mod.load(str(flown)) if flown.is_file() else sc_mod.load(summary["scenario"])).with_seed(
+    return (sc_mod.load(str(flown)) if flown.is_file() else sc_mod.load(summary["scenario"])).with_seed(
         int(summary["seed"]))
+
+
+def array_settings(scenario, args) -> dict:
+    """The array of the figure: the options given, else the mission's ``[baselines.aoa]`` and the scenario's
+    ``[radio.array]`` (what an in-flight run flew)."""
+    from onboard.mission_config import MissionConfig
+
+    aoa = MissionConfig.from_dict(scenario.mission_dict(), source=scenario.source).baselines.aoa
+    spec = scenario.radio.array
+
+    def pick(name, default):
+        v = getattr(args, name, None)
+        return default if v is None else v
+
+    return {"geometry": pick("geometry", aoa.geometry), "elements": pick("elements", aoa.elements),
+            "spacing_m": pick("spacing_m", aoa.spacing_m), "phase_error_deg": pick("phase_error_deg",
+            spec.phase_error_deg), "gain_error_db": pick("gain_error_db", spec.gain_error_db),
+            "power_offset_db": pick("power_offset_db", spec.power_offset_db)}  # fmt: skip
+
+
+def baselines_for_run(run: Path, args, slots=None) -> dict[str, dict[str, float]]:
+    """{ue_id: {"aoa": error_m, "tdoa": error_m, "n": windows}} of one flown run, computed after the flight.
+
+    The world's own array (``tools.world_baselines.build_receiver``: same calibration draw, same per-slot noise as an
+    in-flight run of that seed) synthesises the first SRS occasion of every ``capture_step``-th capture above 5 m
+    at the truth pose (10 Hz, interpolated), or, with ``slots``, exactly the occasions of those absolute slots."""
+    from onboard.baseline_config import AoaConfig, BaselinesConfig
+    from onboard.baselines import BaselineLocaliser
+    from tools.world import build_rf_scene, streams
+    from tools.world_baselines import build_receiver, noise_rng
+
+    summary = json.loads((run / "summary.json").read_text())
+    scenario = flown_scenario(run)
     scene = build_rf_scene(scenario, streams(scenario)["scene"])
-    r_arr, r_noise = np.random.default_rng([int(summary["seed"]), 15]).spawn(2)  # the baselines' own streams
-    array = UavArray.build(args.geometry, args.elements, args.spacing_m, args.phase_error_deg, args.gain_error_db,
-                           r_arr)  # fmt: skip
-    home = np.array(scenario.uav.home, float)
-    d0 = [(np.linalg.norm(home + [0, 0, 25.0] - st.ue.position(0.0)) - np.linalg.norm(scene.gnb - st.ue.position(0.0)))
-          / C for st in scene._states]  # the offset the receiver acquired: the UEs' mean arrival at take-off
-    rx = WidebandArrayReceiver(scene, array, WidebandSettings(rx_offset_s=float(np.mean(d0)),
-                                                              power_offset_db=args.power_offset_db), r_noise)
-    cfg = BaselinesConfig(methods=("aoa", "tdoa"), aoa=AoaConfig(args.geometry, args.elements, args.spacing_m))
+    a = array_settings(scenario, args)
+    rx = build_receiver(scenario, scene, **a)
+    cfg = BaselinesConfig(methods=("aoa", "tdoa"), aoa=AoaConfig(a["geometry"], a["elements"], a["spacing_m"]))
     loc = BaselineLocaliser(cfg, {st.ue.ue_id: st.cfg for st in scene._states}, scene.carrier_hz,
                             ue_z_m=float(np.mean([u.path[0][3] for u in scenario.ues])))  # fmt: skip
     caps, states = _truth(run / "world.mcap")
     times = np.array([s["t"] for s in states])
     cfg0 = next(iter(rx.configs.values()))
-    t_slot = 1e-3 / 2**cfg0.mu
     spf = 10 * 2**cfg0.mu
-    for cap in caps[:: max(args.capture_step, 1)]:
-        k = int(math.ceil(cap["t_start"] / t_slot))
-        while not cfg0.occasion(k // spf, k % spf):
-            k += 1
+    if slots is not None:
+        ks = sorted({int(k) for k in slots})
+    else:
+        ks = []
+        for cap in caps[:: max(args.capture_step, 1)]:
+            k = rx.first_occasion(cap["t_start"])
+            if rx.symbol_start_s(k, cfg0.start_symbol) <= cap["t_start"] + cap["duration_s"]:
+                ks.append(k)
+    for k in ks:
         t_occ = rx.symbol_start_s(k, cfg0.start_symbol)
-        if t_occ > cap["t_start"] + cap["duration_s"]:
-            continue
         pose = _pose_at(states, times, t_occ)
-        if pose.position_enu[2] < 5.0:  # on the ground: not part of the search
+        if slots is None and pose.position_enu[2] < 5.0:  # on the ground: not part of the search
             continue
-        y, t_win = rx.occasion(k, pose)
+        y, t_win = rx.occasion(k, pose, rng=noise_rng(scenario.seed, k))
         loc.add(y, t_win, rx.cp_samples(cfg0.start_symbol), k % spf, k // spf, pose.position_enu,
                 (pose.roll, pose.pitch, pose.yaw))  # fmt: skip
     out = {}
@@ -115,6 +138,20 @@ def baselines_for_run(run: Path, args) -> dict[str, dict[str, float]]:
         tr = np.array([u["true"]["east"], u["true"]["north"]])
         out[u["id"]] = {m: float(np.hypot(*(np.array(est[m]) - tr))) for m in ("aoa", "tdoa") if m in est}
         out[u["id"]]["n"] = len(loc.rows[u["id"]])
+        out[u["id"]]["position"] = {m: [float(v) for v in est[m]] for m in est}
+    return out
+
+
+def in_flight(summary: dict) -> dict[str, dict[str, float]] | None:
+    """{ue_id: {"aoa": error_m, "tdoa": error_m, "n": windows}} of a run whose onboard flew the baselines
+    (summary.json ``estimates.aoa`` / ``.tdoa``), else None."""
+    if not any(m in (u.get("estimates") or {}) for u in summary["ues"] for m in ("aoa", "tdoa")):
+        return None
+    out = {}
+    for u in summary["ues"]:
+        e = u.get("estimates") or {}
+        out[u["id"]] = {m: e[m]["error_m"] for m in ("aoa", "tdoa") if m in e}
+        out[u["id"]]["n"] = max([e[m].get("windows", 0) for m in ("aoa", "tdoa") if m in e] or [0])
     return out
 
 
@@ -170,8 +207,11 @@ def run(args) -> int:
     per_run = []
     for r in runs:
         summary = json.loads((r / "summary.json").read_text())
-        base = baselines_for_run(r, args)
-        rec = {"run": r.name, "seed": summary["seed"], "ues": {}}
+        base = in_flight(summary)  # the onboard's own, when the run flew them ([baselines] methods)
+        source = "in-flight" if base is not None else "post-hoc"
+        if base is None:
+            base = baselines_for_run(r, args)
+        rec = {"run": r.name, "seed": summary["seed"], "baselines": source, "ues": {}}
         for u in summary["ues"]:
             e = {"proposed": (u.get("estimates", {}).get("mean_shift") or {}).get("error_m"),
                  "physics": (u.get("estimates", {}).get("path_loss") or {}).get("error_m"),
@@ -188,11 +228,10 @@ def run(args) -> int:
         "paper": {m: {"ale_m": a, "std_m": s} for m, (a, s) in PAPER[scene].items()},
         "assumptions": {
             "wideband": "40 MHz SRS: C_SRS 25 (104 RBs, 37.44 MHz), K_TC 2, 106-RB grid, 61.44 MS/s (FFT 2048)",
-            "array": {"geometry": args.geometry, "elements": args.elements, "spacing_m": args.spacing_m,
-                      "phase_error_deg": args.phase_error_deg, "gain_error_db": args.gain_error_db},
-            "power_offset_db": args.power_offset_db,
-            "occasions": f"the first SRS occasion of every {args.capture_step}. capture above 5 m",
-            "pose": "UAV truth at 10 Hz interpolated to the occasion (what telemetry gives)",
+            "array": array_settings(flown_scenario(runs[0]), args) if runs else {},
+            "occasions": f"post-hoc: the first SRS occasion of every {args.capture_step}. capture above 5 m; "
+                         "in-flight: the first occasion of every capture while the mission collects",
+            "pose": "post-hoc: UAV truth at 10 Hz interpolated to the occasion; in-flight: the vehicle's telemetry",
             "ue_clock": "0.05 ppm drift, TA update every 0.5 s (unknown to the TDoA fit)",
         },
         "runs": per_run,
@@ -216,12 +255,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="first seed (default 1)")
     p.add_argument("--runs", nargs="+", default=None, metavar="RUN_DIR", help="use these flown runs instead")
     p.add_argument("--out", default="figures", help="output directory (default figures/)")
-    p.add_argument("--geometry", choices=("uca", "ula"), default="uca")
-    p.add_argument("--elements", type=int, default=6)
-    p.add_argument("--spacing-m", type=float, default=0.0625)
-    p.add_argument("--phase-error-deg", type=float, default=5.0, help="σ of the array's uncalibrated phases")
-    p.add_argument("--gain-error-db", type=float, default=0.5, help="σ of the array's uncalibrated gains")
-    p.add_argument("--power-offset-db", type=float, default=0.0, help="wideband SRS power over the narrowband's")
+    p.add_argument("--geometry", choices=("uca", "ula"), default=None, help="default: the mission's [baselines.aoa]")
+    p.add_argument("--elements", type=int, default=None)
+    p.add_argument("--spacing-m", type=float, default=None)
+    p.add_argument("--phase-error-deg", type=float, default=None,
+                   help="σ of the array's uncalibrated phases (default: the scenario's [radio.array], 5)")
+    p.add_argument("--gain-error-db", type=float, default=None, help="σ of its uncalibrated gains (default 0.5)")
+    p.add_argument("--power-offset-db", type=float, default=None, help="wideband SRS power over the narrowband's")
     p.add_argument("--capture-step", type=int, default=1, help="use every N-th capture (default 1)")
     return p
 
