@@ -58,6 +58,13 @@ class BaselinesConfig:
     tdoa: TdoaConfig = field(default_factory=TdoaConfig)
 
 
+def _device(t) -> str:
+    name = t.string("device", "lawnhil-array")
+    if not name.strip():
+        raise t.error("device", "the array's IIO device name must not be empty")
+    return name
+
+
 def parse_baselines(t) -> BaselinesConfig:
     """``[baselines]`` from a ``onboard.mission_config._Table``."""
     methods = t.raw("methods", [])
@@ -86,7 +93,7 @@ def parse_baselines(t) -> BaselinesConfig:
         sample_rate_hz=t.number("sample_rate_hz", 61.44e6, lo=0.0, lo_open=True, hi=61.44e6,
                                 why=" (the AD9361's limit)"),
         min_snr_db=t.number("min_snr_db", 10.0, lo=-20.0, hi=60.0), aoa=aoa, tdoa=tdoa,
-        uri=t.string("uri", ""), device=t.string("device", "lawnhil-array"),
+        uri=t.string("uri", ""), device=_device(t),
     )  # fmt: skip
     t.finish()
     return c

@@ -2,11 +2,12 @@
 
 The proposed method (Alg. 2, ``estimates.mean_shift``), the physics estimator (``estimates.path_loss``) and the two
 baselines on the same flights: each flight is a ``hil run`` of ``rural_4ue`` / ``urban_4ue`` at one seed (or a run
-directory given with ``--runs``); the baselines fly along with it: from world.mcap's captures and 10 Hz UAV truth,
-at each capture's first SRS occasion, the RF emulator synthesises the 40 MHz SRS at the N-element array from the
-run's own scene (same seed: the same UEs, scatterers, shadowing and LOS fields; ``rf_emulator.wideband``), and
-``onboard.baselines.BaselineLocaliser`` localises every UE (its pose input: the truth interpolated at the occasion,
-as the 10 Hz telemetry would give it). Writes OUT/cdf-SCENE.json (errors, ALE, σ, CDF points, the paper's
+directory given with ``--runs``). A run whose onboard flew the baselines (mission ``[baselines] methods``:
+summary.json ``estimates.aoa`` / ``.tdoa``, ``onboard.baseline_flight``) gives its in-flight estimates; for any other
+run they are computed after the flight: from world.mcap's captures and 10 Hz UAV truth, at each capture's first SRS
+occasion, the world's own array (``tools.world_baselines``: same calibration draw, per-slot noise) synthesises the
+40 MHz SRS from the run's own scene, and ``onboard.baselines.BaselineLocaliser`` localises every UE (its pose input:
+the truth interpolated at the occasion). Writes OUT/cdf-SCENE.json (errors, ALE, σ, CDF points, the paper's
 values, the assumptions) and OUT/cdf-SCENE.png (the four CDFs, the paper's ALEs as markers). docs/baselines.md.
 """
 

@@ -85,6 +85,13 @@ def test_mission_baselines_keys_and_errors():
         MissionConfig.from_dict(_mission({"baselines": {"sample_rate_hz": 80e6}}))
     with pytest.raises(MissionConfigError, match="baselines.aoa.calibration_deg"):
         MissionConfig.from_dict(_mission({"baselines": {"aoa": {"elements": 3, "calibration_deg": [1, 2]}}}))
+    assert (m.baselines.uri, m.baselines.device) == ("", "lawnhil-array")  # the SDR's URI, the harness's device
+    m = MissionConfig.from_dict(_mission({"baselines": {"uri": "ip:192.168.2.2", "device": "cf-ad9361-lpc"}}))
+    assert (m.baselines.uri, m.baselines.device) == ("ip:192.168.2.2", "cf-ad9361-lpc")
+    with pytest.raises(MissionConfigError, match="baselines.device: .*must not be empty"):
+        MissionConfig.from_dict(_mission({"baselines": {"device": ""}}))
+    with pytest.raises(MissionConfigError, match="baselines.uri: expected a string"):
+        MissionConfig.from_dict(_mission({"baselines": {"uri": 5}}))
 
 
 def test_synthesised_40mhz_array_localises_noise_free_geometry():

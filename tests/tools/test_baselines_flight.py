@@ -105,3 +105,16 @@ def test_figure_cdf_uses_the_in_flight_baselines(flown, tmp_path):
     for u in flown["summary"]["ues"]:
         for m in ("aoa", "tdoa"):
             assert r["runs"][0]["ues"][u["id"]][m] == u["estimates"][m]["error_m"]
+
+
+def test_radio_array_keys_are_checked_and_name_the_file(tmp_path):
+    p = tmp_path / "arr.toml"
+    p.write_text('extends = "ci_smoke"\n[radio.array]\nphase_error_deg = 2.0\ngain_error_db = 0.1\n')
+    a = sc.load(str(p)).radio.array
+    assert (a.phase_error_deg, a.gain_error_db, a.power_offset_db) == (2.0, 0.1, 0.0)
+    p.write_text('extends = "ci_smoke"\n[radio.array]\nphase_err_deg = 2.0\n')
+    with pytest.raises(sc.ScenarioError, match=r"arr\.toml.*radio\.array\.phase_err_deg"):
+        sc.load(str(p))
+    p.write_text('extends = "ci_smoke"\n[radio.array]\ngain_error_db = -1\n')
+    with pytest.raises(sc.ScenarioError, match=r"radio\.array\.gain_error_db: must be ≥ 0"):
+        sc.load(str(p))
