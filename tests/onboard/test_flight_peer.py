@@ -269,6 +269,7 @@ class Measurement:
     gamma_db: float
     epsilon: float
     snr_db: float
+    metric: float = 0.9  # M[n0] of the occasion's window (synthetic: above M_th)
 
 
 class LockstepSdr:
