@@ -25,8 +25,8 @@ from __future__ import annotations
 import errno
 import math
 from collections.abc import Callable
-from typing import Any
 from dataclasses import dataclass, field
+from typing import Any
 from xml.sax.saxutils import quoteattr
 
 # AD9361 ranges (AD9361 datasheet, Rev. F, Table 1; Linux ad9361 driver limits).
