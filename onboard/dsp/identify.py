@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
+from . import _kernels as _k
+
 
 @dataclass(frozen=True)
 class Components:
@@ -107,48 +109,27 @@ def matching_pursuit(c: np.ndarray, big_l: int, max_components: int, oversample:
     The model order is the number of components with the smallest BIC over 0..max_components: stopping at the
     first increase would end too early when several UEs of similar power share the subband (each one alone then
     explains too little of what remains), while the global minimum still rejects windows of pure noise.
+    The loops run compiled (:mod:`._kernels`); the peak search compares |spectrum|², equal to the former NumPy
+    formulation to float rounding (issue #18).
     """
     c = np.atleast_2d(np.asarray(c, dtype=complex))
-    b, m_sc = c.shape
-    n_fft = big_l * oversample
-    table = _atoms(m_sc)
-    table_spec = _atom_spectra(m_sc, n_fft)
-    freq = np.full((b, max_components), np.nan)
-    amp = np.zeros((b, max_components), dtype=complex)
-    log_m = np.log(m_sc)
-    res = c.copy()
-    energy = np.einsum("ij,ij->i", c, np.conj(c)).real
-    row_start = (np.arange(b) * n_fft)[:, None]
-    around = np.array([-1, 0, 1])
-    scale = _ATOM_GRID / n_fft
+    res = np.array(c, dtype=complex, order="C")  # the residual, overwritten by the kernel
+    return _pursue(res, big_l * oversample, max_components)
+
+
+def _pursue(res: np.ndarray, n_fft: int, max_components: int) -> Components:
+    """:func:`matching_pursuit` on ``res`` (B, M), which it overwrites (the compiled loops of ``_kernels``)."""
+    b, m_sc = res.shape
     spec = scipy.fft.fft(res, n=n_fft, axis=1)
-    energies = np.empty((b, max_components + 1))
-    energies[:, 0] = energy
     grid = np.empty((b, max_components), dtype=np.int64)
-    mask = _ATOM_GRID - 1
-    for i in range(1, max_components + 1):
-        mag = np.abs(spec)
-        k = np.argmax(mag, axis=1)
-        left, centre, right = mag.ravel()[row_start + (k[:, None] + around) % n_fft].T
-        denom = left - 2 * centre + right
-        shift = np.divide(0.5 * (left - right), denom, out=np.zeros(b), where=denom < 0)  # parabola, |shift| <= 1/2
-        g = ((k + shift) * scale + 0.5).astype(np.int64) & mask
-        atoms = table[g]
-        a_hat = np.einsum("ij,ij->i", res, atoms.conj()) * (1.0 / m_sc)
-        if i < max_components:  # the residual and its spectrum feed the next component only
-            res -= a_hat[:, None] * atoms
-            spec -= a_hat[:, None] * table_spec[g]
-        energy = energy - m_sc * np.abs(a_hat) ** 2
-        energies[:, i] = energy
-        grid[:, i - 1] = g
-        amp[:, i - 1] = a_hat
-    bic = 2 * log_m * np.arange(max_components + 1) + m_sc * np.log(np.maximum(energies / m_sc, 1e-300))
-    freq[:] = grid * (1.0 / _ATOM_GRID)
-    count = np.argmin(bic, axis=1)
-    beyond = np.arange(max_components)[None, :] >= count[:, None]
-    freq[beyond] = np.nan
-    amp[beyond] = 0
-    noise = energies[np.arange(b), count] / np.maximum(m_sc - count, 1)
+    amp = np.empty((b, max_components), dtype=complex)
+    energies = np.empty((b, max_components + 1))
+    _k.mp_rows(res, spec, _atoms(m_sc), _atom_spectra(m_sc, n_fft), max_components, _ATOM_GRID, grid, amp, energies)
+    freq = np.empty((b, max_components))
+    count = np.empty(b, dtype=np.int64)
+    bic = np.empty((b, max_components + 1))
+    noise = np.empty(b)
+    _k.bic_order(energies, m_sc, grid, _ATOM_GRID, amp, freq, count, bic, noise)
     return Components(freq=freq, amp=amp, count=count, bic=bic, noise=noise)
 
 

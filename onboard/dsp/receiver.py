@@ -24,15 +24,17 @@ import operator
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 import scipy.fft
 
 from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
 
+from . import _kernels as _k
 from .channelise import BandFilter, Subband, band_mask, build_subbands
-from .identify import assign_shifts, component_snr_db, matching_pursuit
-from .sync import cfo_from_p, find_first, snr_from_metric
+from .identify import matching_pursuit
+from .sync import find_first
 from .track import Tracker
 
 _ORDER = operator.attrgetter("sample_index", "antenna", "subband", "ue_id")
@@ -46,9 +48,9 @@ class UeSrs:
     srs: SrsConfig
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One UE seen on one antenna at one SRS occasion.
+class Measurement(NamedTuple):
+    """One UE seen on one antenna at one SRS occasion (an immutable named tuple: ~24 000 a second are made from a
+    continuous stream, and a tuple is built in C; change a field with ``m._replace(...)``).
 
     Attributes
     ----------
@@ -86,18 +88,7 @@ class Measurement:
     metric: float = float("nan")
 
 
-_new = object.__new__
-_set = object.__setattr__
-
-
-def _measurement(capture_time, sample_index, antenna, subband, ue_id, eta, gamma_db, epsilon, snr_db, metric
-                 ) -> Measurement:  # fmt: skip
-    """Measurement(...) without the frozen dataclass __init__ (half the cost; thousands per second are made)."""
-    m = _new(Measurement)
-    _set(m, "__dict__", {"capture_time": capture_time, "sample_index": sample_index, "antenna": antenna,
-                         "subband": subband, "ue_id": ue_id, "eta": eta, "gamma_db": gamma_db, "epsilon": epsilon,
-                         "snr_db": snr_db, "metric": metric})  # fmt: skip
-    return m
+_measurements = Measurement._make  # from an iterable of the ten fields, in order
 
 
 @dataclass(frozen=True)
@@ -158,29 +149,18 @@ class _Ext:
             return self.hist[a][p:q]
         return np.concatenate((self.hist[a][p:], self.bufs[a][: q - self.h]))
 
-    def gather(self, ant: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
-        """(B, width) windows: row r holds antenna ant[r] from absolute index first[r]."""
+    def gather(self, ant: np.ndarray, first: np.ndarray, width: int, rot: np.ndarray, key: np.ndarray
+               ) -> np.ndarray:  # fmt: skip
+        """(B, width) windows: row r holds antenna ant[r] from absolute index first[r], times rot[key[r]] (the
+        per-group rotation (G, width) removing a prior frequency offset)."""
         out = np.empty((len(first), width), dtype=complex)
         p = first - self.start
+        if p.size and (p.min() < 0 or p.max() + width > self.end - self.start):
+            raise IndexError(f"windows [{p.min()}, {p.max() + width}) beyond the {self.end - self.start} samples held")
         for a in range(len(self.bufs)):
             rows = np.flatnonzero(ant == a)
-            if rows.size == 0:
-                continue
-            pa = p[rows]
-            if pa.min() >= self.h:  # rows of a sliding-window view: whole rows copied, no (B, width) index
-                key = (a, width)
-                if key not in self._views:
-                    self._views[key] = np.lib.stride_tricks.sliding_window_view(self.bufs[a], width)
-                out[rows] = self._views[key][pa - self.h]
-                continue
-            for r, q in zip(rows.tolist(), pa.tolist()):  # windows reaching into the history: few
-                if q >= self.h:
-                    out[r] = self.bufs[a][q - self.h : q - self.h + width]
-                elif q + width <= self.h:
-                    out[r] = self.hist[a][q : q + width]
-                else:
-                    out[r, : self.h - q] = self.hist[a][q:]
-                    out[r, self.h - q :] = self.bufs[a][: q + width - self.h]
+            if rows.size:
+                _k.gather_rows(out, rows, p[rows], self.bufs[a], self.hist[a], rot, key)
         return out
 
 
@@ -305,6 +285,8 @@ class SrsReceiver:
             self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
             self._eta_table[sb.index, : len(sb.shifts)] = sb.shifts
             self._ue_table[sb.index, : len(sb.shifts)] = sb.ue_ids
+        ranks = {u: i for i, u in enumerate(sorted(u.ue_id for u in ues))}
+        self._ue_rank = np.array([[ranks.get(u, -1) for u in row] for row in self._ue_table], dtype=np.int64)
         n = np.arange(self.half)
         self._mix = np.stack([np.exp(-2j * np.pi * sb.k0_baseband * n / self.fft_size) for sb in self.subbands])
         self._band_mask = np.stack([band_mask(sb, self.fft_size) for sb in self.subbands])
@@ -316,6 +298,7 @@ class SrsReceiver:
             ("buffers", "samples", "occasions", "detections", "rejections", "acquisitions", "losses", "gaps",
              "measurements"), 0)  # fmt: skip
         self._n_ant: int | None = None
+        self._unsorted = False  # measurements of this process() call appended out of order
         self._next_time: float | None = None
         self._reset_stream(0.0)
 
@@ -362,12 +345,14 @@ class SrsReceiver:
         self._buf_start, self._buf_time = buf_start, capture_time
         ext_start = buf_start - len(self._history[0])
         ext = _Ext(self._history, arrays, ext_start)
+        self._unsorted = False
         out = self._run(ext, ext_start)
         self._stream_pos = buf_start + n
         self._next_time = capture_time + n / self.sample_rate
         self._trim_history(ext, ext_start)
         self.stats["measurements"] += len(out)
-        out.sort(key=_ORDER)
+        if self._unsorted:  # else one batch's measurements, already in this order
+            out.sort(key=_ORDER)
         return out
 
     # ------------------------------------------------------------------ internals
@@ -495,7 +480,8 @@ class SrsReceiver:
             self.stats["acquisitions"] += 1
             if event is not None:
                 self._emit(replace(event, sample_index=int(lane.resume - self.half - self._buf_start)))
-            out.extend(replace(m, sample_index=int(w - self._buf_start)) for w, m in pending)
+            self._unsorted = True  # one occasion's UEs, in the order of their shifts
+            out.extend(m._replace(sample_index=int(w - self._buf_start)) for w, m in pending)
             return True
         lane.tracker.locked = False
         lane.acq_pos = lane.resume
@@ -611,7 +597,7 @@ class SrsReceiver:
         n = len(win)
         rows = np.arange(n)
         zero = np.zeros(n)
-        _, p, _ = self._band_windows(ext.gather(ant, win - self._cp_half, 2 * self.half), sbi, zero, rows)
+        _, p, _ = self._band_windows(ext, ant, win, sbi, zero, rows)
         base = zero + self._residual(p, rows, n)  # the offset found with no prior
         span = self.sample_rate / self.half
         ks = (0, -1, 1, -2, 2)  # hypothesis 0 first: the window as found, without prior
@@ -628,31 +614,29 @@ class SrsReceiver:
             best_gamma = np.where(better, res.gamma[t, 0], best_gamma)
         return res.take(choice)
 
-    def _band_windows(self, seg: np.ndarray, sbi: np.ndarray, prior: np.ndarray, lane_key: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-        """The (B, 2L) CP-centred windows ``seg`` (overwritten) with each group's ``prior`` offset removed and
-        channelised to their subband, and their P and R."""
+    def _band_windows(self, ext: _Ext, ant: np.ndarray, win: np.ndarray, sbi: np.ndarray, prior: np.ndarray,
+                      lane_key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """The (B, 2L) CP-centred windows of rows (antenna, window start) with each group's ``prior`` offset (Hz)
+        removed and channelised to their subband, and their P and R."""
         big_l = self.half
         # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
         n = np.arange(2 * big_l)
-        seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
+        rot = np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)
+        seg = ext.gather(ant, win - self._cp_half, 2 * big_l, rot, lane_key)
         # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
         # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
-        spec = scipy.fft.fft(seg, axis=1)
-        spec *= self._band_mask[sbi]
-        seg = scipy.fft.ifft(spec, axis=1)
+        spec = scipy.fft.fft(seg, axis=1, overwrite_x=True)
+        _k.mask_bins(spec, self._band_mask, sbi)
+        seg = scipy.fft.ifft(spec, axis=1, overwrite_x=True)
         # P (with the comb's half-symbol sign: −1 for odd k0) and R over the two halves
-        p = np.einsum("ij,ij->i", seg[:, :big_l], seg[:, big_l:].conj()) * self._half_sign[sbi]
-        flat = seg.view(float)
-        r = 0.5 * np.einsum("ij,ij->i", flat, flat)
+        p = np.empty(len(seg), dtype=complex)
+        r = np.empty(len(seg))
+        _k.half_correlation_rows(seg, self._half_sign, sbi, p, r)
         return seg, p, r
 
     def _residual(self, p: np.ndarray, lane_key: np.ndarray, n_lanes: int) -> np.ndarray:
         """Residual offset (Hz) per group: the phase of its summed P over the batch."""
-        total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
-            lane_key, weights=p.imag, minlength=n_lanes
-        )
-        return np.where(total != 0, cfo_from_p(total, self.half, self.sample_rate), 0.0)
+        return _k.lane_residual(p, lane_key, n_lanes, self.half, self.sample_rate)
 
     def _process_windows(
         self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
@@ -662,9 +646,9 @@ class SrsReceiver:
         window start); rows of one group share a frequency-offset estimate (the phase of their summed P).
 
         By default a group is a lane, with the lane's running estimate as ``prior``; acquisition passes one group
-        per row (``group``: the group of each row, 0 … G−1) and ``prior`` (G,) its own hypotheses in Hz."""
+        per row (``group``: the group of each row, 0 … G−1) and ``prior`` (G,) its own hypotheses in Hz. The
+        per-row loops run compiled (:mod:`._kernels`), the FFTs batched in pocketfft."""
         big_l, h = self.half, self._cp_half
-        seg = ext.gather(ant, win - h, 2 * big_l)
         m_sc = self.subbands[0].m_sc
         if group is None:
             lane_key = ant * len(self.subbands) + sbi
@@ -675,28 +659,23 @@ class SrsReceiver:
             lane_key, n_lanes = group, len(prior)
             lane_sb = np.zeros(n_lanes, dtype=np.int64)
             lane_sb[group] = sbi
-        seg, p, r = self._band_windows(seg, sbi, prior, lane_key)
+        seg, p, r = self._band_windows(ext, ant, win, sbi, prior, lane_key)
         residual = self._residual(p, lane_key, n_lanes)
-        n = np.arange(2 * big_l)
-        derot = self._mix[lane_sb] * np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
-        cfo = (prior + residual)[lane_key]
+        b = len(win)
+        ident = np.empty((b, big_l), dtype=complex)
+        metric, snr_db = np.empty(b), np.empty(b)
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
-        ident = seg[:, h : h + big_l] * derot[lane_key]
-        c = scipy.fft.fft(ident, axis=1)[:, :m_sc] * self._despread[sbi]  # de-spread c[m] of the window [w, w + L)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            metric = np.where(r > 0, (p.real**2 + p.imag**2) / (r * r), 0.0)
-            snr_db = 10 * np.log10(snr_from_metric(metric))
+        _k.ident_rows(seg, h, self._mix, lane_sb, residual, lane_key, self.sample_rate, p, r, ident, metric, snr_db)
+        cfo = (prior + residual)[lane_key]
+        c = scipy.fft.fft(ident, axis=1, overwrite_x=True)[:, :m_sc] * self._despread[sbi]  # de-spread c[m]
         comp = matching_pursuit(c, big_l, self.max_components, self.oversample)
-        slot, eps = assign_shifts(comp.freq, self._shift_table[sbi], self.subbands[0].n_cs_max, big_l)
-        with np.errstate(divide="ignore"):
-            gamma = 20 * np.log10(np.abs(comp.amp))
-        # the strongest component of each UE (paper §IV-D): score (B, I, U) of component i for UE slot u
-        heard = slot[:, :, None] == self._slots
-        if self.component_snr_db is not None:
-            heard &= (component_snr_db(comp, m_sc) >= self.component_snr_db)[:, :, None]
-        score = np.where(heard, np.abs(comp.amp)[:, :, None], -1.0)
-        j = np.argmax(score, axis=1)
-        best = np.where(np.max(score, axis=1) >= 0, j, -1)
+        n_i = self.max_components
+        eps, gamma = np.empty((b, n_i)), np.empty((b, n_i))
+        best = np.empty((b, len(self._slots)), dtype=np.int64)
+        gate = np.nan if self.component_snr_db is None else self.component_snr_db
+        # the strongest component of each UE (paper §IV-D), among those heard (above the component SNR gate)
+        _k.assign_rows(comp.freq, comp.amp, comp.noise, self._shift_table, sbi, self.subbands[0].n_cs_max, big_l,
+                       m_sc, gate, eps, gamma, best)  # fmt: skip
         return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
                       gamma=gamma, eps=eps)  # fmt: skip
 
@@ -712,12 +691,16 @@ class SrsReceiver:
         if rr.size == 0:
             return
         rk, jk = rows[rr], best[rr, ss]
-        sbk = sbi[rk]
+        sbk, ak = sbi[rk], ant[rk]
         rel = win[rk] - self._buf_start
+        order = np.lexsort((self._ue_rank[sbk, ss], sbk, ak, rel))  # the order process() returns them in
+        rk, jk, ss, sbk, ak, rel = rk[order], jk[order], ss[order], sbk[order], ak[order], rel[order]
         times = self._buf_time + rel / self.sample_rate
-        out.extend(map(_measurement, times.tolist(), rel.tolist(), ant[rk].tolist(), sbk.tolist(),
-                       self._ue_table[sbk, ss].tolist(), self._eta_table[sbk, ss].tolist(), res.gamma[rk, jk].tolist(),
-                       res.eps[rk, jk].tolist(), res.snr_db[rk].tolist(), res.metric[rk].tolist()))  # fmt: skip
+        self._unsorted |= bool(out)
+        out.extend(map(_measurements, zip(times.tolist(), rel.tolist(), ak.tolist(), sbk.tolist(),
+                                          self._ue_table[sbk, ss].tolist(), self._eta_table[sbk, ss].tolist(),
+                                          res.gamma[rk, jk].tolist(), res.eps[rk, jk].tolist(),
+                                          res.snr_db[rk].tolist(), res.metric[rk].tolist())))  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""

@@ -1,0 +1,221 @@
+"""Compiled inner loops of the tracking and acquisition batches (numba, ``cache=True``, fastmath off).
+
+A 10 ms two-antenna buffer of the continuous 6-UE stream holds ~80 SRS windows of 128 samples, so the NumPy
+formulation of :meth:`SrsReceiver._process_windows` spent most of its time in the overhead of ~60 array operations
+per batch and in Matching Pursuit's per-component passes. These kernels compute the same formulas
+(:mod:`.identify`, :mod:`.receiver` state them) row by row in one pass each; the batched FFTs stay in pocketfft.
+
+Numerics: the same float64/complex128 arithmetic in the same order per element, but sums are accumulated
+sequentially (NumPy's einsum and pocketfft pair them differently) and complex magnitudes come from libm's hypot
+(NumPy uses its own vector code), so results agree with the NumPy formulation to float rounding (~1e-15 relative),
+not to the bit; a decision taken on an exact tie (an argmax between two equal bins, a grid frequency on a rounding
+boundary) may therefore go the other way.
+
+The first call of each kernel in a fresh checkout compiles it (a few seconds) and writes numba's cache next to this
+file (or, read-only, in numba's user cache directory); later processes load it in well under a second.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def gather_rows(out, rows, pos, buf, hist, rot, lane_key):
+    """out[r] = samples [pos[i], pos[i] + W) of one antenna × rot[lane_key[r]] for r = rows[i].
+
+    ``pos`` is relative to the start of ``hist`` (the kept history, then ``buf``: the antenna's new buffer);
+    ``rot`` (G, W) the per-group rotation e^{−j2π f n / fs} removing the prior frequency offset.
+    """
+    h = hist.shape[0]
+    w = out.shape[1]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        q = pos[i]
+        g = lane_key[r]
+        for n in range(w):
+            s = q + n
+            x = buf[s - h] if s >= h else hist[s]
+            out[r, n] = x * rot[g, n]
+
+
+@njit(cache=True)
+def mask_bins(spec, mask, sbi):
+    """spec[r] *= mask[sbi[r]] (the subband's 2M bins of the N-point DFT kept, the rest zeroed)."""
+    for r in range(spec.shape[0]):
+        m = mask[sbi[r]]
+        for k in range(spec.shape[1]):
+            if m[k] == 0.0:
+                spec[r, k] = 0.0
+            else:
+                spec[r, k] *= m[k]
+
+
+@njit(cache=True)
+def half_correlation_rows(seg, half_sign, sbi, p, r):
+    """P = Σ_{n<L} s[n] s*[n+L] · (−1)^{k0} and R = ½ Σ_{n<2L} |s[n]|² of each channelised row (paper §IV-A)."""
+    big_l = seg.shape[1] // 2
+    for i in range(seg.shape[0]):
+        acc = 0j
+        e = 0.0
+        for n in range(big_l):
+            a = seg[i, n]
+            b = seg[i, n + big_l]
+            acc += a * b.conjugate()
+            e += a.real * a.real + a.imag * a.imag + b.real * b.real + b.imag * b.imag
+        p[i] = acc * half_sign[sbi[i]]
+        r[i] = 0.5 * e
+
+
+@njit(cache=True)
+def lane_residual(p, lane_key, n_lanes, big_l, sample_rate):
+    """Residual frequency offset (Hz) of each group: −∠(Σ P) · fs / (2πL), 0 where the sum is 0 (``cfo_from_p``)."""
+    total = np.zeros(n_lanes, dtype=np.complex128)
+    for i in range(p.shape[0]):
+        total[lane_key[i]] += p[i]
+    out = np.zeros(n_lanes)
+    for g in range(n_lanes):
+        t = total[g]
+        if t.real != 0.0 or t.imag != 0.0:
+            out[g] = -math.atan2(t.imag, t.real) * sample_rate / (_TWO_PI * big_l)
+    return out
+
+
+@njit(cache=True)
+def ident_rows(seg, h, mix, lane_sb, residual, lane_key, sample_rate, p, r, ident, metric, snr_db):
+    """The identification half-symbol [w, w + L) of each row, mixed to DC and with its group's residual offset
+    removed (``ident`` (B, L)); the metric M = |P|²/R² (0 where R = 0) and the SNR √M/(1 − √M) in dB."""
+    n_lanes = residual.shape[0]
+    big_l = ident.shape[1]
+    derot = np.empty((n_lanes, big_l), dtype=np.complex128)
+    for g in range(n_lanes):
+        f = residual[g]
+        for n in range(big_l):
+            derot[g, n] = mix[lane_sb[g], n] * np.exp(-2j * np.pi * (f * n) / sample_rate)
+    for i in range(seg.shape[0]):
+        g = lane_key[i]
+        for n in range(big_l):
+            ident[i, n] = seg[i, h + n] * derot[g, n]
+        m = (p[i].real ** 2 + p[i].imag ** 2) / (r[i] * r[i]) if r[i] > 0 else 0.0
+        metric[i] = m
+        s = math.sqrt(max(m, 0.0))
+        lin = s / max(1.0 - s, 1e-300) if s < 1.0 else math.inf
+        snr_db[i] = 10.0 * math.log10(lin) if lin > 0.0 else -math.inf
+
+
+@njit(cache=True)
+def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energies):
+    """Algorithm 1's extraction on each row (``identify.matching_pursuit``): ``spec`` (B, n_fft) the zero-padded
+    DFT of ``c`` (B, M) (both overwritten: residual and its spectrum); writes the dictionary index ``grid``
+    (B, I) of each component on the 1/``grid_n`` frequency grid, its amplitude ``amp`` and the residual energy
+    ``energies`` (B, I + 1) after 0..I components."""
+    b, m_sc = c.shape
+    n_fft = spec.shape[1]
+    scale = grid_n / n_fft
+    gmask = grid_n - 1
+    inv_m = 1.0 / m_sc
+    for row in range(b):
+        energy = 0.0
+        for m in range(m_sc):
+            x = c[row, m]
+            energy += x.real * x.real + x.imag * x.imag
+        energies[row, 0] = energy
+        for i in range(1, max_components + 1):
+            k = 0
+            best = -1.0
+            for q in range(n_fft):
+                x = spec[row, q]
+                v = x.real * x.real + x.imag * x.imag
+                if v > best:
+                    best, k = v, q
+            left = abs(spec[row, (k - 1) % n_fft])
+            centre = abs(spec[row, k])
+            right = abs(spec[row, (k + 1) % n_fft])
+            denom = left - 2 * centre + right
+            shift = 0.5 * (left - right) / denom if denom < 0 else 0.0  # parabola, |shift| <= 1/2
+            g = int((k + shift) * scale + 0.5) & gmask
+            a_hat = 0j
+            for m in range(m_sc):
+                a_hat += c[row, m] * table[g, m].conjugate()
+            a_hat = a_hat * inv_m
+            if i < max_components:  # the residual and its spectrum feed the next component only
+                for m in range(m_sc):
+                    c[row, m] -= a_hat * table[g, m]
+                for q in range(n_fft):
+                    spec[row, q] -= a_hat * table_spec[g, q]
+            energy = energy - m_sc * (a_hat.real * a_hat.real + a_hat.imag * a_hat.imag)
+            energies[row, i] = energy
+            grid[row, i - 1] = g
+            amp[row, i - 1] = a_hat
+
+
+@njit(cache=True)
+def bic_order(energies, m_sc, grid, grid_n, amp, freq, count, bic, noise):
+    """BIC(i) = 2 i log M + M log(E_i / M) over 0..I components, the model order at its (first) minimum, the
+    frequencies f̂ = grid / grid_n of the supported components (NaN beyond, amplitudes 0) and the noise level
+    E_count / (M − count)."""
+    b, n1 = energies.shape
+    log_m = math.log(m_sc)
+    for row in range(b):
+        k = 0
+        for i in range(n1):
+            v = 2 * log_m * i + m_sc * math.log(max(energies[row, i] / m_sc, 1e-300))
+            bic[row, i] = v
+            if v < bic[row, k]:
+                k = i
+        count[row] = k
+        for i in range(n1 - 1):
+            if i < k:
+                freq[row, i] = grid[row, i] * (1.0 / grid_n)
+            else:
+                freq[row, i] = np.nan
+                amp[row, i] = 0.0
+        noise[row] = energies[row, k] / max(m_sc - k, 1)
+
+
+@njit(cache=True)
+def assign_rows(freq, amp, noise, shift_table, sbi, n_cs_max, big_l, m_sc, snr_gate, eps, gamma, best):
+    """Nearest assigned cyclic shift of each component (``identify.assign_shifts``), ε̂ = −L (f − η̂/n_cs_max)
+    (NaN where absent), γ̂ = 20 log10 |â|, and per UE slot the strongest component heard (−1 if none; with
+    ``snr_gate`` not NaN only components of post-de-spreading SNR ≥ it, ``identify.component_snr_db``)."""
+    b, n_i = freq.shape
+    n_u = shift_table.shape[1]
+    gated = not math.isnan(snr_gate)
+    slot = np.empty(n_i, dtype=np.int64)
+    for row in range(b):
+        shifts = shift_table[sbi[row]]
+        for i in range(n_i):
+            f = freq[row, i]
+            s = 0
+            dmin = math.inf
+            chosen = math.nan
+            for u in range(n_u):
+                d = f - shifts[u] / n_cs_max
+                d = (d + 0.5) % 1.0 - 0.5
+                dist = math.inf if math.isnan(d) else abs(d)
+                if u == 0:
+                    chosen = d
+                if dist < dmin:
+                    dmin, s, chosen = dist, u, d
+            slot[i] = -1 if math.isnan(f) else s
+            eps[row, i] = -big_l * chosen
+            a = abs(amp[row, i])
+            gamma[row, i] = 20.0 * math.log10(a) if a > 0.0 else -math.inf
+        for u in range(n_u):
+            j = 0
+            top = -math.inf
+            for i in range(n_i):
+                heard = slot[i] == u
+                if heard and gated:
+                    a = abs(amp[row, i])
+                    csnr = 10.0 * math.log10(m_sc * a * a / max(noise[row], 1e-300)) if a > 0.0 else -math.inf
+                    heard = csnr >= snr_gate
+                score = abs(amp[row, i]) if heard else -1.0
+                if score > top:
+                    top, j = score, i
+            best[row, u] = j if top >= 0 else -1
