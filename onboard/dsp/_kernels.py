@@ -38,10 +38,14 @@ def gather_rows(out, rows, pos, buf, hist, rot, lane_key):
         r = rows[i]
         q = pos[i]
         g = lane_key[r]
-        for n in range(w):
-            s = q + n
-            x = buf[s - h] if s >= h else hist[s]
-            out[r, n] = x * rot[g, n]
+        if q >= h:  # the common case: the window lies in the new buffer
+            for n in range(w):
+                out[r, n] = buf[q - h + n] * rot[g, n]
+        else:
+            for n in range(w):
+                s = q + n
+                x = buf[s - h] if s >= h else hist[s]
+                out[r, n] = x * rot[g, n]
 
 
 @njit(cache=True)
@@ -119,6 +123,7 @@ def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energ
     scale = grid_n / n_fft
     gmask = grid_n - 1
     inv_m = 1.0 / m_sc
+    mag = np.empty(n_fft)
     for row in range(b):
         energy = 0.0
         for m in range(m_sc):
@@ -126,16 +131,17 @@ def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energ
             energy += x.real * x.real + x.imag * x.imag
         energies[row, 0] = energy
         for i in range(1, max_components + 1):
-            k = 0
-            best = -1.0
             for q in range(n_fft):
                 x = spec[row, q]
-                v = x.real * x.real + x.imag * x.imag
-                if v > best:
-                    best, k = v, q
-            left = abs(spec[row, (k - 1) % n_fft])
-            centre = abs(spec[row, k])
-            right = abs(spec[row, (k + 1) % n_fft])
+                mag[q] = x.real * x.real + x.imag * x.imag  # |X|²: the peak search needs no square root
+            k = 0
+            top = mag[0]
+            for q in range(1, n_fft):
+                if mag[q] > top:
+                    top, k = mag[q], q
+            left = math.sqrt(mag[(k - 1) % n_fft])
+            centre = math.sqrt(top)
+            right = math.sqrt(mag[(k + 1) % n_fft])
             denom = left - 2 * centre + right
             shift = 0.5 * (left - right) / denom if denom < 0 else 0.0  # parabola, |shift| <= 1/2
             g = int((k + shift) * scale + 0.5) & gmask
@@ -187,6 +193,7 @@ def assign_rows(freq, amp, noise, shift_table, sbi, n_cs_max, big_l, m_sc, snr_g
     n_u = shift_table.shape[1]
     gated = not math.isnan(snr_gate)
     slot = np.empty(n_i, dtype=np.int64)
+    mag = np.empty(n_i)
     for row in range(b):
         shifts = shift_table[sbi[row]]
         for i in range(n_i):
@@ -205,17 +212,17 @@ def assign_rows(freq, amp, noise, shift_table, sbi, n_cs_max, big_l, m_sc, snr_g
             slot[i] = -1 if math.isnan(f) else s
             eps[row, i] = -big_l * chosen
             a = abs(amp[row, i])
+            mag[i] = a
             gamma[row, i] = 20.0 * math.log10(a) if a > 0.0 else -math.inf
+            if gated and slot[i] >= 0:
+                csnr = 10.0 * math.log10(m_sc * a * a / max(noise[row], 1e-300)) if a > 0.0 else -math.inf
+                if not csnr >= snr_gate:
+                    slot[i] = -1  # not heard
         for u in range(n_u):
             j = 0
             top = -math.inf
             for i in range(n_i):
-                heard = slot[i] == u
-                if heard and gated:
-                    a = abs(amp[row, i])
-                    csnr = 10.0 * math.log10(m_sc * a * a / max(noise[row], 1e-300)) if a > 0.0 else -math.inf
-                    heard = csnr >= snr_gate
-                score = abs(amp[row, i]) if heard else -1.0
+                score = mag[i] if slot[i] == u else -1.0
                 if score > top:
                     top, j = score, i
             best[row, u] = j if top >= 0 else -1
