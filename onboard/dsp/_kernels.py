@@ -226,3 +226,51 @@ def assign_rows(freq, amp, noise, shift_table, sbi, n_cs_max, big_l, m_sc, snr_g
                 if score > top:
                     top, j = score, i
             best[row, u] = j if top >= 0 else -1
+
+
+@njit(cache=True)
+def select_measurements(rows, best, ant, sbi, win, gamma, eps, snr_db, metric, ue_rank, eta_table, buf_start,
+                        buf_time, sample_rate, n_ant, n_sb):
+    """The measurements of the accepted ``rows`` of a batch, one per UE heard (``best`` ≥ 0), as columns in the
+    order :meth:`SrsReceiver.process` returns them (window, antenna, subband, UE id): capture time, window relative
+    to the buffer, antenna, subband, flat (subband, shift slot) index, η, γ̂, ε̂, SNR, M[n0]."""
+    n_u = best.shape[1]
+    n_ue = ue_rank.max() + 1
+    count = 0
+    for i in range(rows.shape[0]):
+        for u in range(n_u):
+            if best[rows[i], u] >= 0:
+                count += 1
+    rr = np.empty(count, dtype=np.int64)
+    ss = np.empty(count, dtype=np.int64)
+    key = np.empty(count, dtype=np.int64)
+    k = 0
+    lo = win.min() if win.shape[0] else 0
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for u in range(n_u):
+            if best[r, u] >= 0:
+                rr[k], ss[k] = r, u
+                key[k] = (((win[r] - lo) * n_ant + ant[r]) * n_sb + sbi[r]) * n_ue + ue_rank[sbi[r], u]
+                k += 1
+    order = np.argsort(key, kind="mergesort")
+    times = np.empty(count)
+    rel = np.empty(count, dtype=np.int64)
+    a_out = np.empty(count, dtype=np.int64)
+    sb_out = np.empty(count, dtype=np.int64)
+    flat = np.empty(count, dtype=np.int64)
+    eta = np.empty(count, dtype=np.int64)
+    g_out = np.empty(count)
+    e_out = np.empty(count)
+    s_out = np.empty(count)
+    m_out = np.empty(count)
+    for k in range(count):
+        o = order[k]
+        r, u = rr[o], ss[o]
+        j = best[r, u]
+        b = sbi[r]
+        rel[k] = win[r] - buf_start
+        times[k] = buf_time + rel[k] / sample_rate
+        a_out[k], sb_out[k], flat[k], eta[k] = ant[r], b, b * n_u + u, eta_table[b, u]
+        g_out[k], e_out[k], s_out[k], m_out[k] = gamma[r, j], eps[r, j], snr_db[r], metric[r]
+    return times, rel, a_out, sb_out, flat, eta, g_out, e_out, s_out, m_out

@@ -20,6 +20,7 @@ acquisitions, losses, gaps and measurements.
 
 from __future__ import annotations
 
+import math
 import operator
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -285,6 +286,7 @@ class SrsReceiver:
             self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
             self._eta_table[sb.index, : len(sb.shifts)] = sb.shifts
             self._ue_table[sb.index, : len(sb.shifts)] = sb.ue_ids
+        self._ue_flat = self._ue_table.ravel()
         ranks = {u: i for i, u in enumerate(sorted(u.ue_id for u in ues))}
         self._ue_rank = np.array([[ranks.get(u, -1) for u in row] for row in self._ue_table], dtype=np.int64)
         n = np.arange(self.half)
@@ -416,7 +418,7 @@ class SrsReceiver:
                         continue
                     step = tr.period + tr.rate
                     last_lo = ext_end - 2 * self.half + self._cp_half  # latest window whose samples are all held
-                    count = int(np.floor((last_lo - tr.position + 0.5) / step)) + 1
+                    count = math.floor((last_lo - tr.position + 0.5) / step) + 1
                     if count <= 0:
                         continue
                     w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
@@ -434,8 +436,9 @@ class SrsReceiver:
             if not wins:
                 return out
             win = np.concatenate(wins)
-            ant = np.concatenate([np.full(n, a, dtype=np.int64) for a, _, n, _ in lanes])
-            sbi = np.concatenate([np.full(n, b, dtype=np.int64) for _, b, n, _ in lanes])
+            sizes = [n for _, _, n, _ in lanes]
+            ant = np.repeat(np.array([a for a, _, _, _ in lanes], dtype=np.int64), sizes)
+            sbi = np.repeat(np.array([b for _, b, _, _ in lanes], dtype=np.int64), sizes)
             res = self._process_windows(ext, ext_start, ant, sbi, win)
             accepted_rows = res.count > 0
             accepted_all = accepted_rows.tolist()
@@ -686,21 +689,16 @@ class SrsReceiver:
         ``sbi`` and ``win`` give antenna, subband and window start of every row of ``res``."""
         if rows.size == 0:
             return
-        best = res.best[rows]
-        rr, ss = np.nonzero(best >= 0)  # per row, the UEs in the order of their shifts
-        if rr.size == 0:
+        cols = _k.select_measurements(rows, res.best, ant, sbi, win, res.gamma, res.eps, res.snr_db, res.metric,
+                                      self._ue_rank, self._eta_table, self._buf_start, self._buf_time,
+                                      self.sample_rate, self._n_ant, len(self.subbands))  # fmt: skip
+        if cols[0].size == 0:
             return
-        rk, jk = rows[rr], best[rr, ss]
-        sbk, ak = sbi[rk], ant[rk]
-        rel = win[rk] - self._buf_start
-        order = np.lexsort((self._ue_rank[sbk, ss], sbk, ak, rel))  # the order process() returns them in
-        rk, jk, ss, sbk, ak, rel = rk[order], jk[order], ss[order], sbk[order], ak[order], rel[order]
-        times = self._buf_time + rel / self.sample_rate
         self._unsorted |= bool(out)
-        out.extend(map(_measurements, zip(times.tolist(), rel.tolist(), ak.tolist(), sbk.tolist(),
-                                          self._ue_table[sbk, ss].tolist(), self._eta_table[sbk, ss].tolist(),
-                                          res.gamma[rk, jk].tolist(), res.eps[rk, jk].tolist(),
-                                          res.snr_db[rk].tolist(), res.metric[rk].tolist())))  # fmt: skip
+        t, rel, a, sb, flat, eta, gamma, eps, snr, metric = cols
+        out.extend(map(_measurements, zip(t.tolist(), rel.tolist(), a.tolist(), sb.tolist(),
+                                          self._ue_flat[flat].tolist(), eta.tolist(), gamma.tolist(), eps.tolist(),
+                                          snr.tolist(), metric.tolist())))  # fmt: skip
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
