@@ -30,7 +30,7 @@ def gather_rows(out, rows, pos, buf, hist, rot, lane_key):
     """out[r] = samples [pos[i], pos[i] + W) of one antenna × rot[lane_key[r]] for r = rows[i].
 
     ``pos`` is relative to the start of ``hist`` (the kept history, then ``buf``: the antenna's new buffer);
-    ``rot`` (G, W) the per-group rotation e^{−j2π f n / fs} removing the prior frequency offset.
+    ``rot`` (G, W) the per-group rotation (:func:`rotations`).
     """
     h = hist.shape[0]
     w = out.shape[1]
@@ -38,14 +38,26 @@ def gather_rows(out, rows, pos, buf, hist, rot, lane_key):
         r = rows[i]
         q = pos[i]
         g = lane_key[r]
-        if q >= h:  # the common case: the window lies in the new buffer
+        if q >= h:  # the common case: the window lies in the new buffer (row views: a vectorised loop)
+            src, rr, o = buf[q - h : q - h + w], rot[g], out[r]
             for n in range(w):
-                out[r, n] = buf[q - h + n] * rot[g, n]
+                o[n] = src[n] * rr[n]
         else:
             for n in range(w):
                 s = q + n
                 x = buf[s - h] if s >= h else hist[s]
                 out[r, n] = x * rot[g, n]
+
+
+@njit(cache=True)
+def rotations(freq, width, sample_rate):
+    """(G, width) e^{−j2π f_g n / fs}: removes each group's frequency offset f_g (Hz) from a window."""
+    rot = np.empty((freq.shape[0], width), dtype=np.complex128)
+    for g in range(freq.shape[0]):
+        f = freq[g]
+        for n in range(width):
+            rot[g, n] = np.exp(-2j * np.pi * (f * n) / sample_rate)
+    return rot
 
 
 @njit(cache=True)
@@ -94,13 +106,11 @@ def lane_residual(p, lane_key, n_lanes, big_l, sample_rate):
 def ident_rows(seg, h, mix, lane_sb, residual, lane_key, sample_rate, p, r, ident, metric, snr_db):
     """The identification half-symbol [w, w + L) of each row, mixed to DC and with its group's residual offset
     removed (``ident`` (B, L)); the metric M = |P|²/R² (0 where R = 0) and the SNR √M/(1 − √M) in dB."""
-    n_lanes = residual.shape[0]
     big_l = ident.shape[1]
-    derot = np.empty((n_lanes, big_l), dtype=np.complex128)
-    for g in range(n_lanes):
-        f = residual[g]
+    derot = rotations(residual, big_l, sample_rate)
+    for g in range(residual.shape[0]):
         for n in range(big_l):
-            derot[g, n] = mix[lane_sb[g], n] * np.exp(-2j * np.pi * (f * n) / sample_rate)
+            derot[g, n] = mix[lane_sb[g], n] * derot[g, n]
     for i in range(seg.shape[0]):
         g = lane_key[i]
         for n in range(big_l):
@@ -125,14 +135,15 @@ def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energ
     inv_m = 1.0 / m_sc
     mag = np.empty(n_fft)
     for row in range(b):
+        res, sp = c[row], spec[row]  # row views: the loops below vectorise
         energy = 0.0
         for m in range(m_sc):
-            x = c[row, m]
+            x = res[m]
             energy += x.real * x.real + x.imag * x.imag
         energies[row, 0] = energy
         for i in range(1, max_components + 1):
             for q in range(n_fft):
-                x = spec[row, q]
+                x = sp[q]
                 mag[q] = x.real * x.real + x.imag * x.imag  # |X|²: the peak search needs no square root
             k = 0
             top = mag[0]
@@ -145,15 +156,16 @@ def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energ
             denom = left - 2 * centre + right
             shift = 0.5 * (left - right) / denom if denom < 0 else 0.0  # parabola, |shift| <= 1/2
             g = int((k + shift) * scale + 0.5) & gmask
+            atom, atom_spec = table[g], table_spec[g]
             a_hat = 0j
             for m in range(m_sc):
-                a_hat += c[row, m] * table[g, m].conjugate()
+                a_hat += res[m] * atom[m].conjugate()
             a_hat = a_hat * inv_m
             if i < max_components:  # the residual and its spectrum feed the next component only
                 for m in range(m_sc):
-                    c[row, m] -= a_hat * table[g, m]
+                    res[m] -= a_hat * atom[m]
                 for q in range(n_fft):
-                    spec[row, q] -= a_hat * table_spec[g, q]
+                    sp[q] -= a_hat * atom_spec[q]
             energy = energy - m_sc * (a_hat.real * a_hat.real + a_hat.imag * a_hat.imag)
             energies[row, i] = energy
             grid[row, i - 1] = g

@@ -25,6 +25,7 @@ import operator
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import repeat
 from typing import NamedTuple
 
 import numpy as np
@@ -89,7 +90,7 @@ class Measurement(NamedTuple):
     metric: float = float("nan")
 
 
-_measurements = Measurement._make  # from an iterable of the ten fields, in order
+_tuple_new = tuple.__new__  # Measurement from the ten fields in order, called from C: map(_tuple_new, repeat(...))
 
 
 @dataclass(frozen=True)
@@ -623,8 +624,7 @@ class SrsReceiver:
         removed and channelised to their subband, and their P and R."""
         big_l = self.half
         # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
-        n = np.arange(2 * big_l)
-        rot = np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)
+        rot = _k.rotations(np.asarray(prior, dtype=float), 2 * big_l, self.sample_rate)
         seg = ext.gather(ant, win - self._cp_half, 2 * big_l, rot, lane_key)
         # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
         # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
@@ -696,9 +696,9 @@ class SrsReceiver:
             return
         self._unsorted |= bool(out)
         t, rel, a, sb, flat, eta, gamma, eps, snr, metric = cols
-        out.extend(map(_measurements, zip(t.tolist(), rel.tolist(), a.tolist(), sb.tolist(),
-                                          self._ue_flat[flat].tolist(), eta.tolist(), gamma.tolist(), eps.tolist(),
-                                          snr.tolist(), metric.tolist())))  # fmt: skip
+        fields = zip(t.tolist(), rel.tolist(), a.tolist(), sb.tolist(), self._ue_flat[flat].tolist(), eta.tolist(),
+                     gamma.tolist(), eps.tolist(), snr.tolist(), metric.tolist())  # fmt: skip
+        out.extend(map(_tuple_new, repeat(Measurement), fields))
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
