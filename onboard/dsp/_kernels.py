@@ -141,13 +141,13 @@ def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energ
             x = res[m]
             energy += x.real * x.real + x.imag * x.imag
         energies[row, 0] = energy
+        for q in range(n_fft):
+            x = sp[q]
+            mag[q] = x.real * x.real + x.imag * x.imag  # |X|²: the peak search needs no square root
         for i in range(1, max_components + 1):
-            for q in range(n_fft):
-                x = sp[q]
-                mag[q] = x.real * x.real + x.imag * x.imag  # |X|²: the peak search needs no square root
             k = 0
             top = mag[0]
-            for q in range(1, n_fft):
+            for q in range(1, n_fft):  # the first bin holding the maximum (as np.argmax)
                 if mag[q] > top:
                     top, k = mag[q], q
             left = math.sqrt(mag[(k - 1) % n_fft])
@@ -165,7 +165,9 @@ def mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energ
                 for m in range(m_sc):
                     res[m] -= a_hat * atom[m]
                 for q in range(n_fft):
-                    sp[q] -= a_hat * atom_spec[q]
+                    x = sp[q] - a_hat * atom_spec[q]
+                    sp[q] = x
+                    mag[q] = x.real * x.real + x.imag * x.imag
             energy = energy - m_sc * (a_hat.real * a_hat.real + a_hat.imag * a_hat.imag)
             energies[row, i] = energy
             grid[row, i - 1] = g
