@@ -26,17 +26,22 @@ _TWO_PI = 2.0 * math.pi
 
 
 @njit(cache=True)
-def gather_rows(out, rows, pos, buf, hist, rot, lane_key):
-    """out[r] = samples [pos[i], pos[i] + W) of one antenna × rot[lane_key[r]] for r = rows[i].
+def gather_rows(out, ant, a, first, start, buf, hist, rot, lane_key):
+    """out[r] = samples [first[r], first[r] + W) of antenna ``a`` × rot[lane_key[r]] for every row r with
+    ant[r] == a (other rows untouched).
 
-    ``pos`` is relative to the start of ``hist`` (the kept history, then ``buf``: the antenna's new buffer);
-    ``rot`` (G, W) the per-group rotation (:func:`rotations`).
+    ``first`` is absolute, ``start`` the absolute index of the kept history ``hist`` (then ``buf``: the antenna's
+    new buffer); ``rot`` (G, W) the per-group rotation (:func:`rotations`). Raises IndexError for a window beyond
+    the samples held.
     """
     h = hist.shape[0]
     w = out.shape[1]
-    for i in range(rows.shape[0]):
-        r = rows[i]
-        q = pos[i]
+    for r in range(out.shape[0]):
+        if ant[r] != a:
+            continue
+        q = first[r] - start
+        if q < 0 or q + w > h + buf.shape[0]:
+            raise IndexError("an SRS window reaches beyond the samples held")
         g = lane_key[r]
         if q >= h:  # the common case: the window lies in the new buffer (row views: a vectorised loop)
             src, rr, o = buf[q - h : q - h + w], rot[g], out[r]
@@ -113,13 +118,31 @@ def ident_rows(seg, h, mix, lane_sb, residual, lane_key, sample_rate, p, r, iden
             derot[g, n] = mix[lane_sb[g], n] * derot[g, n]
     for i in range(seg.shape[0]):
         g = lane_key[i]
+        src, d, o = seg[i, h : h + big_l], derot[g], ident[i]
         for n in range(big_l):
-            ident[i, n] = seg[i, h + n] * derot[g, n]
+            o[n] = src[n] * d[n]
         m = (p[i].real ** 2 + p[i].imag ** 2) / (r[i] * r[i]) if r[i] > 0 else 0.0
         metric[i] = m
         s = math.sqrt(max(m, 0.0))
         lin = s / max(1.0 - s, 1e-300) if s < 1.0 else math.inf
         snr_db[i] = 10.0 * math.log10(lin) if lin > 0.0 else -math.inf
+
+
+@njit(cache=True)
+def despread_rows(x, despread, sbi, n_fft):
+    """c[m] = X[m] · r̄*[m] √M / L for m < M (``identify.despread`` on the comb bins of the half-symbol DFT ``x``),
+    and c zero-padded to ``n_fft`` for the DFT that starts Matching Pursuit."""
+    b = x.shape[0]
+    m_sc = despread.shape[1]
+    c = np.empty((b, m_sc), dtype=np.complex128)
+    pad = np.zeros((b, n_fft), dtype=np.complex128)
+    for i in range(b):
+        d = despread[sbi[i]]
+        for m in range(m_sc):
+            v = x[i, m] * d[m]
+            c[i, m] = v
+            pad[i, m] = v
+    return c, pad
 
 
 @njit(cache=True)
@@ -288,3 +311,24 @@ def select_measurements(rows, best, ant, sbi, win, gamma, eps, snr_db, metric, u
         a_out[k], sb_out[k], flat[k], eta[k] = ant[r], b, b * n_u + u, eta_table[b, u]
         g_out[k], e_out[k], s_out[k], m_out[k] = gamma[r, j], eps[r, j], snr_db[r], metric[r]
     return times, rel, a_out, sb_out, flat, eta, g_out, e_out, s_out, m_out
+
+
+@njit(cache=True)
+def identify_rows(c, spec, table, table_spec, max_components, grid_n, shift_table, sbi, n_cs_max, big_l, snr_gate):
+    """:func:`mp_rows`, :func:`bic_order` and :func:`assign_rows` on a batch (``c`` and ``spec`` overwritten):
+    returns the model order (B,), ε̂ and γ̂ (B, I) and the strongest component per UE slot (B, U)."""
+    b, m_sc = c.shape
+    grid = np.empty((b, max_components), dtype=np.int64)
+    amp = np.empty((b, max_components), dtype=np.complex128)
+    energies = np.empty((b, max_components + 1))
+    mp_rows(c, spec, table, table_spec, max_components, grid_n, grid, amp, energies)
+    freq = np.empty((b, max_components))
+    count = np.empty(b, dtype=np.int64)
+    bic = np.empty((b, max_components + 1))
+    noise = np.empty(b)
+    bic_order(energies, m_sc, grid, grid_n, amp, freq, count, bic, noise)
+    eps = np.empty((b, max_components))
+    gamma = np.empty((b, max_components))
+    best = np.empty((b, shift_table.shape[1]), dtype=np.int64)
+    assign_rows(freq, amp, noise, shift_table, sbi, n_cs_max, big_l, m_sc, snr_gate, eps, gamma, best)
+    return count, eps, gamma, best

@@ -35,7 +35,7 @@ from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
 
 from . import _kernels as _k
 from .channelise import BandFilter, Subband, band_mask, build_subbands
-from .identify import matching_pursuit
+from .identify import _ATOM_GRID, _atom_spectra, _atoms
 from .sync import find_first
 from .track import Tracker
 
@@ -156,13 +156,8 @@ class _Ext:
         """(B, width) windows: row r holds antenna ant[r] from absolute index first[r], times rot[key[r]] (the
         per-group rotation (G, width) removing a prior frequency offset)."""
         out = np.empty((len(first), width), dtype=complex)
-        p = first - self.start
-        if p.size and (p.min() < 0 or p.max() + width > self.end - self.start):
-            raise IndexError(f"windows [{p.min()}, {p.max() + width}) beyond the {self.end - self.start} samples held")
         for a in range(len(self.bufs)):
-            rows = np.flatnonzero(ant == a)
-            if rows.size:
-                _k.gather_rows(out, rows, p[rows], self.bufs[a], self.hist[a], rot, key)
+            _k.gather_rows(out, ant, a, first, self.start, self.bufs[a], self.hist[a], rot, key)
         return out
 
 
@@ -670,16 +665,16 @@ class SrsReceiver:
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
         _k.ident_rows(seg, h, self._mix, lane_sb, residual, lane_key, self.sample_rate, p, r, ident, metric, snr_db)
         cfo = (prior + residual)[lane_key]
-        c = scipy.fft.fft(ident, axis=1, overwrite_x=True)[:, :m_sc] * self._despread[sbi]  # de-spread c[m]
-        comp = matching_pursuit(c, big_l, self.max_components, self.oversample)
-        n_i = self.max_components
-        eps, gamma = np.empty((b, n_i)), np.empty((b, n_i))
-        best = np.empty((b, len(self._slots)), dtype=np.int64)
+        x = scipy.fft.fft(ident, axis=1, overwrite_x=True)
+        c, pad = _k.despread_rows(x, self._despread, sbi, big_l * self.oversample)  # de-spread c[m] (§IV-B)
+        spec = scipy.fft.fft(pad, axis=1, overwrite_x=True)
         gate = np.nan if self.component_snr_db is None else self.component_snr_db
-        # the strongest component of each UE (paper §IV-D), among those heard (above the component SNR gate)
-        _k.assign_rows(comp.freq, comp.amp, comp.noise, self._shift_table, sbi, self.subbands[0].n_cs_max, big_l,
-                       m_sc, gate, eps, gamma, best)  # fmt: skip
-        return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
+        # Matching Pursuit, BIC, and the strongest component of each UE (paper §IV-D) among those heard (above
+        # the component SNR gate)
+        count, eps, gamma, best = _k.identify_rows(
+            c, spec, _atoms(m_sc), _atom_spectra(m_sc, big_l * self.oversample), self.max_components, _ATOM_GRID,
+            self._shift_table, sbi, self.subbands[0].n_cs_max, big_l, gate)  # fmt: skip
+        return _Batch(count=count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
                       gamma=gamma, eps=eps)  # fmt: skip
 
     def _measurements_rows(
