@@ -267,6 +267,7 @@ class SrsReceiver:
             raise ValueError(f"n_rb_grid = {n_rb_grid} does not fit the {self.fft_size}-point FFT")
         self.half = self.fft_size // 2  # L
         self.slot_samples = samples_per_slot(self.fft_size, self.mu)
+        self._cp_half = self.subbands[0].cp // 2  # a window starts this far into the CP of its symbol
         if numtaps is None:
             numtaps = 2 * round(0.19 * self.fft_size) + 1
         self.filters = [BandFilter(sb, sample_rate, self.mu, numtaps) for sb in self.subbands]
@@ -380,12 +381,8 @@ class SrsReceiver:
         lo = window - self._cp_half
         return lo, lo + 2 * self.half
 
-    @property
-    def _cp_half(self) -> int:
-        return self.subbands[0].cp // 2
-
     def _run(self, ext: _Ext, ext_start: int) -> list[Measurement]:
-        ext_end = ext.end
+        ext_end, cp_half = ext.end, self._cp_half
         out: list[Measurement] = []
         for _round in range(4096):  # bounded: each round finishes, changes a lane's mode or advances a young track
             # acquisition on every lane that is not tracking: search each, then identify the detections together
@@ -405,7 +402,7 @@ class SrsReceiver:
                 for sb in self.subbands:
                     tr = self._lanes[a][sb.index].tracker
                     lane = self._lanes[a][sb.index]
-                    while tr.locked and self._segment_bounds(tr.window())[0] < ext_start:
+                    while tr.locked and round(tr.position) - cp_half < ext_start:  # _segment_bounds(window)[0]
                         if lane.tentative:
                             self._confirm(lane, a, sb.index, False, out)
                         else:
@@ -413,12 +410,12 @@ class SrsReceiver:
                     if not tr.locked:
                         continue
                     step = tr.period + tr.rate
-                    last_lo = ext_end - 2 * self.half + self._cp_half  # latest window whose samples are all held
+                    last_lo = ext_end - 2 * self.half + cp_half  # latest window whose samples are all held
                     count = math.floor((last_lo - tr.position + 0.5) / step) + 1
                     if count <= 0:
                         continue
                     w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
-                    w = w[w - self._cp_half + 2 * self.half <= ext_end]
+                    w = w[w - cp_half + 2 * self.half <= ext_end]
                     # extrapolate a track only so far before correcting it; a tentative one waits for its
                     # confirmation; a young one (no drift learnt yet) keeps only the occasions whose extrapolated
                     # window is the one its filter, updated occasion by occasion, would have chosen
