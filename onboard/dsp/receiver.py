@@ -297,9 +297,11 @@ class SrsReceiver:
             ("buffers", "samples", "occasions", "detections", "rejections", "acquisitions", "losses", "gaps",
              "measurements"), 0)  # fmt: skip
         self._n_ant: int | None = None
+        self._buf_start, self._buf_time = 0, 0.0  # stream index and vehicle time of the current buffer
         self._unsorted = False  # measurements of this process() call appended out of order
         self._next_time: float | None = None
         self._reset_stream(0.0)
+        self._warm_up()
 
     # ------------------------------------------------------------------ public
     def pop_events(self) -> list[SyncEvent]:
@@ -355,6 +357,21 @@ class SrsReceiver:
         return out
 
     # ------------------------------------------------------------------ internals
+    def _warm_up(self) -> None:
+        """Run the compiled window batch once on a silent window, so that numba loads its cache (or, in a fresh
+        checkout, compiles the kernels: ~8 s) when the receiver is made rather than at the first buffer of a
+        stream that must keep up in real time."""
+        one, zero = np.ones(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        ext = _Ext([np.zeros(0, dtype=complex)], [np.zeros(4 * self.fft_size, dtype=complex)], 0)
+        win = one * self.fft_size
+        res = self._process_windows(ext, 0, zero, zero, win, prior=np.zeros(1), group=zero)
+        saved = self._n_ant, self._buf_start, self._buf_time, self._unsorted
+        self._n_ant, self._buf_start, self._buf_time = 1, 0, 0.0
+        try:
+            self._measurements_rows(zero, zero, win, zero, res, [])
+        finally:
+            self._n_ant, self._buf_start, self._buf_time, self._unsorted = saved
+
     def _reset_stream(self, capture_time: float) -> None:
         self._stream_pos = 0
         n_ant = self._n_ant or 0
