@@ -97,3 +97,13 @@ def test_mission_captures_measurements_equal_the_numpy_formulation():
     caps = [(c, float(k)) for k, c in enumerate(captures)]
     assert _compare(caps, cfgs) > 1000
     assert _compare(caps, cfgs, component_snr_db=28.0) > 300  # the gate drops some, keeps others
+
+
+def test_receiver_warms_every_kernel_up_when_made():
+    """A fresh checkout compiles the kernels (~7 s): when the receiver is made, not at the first buffer."""
+    from onboard.dsp import _kernels
+
+    SrsReceiver([UeSrs(u, c) for u, c in six_ue_configs()], FS, bench_dsp.N_RB_GRID)
+    names = ("rotations", "gather_rows", "mask_bins", "half_correlation_rows", "lane_residual", "ident_rows",
+             "despread_rows", "identify_rows", "select_measurements")  # what the receiver calls  # fmt: skip
+    assert [n for n in names if not getattr(_kernels, n).signatures] == []
