@@ -20,19 +20,23 @@ acquisitions, losses, gaps and measurements.
 
 from __future__ import annotations
 
+import math
 import operator
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import repeat
+from typing import NamedTuple
 
 import numpy as np
 import scipy.fft
 
 from onboard.nr import SrsConfig, fft_size_for, samples_per_slot
 
+from . import _kernels as _k
 from .channelise import BandFilter, Subband, band_mask, build_subbands
-from .identify import assign_shifts, component_snr_db, matching_pursuit
-from .sync import cfo_from_p, find_first, snr_from_metric
+from .identify import _ATOM_GRID, _atom_spectra, _atoms
+from .sync import find_first
 from .track import Tracker
 
 _ORDER = operator.attrgetter("sample_index", "antenna", "subband", "ue_id")
@@ -46,9 +50,9 @@ class UeSrs:
     srs: SrsConfig
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One UE seen on one antenna at one SRS occasion.
+class Measurement(NamedTuple):
+    """One UE seen on one antenna at one SRS occasion (an immutable named tuple: ~24 000 a second are made from a
+    continuous stream, and a tuple is built in C; change a field with ``m._replace(...)``).
 
     Attributes
     ----------
@@ -86,18 +90,7 @@ class Measurement:
     metric: float = float("nan")
 
 
-_new = object.__new__
-_set = object.__setattr__
-
-
-def _measurement(capture_time, sample_index, antenna, subband, ue_id, eta, gamma_db, epsilon, snr_db, metric
-                 ) -> Measurement:  # fmt: skip
-    """Measurement(...) without the frozen dataclass __init__ (half the cost; thousands per second are made)."""
-    m = _new(Measurement)
-    _set(m, "__dict__", {"capture_time": capture_time, "sample_index": sample_index, "antenna": antenna,
-                         "subband": subband, "ue_id": ue_id, "eta": eta, "gamma_db": gamma_db, "epsilon": epsilon,
-                         "snr_db": snr_db, "metric": metric})  # fmt: skip
-    return m
+_tuple_new = tuple.__new__  # Measurement from the ten fields in order, called from C: map(_tuple_new, repeat(...))
 
 
 @dataclass(frozen=True)
@@ -158,29 +151,13 @@ class _Ext:
             return self.hist[a][p:q]
         return np.concatenate((self.hist[a][p:], self.bufs[a][: q - self.h]))
 
-    def gather(self, ant: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
-        """(B, width) windows: row r holds antenna ant[r] from absolute index first[r]."""
+    def gather(self, ant: np.ndarray, first: np.ndarray, width: int, rot: np.ndarray, key: np.ndarray
+               ) -> np.ndarray:  # fmt: skip
+        """(B, width) windows: row r holds antenna ant[r] from absolute index first[r], times rot[key[r]] (the
+        per-group rotation (G, width) removing a prior frequency offset)."""
         out = np.empty((len(first), width), dtype=complex)
-        p = first - self.start
         for a in range(len(self.bufs)):
-            rows = np.flatnonzero(ant == a)
-            if rows.size == 0:
-                continue
-            pa = p[rows]
-            if pa.min() >= self.h:  # rows of a sliding-window view: whole rows copied, no (B, width) index
-                key = (a, width)
-                if key not in self._views:
-                    self._views[key] = np.lib.stride_tricks.sliding_window_view(self.bufs[a], width)
-                out[rows] = self._views[key][pa - self.h]
-                continue
-            for r, q in zip(rows.tolist(), pa.tolist()):  # windows reaching into the history: few
-                if q >= self.h:
-                    out[r] = self.bufs[a][q - self.h : q - self.h + width]
-                elif q + width <= self.h:
-                    out[r] = self.hist[a][q : q + width]
-                else:
-                    out[r, : self.h - q] = self.hist[a][q:]
-                    out[r, self.h - q :] = self.bufs[a][: q + width - self.h]
+            _k.gather_rows(out, ant, a, first, self.start, self.bufs[a], self.hist[a], rot, key)
         return out
 
 
@@ -290,6 +267,7 @@ class SrsReceiver:
             raise ValueError(f"n_rb_grid = {n_rb_grid} does not fit the {self.fft_size}-point FFT")
         self.half = self.fft_size // 2  # L
         self.slot_samples = samples_per_slot(self.fft_size, self.mu)
+        self._cp_half = self.subbands[0].cp // 2  # a window starts this far into the CP of its symbol
         if numtaps is None:
             numtaps = 2 * round(0.19 * self.fft_size) + 1
         self.filters = [BandFilter(sb, sample_rate, self.mu, numtaps) for sb in self.subbands]
@@ -305,6 +283,9 @@ class SrsReceiver:
             self._shift_table[sb.index, : len(sb.shifts)] = sb.shifts
             self._eta_table[sb.index, : len(sb.shifts)] = sb.shifts
             self._ue_table[sb.index, : len(sb.shifts)] = sb.ue_ids
+        self._ue_flat = self._ue_table.ravel()
+        ranks = {u: i for i, u in enumerate(sorted(u.ue_id for u in ues))}
+        self._ue_rank = np.array([[ranks.get(u, -1) for u in row] for row in self._ue_table], dtype=np.int64)
         n = np.arange(self.half)
         self._mix = np.stack([np.exp(-2j * np.pi * sb.k0_baseband * n / self.fft_size) for sb in self.subbands])
         self._band_mask = np.stack([band_mask(sb, self.fft_size) for sb in self.subbands])
@@ -316,8 +297,11 @@ class SrsReceiver:
             ("buffers", "samples", "occasions", "detections", "rejections", "acquisitions", "losses", "gaps",
              "measurements"), 0)  # fmt: skip
         self._n_ant: int | None = None
+        self._buf_start, self._buf_time = 0, 0.0  # stream index and vehicle time of the current buffer
+        self._unsorted = False  # measurements of this process() call appended out of order
         self._next_time: float | None = None
         self._reset_stream(0.0)
+        self._warm_up()
 
     # ------------------------------------------------------------------ public
     def pop_events(self) -> list[SyncEvent]:
@@ -362,15 +346,32 @@ class SrsReceiver:
         self._buf_start, self._buf_time = buf_start, capture_time
         ext_start = buf_start - len(self._history[0])
         ext = _Ext(self._history, arrays, ext_start)
+        self._unsorted = False
         out = self._run(ext, ext_start)
         self._stream_pos = buf_start + n
         self._next_time = capture_time + n / self.sample_rate
         self._trim_history(ext, ext_start)
         self.stats["measurements"] += len(out)
-        out.sort(key=_ORDER)
+        if self._unsorted:  # else one batch's measurements, already in this order
+            out.sort(key=_ORDER)
         return out
 
     # ------------------------------------------------------------------ internals
+    def _warm_up(self) -> None:
+        """Run the compiled window batch once on a silent window, so that numba loads its cache (or, in a fresh
+        checkout, compiles the kernels: ~8 s) when the receiver is made rather than at the first buffer of a
+        stream that must keep up in real time."""
+        one, zero = np.ones(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        ext = _Ext([np.zeros(0, dtype=complex)], [np.zeros(4 * self.fft_size, dtype=complex)], 0)
+        win = one * self.fft_size
+        res = self._process_windows(ext, 0, zero, zero, win, prior=np.zeros(1), group=zero)
+        saved = self._n_ant, self._buf_start, self._buf_time, self._unsorted
+        self._n_ant, self._buf_start, self._buf_time = 1, 0, 0.0
+        try:
+            self._measurements_rows(zero, zero, win, zero, res, [])
+        finally:
+            self._n_ant, self._buf_start, self._buf_time, self._unsorted = saved
+
     def _reset_stream(self, capture_time: float) -> None:
         self._stream_pos = 0
         n_ant = self._n_ant or 0
@@ -397,12 +398,8 @@ class SrsReceiver:
         lo = window - self._cp_half
         return lo, lo + 2 * self.half
 
-    @property
-    def _cp_half(self) -> int:
-        return self.subbands[0].cp // 2
-
     def _run(self, ext: _Ext, ext_start: int) -> list[Measurement]:
-        ext_end = ext.end
+        ext_end, cp_half = ext.end, self._cp_half
         out: list[Measurement] = []
         for _round in range(4096):  # bounded: each round finishes, changes a lane's mode or advances a young track
             # acquisition on every lane that is not tracking: search each, then identify the detections together
@@ -422,7 +419,7 @@ class SrsReceiver:
                 for sb in self.subbands:
                     tr = self._lanes[a][sb.index].tracker
                     lane = self._lanes[a][sb.index]
-                    while tr.locked and self._segment_bounds(tr.window())[0] < ext_start:
+                    while tr.locked and round(tr.position) - cp_half < ext_start:  # _segment_bounds(window)[0]
                         if lane.tentative:
                             self._confirm(lane, a, sb.index, False, out)
                         else:
@@ -430,12 +427,12 @@ class SrsReceiver:
                     if not tr.locked:
                         continue
                     step = tr.period + tr.rate
-                    last_lo = ext_end - 2 * self.half + self._cp_half  # latest window whose samples are all held
-                    count = int(np.floor((last_lo - tr.position + 0.5) / step)) + 1
+                    last_lo = ext_end - 2 * self.half + cp_half  # latest window whose samples are all held
+                    count = math.floor((last_lo - tr.position + 0.5) / step) + 1
                     if count <= 0:
                         continue
                     w = np.rint(tr.position + step * np.arange(count)).astype(np.int64)
-                    w = w[w - self._cp_half + 2 * self.half <= ext_end]
+                    w = w[w - cp_half + 2 * self.half <= ext_end]
                     # extrapolate a track only so far before correcting it; a tentative one waits for its
                     # confirmation; a young one (no drift learnt yet) keeps only the occasions whose extrapolated
                     # window is the one its filter, updated occasion by occasion, would have chosen
@@ -449,8 +446,9 @@ class SrsReceiver:
             if not wins:
                 return out
             win = np.concatenate(wins)
-            ant = np.concatenate([np.full(n, a, dtype=np.int64) for a, _, n, _ in lanes])
-            sbi = np.concatenate([np.full(n, b, dtype=np.int64) for _, b, n, _ in lanes])
+            sizes = [n for _, _, n, _ in lanes]
+            ant = np.repeat(np.array([a for a, _, _, _ in lanes], dtype=np.int64), sizes)
+            sbi = np.repeat(np.array([b for _, b, _, _ in lanes], dtype=np.int64), sizes)
             res = self._process_windows(ext, ext_start, ant, sbi, win)
             accepted_rows = res.count > 0
             accepted_all = accepted_rows.tolist()
@@ -495,7 +493,8 @@ class SrsReceiver:
             self.stats["acquisitions"] += 1
             if event is not None:
                 self._emit(replace(event, sample_index=int(lane.resume - self.half - self._buf_start)))
-            out.extend(replace(m, sample_index=int(w - self._buf_start)) for w, m in pending)
+            self._unsorted = True  # one occasion's UEs, in the order of their shifts
+            out.extend(m._replace(sample_index=int(w - self._buf_start)) for w, m in pending)
             return True
         lane.tracker.locked = False
         lane.acq_pos = lane.resume
@@ -611,7 +610,7 @@ class SrsReceiver:
         n = len(win)
         rows = np.arange(n)
         zero = np.zeros(n)
-        _, p, _ = self._band_windows(ext.gather(ant, win - self._cp_half, 2 * self.half), sbi, zero, rows)
+        _, p, _ = self._band_windows(ext, ant, win, sbi, zero, rows)
         base = zero + self._residual(p, rows, n)  # the offset found with no prior
         span = self.sample_rate / self.half
         ks = (0, -1, 1, -2, 2)  # hypothesis 0 first: the window as found, without prior
@@ -628,31 +627,28 @@ class SrsReceiver:
             best_gamma = np.where(better, res.gamma[t, 0], best_gamma)
         return res.take(choice)
 
-    def _band_windows(self, seg: np.ndarray, sbi: np.ndarray, prior: np.ndarray, lane_key: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-        """The (B, 2L) CP-centred windows ``seg`` (overwritten) with each group's ``prior`` offset removed and
-        channelised to their subband, and their P and R."""
+    def _band_windows(self, ext: _Ext, ant: np.ndarray, win: np.ndarray, sbi: np.ndarray, prior: np.ndarray,
+                      lane_key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """The (B, 2L) CP-centred windows of rows (antenna, window start) with each group's ``prior`` offset (Hz)
+        removed and channelised to their subband, and their P and R."""
         big_l = self.half
         # remove each lane's previous frequency-offset estimate first, so the subcarriers sit on their bins
-        n = np.arange(2 * big_l)
-        seg *= np.exp(-2j * np.pi * np.outer(prior, n) / self.sample_rate)[lane_key]
+        rot = _k.rotations(np.asarray(prior, dtype=float), 2 * big_l, self.sample_rate)
+        seg = ext.gather(ant, win - self._cp_half, 2 * big_l, rot, lane_key)
         # channelise: keep the subband's 2M bins of the N-point DFT over the CP-centred window (exact separation
         # from the other subbands' subcarriers, which an L-point DFT of a half symbol would leak into ours)
-        spec = scipy.fft.fft(seg, axis=1)
-        spec *= self._band_mask[sbi]
-        seg = scipy.fft.ifft(spec, axis=1)
+        spec = scipy.fft.fft(seg, axis=1, overwrite_x=True)
+        _k.mask_bins(spec, self._band_mask, sbi)
+        seg = scipy.fft.ifft(spec, axis=1, overwrite_x=True)
         # P (with the comb's half-symbol sign: −1 for odd k0) and R over the two halves
-        p = np.einsum("ij,ij->i", seg[:, :big_l], seg[:, big_l:].conj()) * self._half_sign[sbi]
-        flat = seg.view(float)
-        r = 0.5 * np.einsum("ij,ij->i", flat, flat)
+        p = np.empty(len(seg), dtype=complex)
+        r = np.empty(len(seg))
+        _k.half_correlation_rows(seg, self._half_sign, sbi, p, r)
         return seg, p, r
 
     def _residual(self, p: np.ndarray, lane_key: np.ndarray, n_lanes: int) -> np.ndarray:
         """Residual offset (Hz) per group: the phase of its summed P over the batch."""
-        total = np.bincount(lane_key, weights=p.real, minlength=n_lanes) + 1j * np.bincount(
-            lane_key, weights=p.imag, minlength=n_lanes
-        )
-        return np.where(total != 0, cfo_from_p(total, self.half, self.sample_rate), 0.0)
+        return _k.lane_residual(p, lane_key, n_lanes, self.half, self.sample_rate)
 
     def _process_windows(
         self, ext: _Ext, ext_start: int, ant: np.ndarray, sbi: np.ndarray, win: np.ndarray,
@@ -662,9 +658,9 @@ class SrsReceiver:
         window start); rows of one group share a frequency-offset estimate (the phase of their summed P).
 
         By default a group is a lane, with the lane's running estimate as ``prior``; acquisition passes one group
-        per row (``group``: the group of each row, 0 … G−1) and ``prior`` (G,) its own hypotheses in Hz."""
+        per row (``group``: the group of each row, 0 … G−1) and ``prior`` (G,) its own hypotheses in Hz. The
+        per-row loops run compiled (:mod:`._kernels`), the FFTs batched in pocketfft."""
         big_l, h = self.half, self._cp_half
-        seg = ext.gather(ant, win - h, 2 * big_l)
         m_sc = self.subbands[0].m_sc
         if group is None:
             lane_key = ant * len(self.subbands) + sbi
@@ -675,29 +671,24 @@ class SrsReceiver:
             lane_key, n_lanes = group, len(prior)
             lane_sb = np.zeros(n_lanes, dtype=np.int64)
             lane_sb[group] = sbi
-        seg, p, r = self._band_windows(seg, sbi, prior, lane_key)
+        seg, p, r = self._band_windows(ext, ant, win, sbi, prior, lane_key)
         residual = self._residual(p, lane_key, n_lanes)
-        n = np.arange(2 * big_l)
-        derot = self._mix[lane_sb] * np.exp(-2j * np.pi * np.outer(residual, n[:big_l]) / self.sample_rate)
-        cfo = (prior + residual)[lane_key]
+        b = len(win)
+        ident = np.empty((b, big_l), dtype=complex)
+        metric, snr_db = np.empty(b), np.empty(b)
         # identification window [w, w + L): comb bins of the half-symbol DFT (mix k0 to DC, bins κ[m] = m)
-        ident = seg[:, h : h + big_l] * derot[lane_key]
-        c = scipy.fft.fft(ident, axis=1)[:, :m_sc] * self._despread[sbi]  # de-spread c[m] of the window [w, w + L)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            metric = np.where(r > 0, (p.real**2 + p.imag**2) / (r * r), 0.0)
-            snr_db = 10 * np.log10(snr_from_metric(metric))
-        comp = matching_pursuit(c, big_l, self.max_components, self.oversample)
-        slot, eps = assign_shifts(comp.freq, self._shift_table[sbi], self.subbands[0].n_cs_max, big_l)
-        with np.errstate(divide="ignore"):
-            gamma = 20 * np.log10(np.abs(comp.amp))
-        # the strongest component of each UE (paper §IV-D): score (B, I, U) of component i for UE slot u
-        heard = slot[:, :, None] == self._slots
-        if self.component_snr_db is not None:
-            heard &= (component_snr_db(comp, m_sc) >= self.component_snr_db)[:, :, None]
-        score = np.where(heard, np.abs(comp.amp)[:, :, None], -1.0)
-        j = np.argmax(score, axis=1)
-        best = np.where(np.max(score, axis=1) >= 0, j, -1)
-        return _Batch(count=comp.count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
+        _k.ident_rows(seg, h, self._mix, lane_sb, residual, lane_key, self.sample_rate, p, r, ident, metric, snr_db)
+        cfo = (prior + residual)[lane_key]
+        x = scipy.fft.fft(ident, axis=1, overwrite_x=True)
+        c, pad = _k.despread_rows(x, self._despread, sbi, big_l * self.oversample)  # de-spread c[m] (§IV-B)
+        spec = scipy.fft.fft(pad, axis=1, overwrite_x=True)
+        gate = np.nan if self.component_snr_db is None else self.component_snr_db
+        # Matching Pursuit, BIC, and the strongest component of each UE (paper §IV-D) among those heard (above
+        # the component SNR gate)
+        count, eps, gamma, best = _k.identify_rows(
+            c, spec, _atoms(m_sc), _atom_spectra(m_sc, big_l * self.oversample), self.max_components, _ATOM_GRID,
+            self._shift_table, sbi, self.subbands[0].n_cs_max, big_l, gate)  # fmt: skip
+        return _Batch(count=count, eps_ref=eps[:, 0], cfo=cfo, snr_db=snr_db, metric=metric, best=best,
                       gamma=gamma, eps=eps)  # fmt: skip
 
     def _measurements_rows(
@@ -707,17 +698,16 @@ class SrsReceiver:
         ``sbi`` and ``win`` give antenna, subband and window start of every row of ``res``."""
         if rows.size == 0:
             return
-        best = res.best[rows]
-        rr, ss = np.nonzero(best >= 0)  # per row, the UEs in the order of their shifts
-        if rr.size == 0:
+        cols = _k.select_measurements(rows, res.best, ant, sbi, win, res.gamma, res.eps, res.snr_db, res.metric,
+                                      self._ue_rank, self._eta_table, self._buf_start, self._buf_time,
+                                      self.sample_rate, self._n_ant, len(self.subbands))  # fmt: skip
+        if cols[0].size == 0:
             return
-        rk, jk = rows[rr], best[rr, ss]
-        sbk = sbi[rk]
-        rel = win[rk] - self._buf_start
-        times = self._buf_time + rel / self.sample_rate
-        out.extend(map(_measurement, times.tolist(), rel.tolist(), ant[rk].tolist(), sbk.tolist(),
-                       self._ue_table[sbk, ss].tolist(), self._eta_table[sbk, ss].tolist(), res.gamma[rk, jk].tolist(),
-                       res.eps[rk, jk].tolist(), res.snr_db[rk].tolist(), res.metric[rk].tolist()))  # fmt: skip
+        self._unsorted |= bool(out)
+        t, rel, a, sb, flat, eta, gamma, eps, snr, metric = cols
+        fields = zip(t.tolist(), rel.tolist(), a.tolist(), sb.tolist(), self._ue_flat[flat].tolist(), eta.tolist(),
+                     gamma.tolist(), eps.tolist(), snr.tolist(), metric.tolist())  # fmt: skip
+        out.extend(map(_tuple_new, repeat(Measurement), fields))
 
     def _trim_history(self, ext: _Ext, ext_start: int) -> None:
         """Keep the samples a pending window or the acquisition search still needs."""
