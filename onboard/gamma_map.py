@@ -47,24 +47,33 @@ class GammaGrid:
     def to_dict(self) -> dict:
         return {"east0": self.east0, "north0": self.north0, "cell_m": self.cell_m, "nx": self.nx, "ny": self.ny}
 
+    def flat_cells(self, pos: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(flat cell index j·nx + i, γ̂) of the rows that fall on the grid with a finite γ̂."""
+        i = np.floor((pos[:, 0] - self.east0) / self.cell_m)
+        j = np.floor((pos[:, 1] - self.north0) / self.cell_m)
+        ok = np.isfinite(i) & np.isfinite(j) & np.isfinite(g) & (i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny)
+        return j[ok].astype(int) * self.nx + i[ok].astype(int), g[ok]
+
     def cells(self, pos: np.ndarray, gamma_db: np.ndarray) -> list[list[float]]:
         """The sparse map of one UE: ``[[i, j, γ_max dB], …]`` (column i east, row j north), from its occasions'
         UAV positions ``pos`` (R, ≥ 2; mission ENU, m) and γ̂ ``gamma_db`` (R,); positions off the grid or
         non-finite values are left out. Sorted by (j, i)."""
-        pos = np.asarray(pos, dtype=float).reshape(-1, np.shape(pos)[-1] if np.ndim(pos) > 1 else 2)
-        g = np.asarray(gamma_db, dtype=float).reshape(-1)
+        pos, g = _rows(pos, gamma_db)
         if len(g) == 0 or len(pos) != len(g):
             return []
-        i = np.floor((pos[:, 0] - self.east0) / self.cell_m)
-        j = np.floor((pos[:, 1] - self.north0) / self.cell_m)
-        ok = np.isfinite(i) & np.isfinite(j) & np.isfinite(g) & (i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny)
-        if not ok.any():
+        flat, v = self.flat_cells(pos, g)
+        if not flat.size:
             return []
-        flat = j[ok].astype(int) * self.nx + i[ok].astype(int)
         best = np.full(self.nx * self.ny, -np.inf)
-        np.maximum.at(best, flat, g[ok])
+        np.maximum.at(best, flat, v)
         idx = np.flatnonzero(np.isfinite(best))
         return [[int(k % self.nx), int(k // self.nx), round(float(best[k]), 1)] for k in idx]
+
+
+def _rows(pos, gamma_db) -> tuple[np.ndarray, np.ndarray]:
+    """Positions as (R, ≥ 2) and γ̂ as (R,) float arrays."""
+    pos = np.asarray(pos, dtype=float).reshape(-1, np.shape(pos)[-1] if np.ndim(pos) > 1 else 2)
+    return pos, np.asarray(gamma_db, dtype=float).reshape(-1)
 
 
 class GammaCells:
@@ -81,22 +90,17 @@ class GammaCells:
 
     def update(self, pos: np.ndarray, gamma_db: np.ndarray) -> list[list[float]]:
         g = self.grid
-        pos = np.asarray(pos, dtype=float).reshape(-1, np.shape(pos)[-1] if np.ndim(pos) > 1 else 2)
-        gam = np.asarray(gamma_db, dtype=float).reshape(-1)
+        pos, gam = _rows(pos, gamma_db)
         if len(gam) != len(pos) or len(gam) < self._n:  # not the arrays this map has seen: start again
             self.__init__(g)
         if len(gam) == self._n:
             return list(self._out)
-        p, v = pos[self._n:], gam[self._n:]
+        flat, v = g.flat_cells(pos[self._n:], gam[self._n:])
         self._n = len(gam)
-        i = np.floor((p[:, 0] - g.east0) / g.cell_m)
-        j = np.floor((p[:, 1] - g.north0) / g.cell_m)
-        ok = np.isfinite(i) & np.isfinite(j) & np.isfinite(v) & (i >= 0) & (i < g.nx) & (j >= 0) & (j < g.ny)
-        if not ok.any():
+        if not flat.size:
             return list(self._out)
-        flat = j[ok].astype(int) * g.nx + i[ok].astype(int)
         before = self._best.copy()
-        np.maximum.at(self._best, flat, v[ok])
+        np.maximum.at(self._best, flat, v)
         changed = np.flatnonzero(self._best != before)
         if changed.size:
             for k in changed.tolist():

@@ -133,6 +133,12 @@ def sync_summary(trials: list[Trial], m_th: float = 0.6) -> dict[str, Any]:
             "p_below_m_th": p, "below_ci95": [lo, hi], "acquired": acq, "trials": len(m)}
 
 
+def diameter_series(points: list[dict[str, Any]]):
+    """The curves of a diameter figure: ``(u_b, noise, rows sorted by diameter)`` per (U_b, noise scale)."""
+    for u, n in sorted({(r["u_b"], r["noise"]) for r in points}):
+        yield u, n, sorted((r for r in points if r["u_b"] == u and r["noise"] == n), key=lambda r: r["diameter_m"])
+
+
 def write_outputs(out: Path, name: str, data: dict[str, Any], fig) -> tuple[Path, Path]:
     """``OUT/NAME.json`` (indented, NaN as null) and ``OUT/NAME.png`` (150 dpi)."""
     out = Path(out)

@@ -124,8 +124,7 @@ def plot_diameter(data: dict[str, Any]):
     plt = fc.pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     styles = {"relative": "-", "physical": ":"}
-    for (u, n) in sorted({(r["u_b"], r["noise"]) for r in data["points"]}):
-        rs = sorted((r for r in data["points"] if r["u_b"] == u and r["noise"] == n), key=lambda r: r["diameter_m"])
+    for u, n, rs in fc.diameter_series(data["points"]):
         rs = [r for r in rs if r["p_misid"] is not None and r["p_misid"] == r["p_misid"]]
         if not rs:
             continue

@@ -44,8 +44,7 @@ def plot(data: dict[str, Any]):
     plt = fc.pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     styles = {"relative": "-", "physical": ":"}
-    for (u, n) in sorted({(r["u_b"], r["noise"]) for r in data["points"]}):
-        rs = sorted((r for r in data["points"] if r["u_b"] == u and r["noise"] == n), key=lambda r: r["diameter_m"])
+    for u, n, rs in fc.diameter_series(data["points"]):
         x = [r["diameter_m"] / 1e3 for r in rs]
         ax.plot(x, [r["m_n0_median"] for r in rs], ls=styles[n], marker="o", ms=3, color=COLOURS[u],
                 label=f"U_b = {u} ({n} noise), median")

@@ -231,24 +231,32 @@ def truth_labels(measurements: list[Measurement], arrivals: dict[str, tuple[np.n
     nearest f̂ (circularly), among the paths whose SRS starts within L/2 of the window; None if none does.
     ``owner`` maps path ids to UE ids and ``shifts`` UE ids to their n_cs.
     """
-    labels: list[str | None] = []
-    for m in measurements:
-        w = m.sample_index + buffer_start
-        f_hat = (m.eta / N_CS_MAX - m.epsilon / BIG_L) % 1.0
-        best, best_d = None, math.inf
-        for pid, (_, times) in arrivals.items():
-            if times.size == 0:
-                continue
-            a = float(times[np.argmin(np.abs(times - w))])
-            if abs(a - w) > BIG_L / 2:
-                continue
-            uid = owner[pid]
-            f_v = (shifts[uid] / N_CS_MAX - (a - w) / BIG_L) % 1.0
-            d = abs((f_hat - f_v + 0.5) % 1.0 - 0.5)
-            if d < best_d - 1e-12:
-                best, best_d = uid, d
-        labels.append(best)
-    return labels
+    w = np.array([m.sample_index + buffer_start for m in measurements], dtype=np.int64)
+    f_hat = np.array([(m.eta / N_CS_MAX - m.epsilon / BIG_L) % 1.0 for m in measurements], dtype=float)
+    paths = [(times, owner[pid], shifts[owner[pid]]) for pid, (_, times) in arrivals.items()]
+    return label_components(w, f_hat, paths)
+
+
+def label_components(w: np.ndarray, f_hat: np.ndarray, paths: list[tuple[np.ndarray, str, int]]) -> list[str | None]:
+    """:func:`truth_labels` for many components at once: windows ``w`` (samples), reported f̂ = η̂/8 − ε̂/L (mod 1),
+    and the candidate ``paths`` as (SRS arrival times (samples), owner UE id, its n_cs), in order; a path beats the
+    best so far when nearer by more than 1e-12 (ties go to the earlier path)."""
+    w = np.asarray(w)
+    best = np.full(len(w), -1)
+    best_d = np.full(len(w), np.inf)
+    owners: list[str] = []
+    for times, uid, n_cs in paths:
+        times = np.asarray(times, dtype=float)
+        if times.size == 0 or len(w) == 0:
+            continue
+        a = times[np.argmin(np.abs(times[None, :] - w[:, None]), axis=1)]
+        f_v = (n_cs / N_CS_MAX - (a - w) / BIG_L) % 1.0
+        d = np.abs((f_hat - f_v + 0.5) % 1.0 - 0.5)
+        better = (np.abs(a - w) <= BIG_L / 2) & (d < best_d - 1e-12)
+        best = np.where(better, len(owners), best)
+        best_d = np.where(better, d, best_d)
+        owners.append(uid)
+    return [owners[k] if k >= 0 else None for k in best.tolist()]
 
 
 def peak_metric(samples: np.ndarray, srs: SrsConfig) -> float:

@@ -218,9 +218,12 @@ class LockstepTimeline:
             lost += 1
             start += max(self.interval, duration_s)
         self.advance_to(start)
-        end = start + duration_s
-        self.advance_to(end)
-        self._last_end = end
+        self.advance_to(start + duration_s)
+        return self._booked(start, duration_s, lost)
+
+    def _booked(self, start: float, duration_s: float, lost: int) -> float:
+        """The capture [start, start + duration) has been flown: book it, tell ``on_capture``, return its start."""
+        self._last_end = start + duration_s
         self._next_start = start + max(self.interval, duration_s)
         cap = Capture(len(self.captures), start, duration_s, lost)
         self.captures.append(cap)
@@ -354,13 +357,7 @@ class RealtimeTimeline(LockstepTimeline):
         self.capture_lateness.add(time.monotonic() - self.due_wall(start + duration_s))
         with self._lock:  # a truth sample at or past the window's end, so that pose() interpolates across it
             self._record()
-        self._last_end = start + duration_s
-        self._next_start = start + max(self.interval, duration_s)
-        cap = Capture(len(self.captures), start, duration_s, lost)
-        self.captures.append(cap)
-        if self.on_capture is not None:
-            self.on_capture(cap)
-        return start
+        return self._booked(start, duration_s, lost)
 
     def pose(self, t: float):
         with self._lock:

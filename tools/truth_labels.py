@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.linklevel import BIG_L, N_CS_MAX
+from tools.linklevel import BIG_L, N_CS_MAX, label_components
 
 
 def subband_k0(scenario: Any) -> dict[int, int]:
@@ -69,28 +69,16 @@ def label_rows(rows: list[dict], srs_paths: list[dict], subband_k0: dict[int, in
 
 
 def _group_labels(ues: list[dict], k0: int | None, ant: int, w: np.ndarray, f_hat: np.ndarray) -> list[str | None]:
-    """:func:`tools.linklevel.truth_labels` for the rows of one (capture, antenna, subband), vectorised over the
-    rows (the same arithmetic, path by path in the same order, ties to the first path within 1e-12)."""
-    best = np.full(len(w), -1)
-    best_d = np.full(len(w), np.inf)
-    owners: list[str] = []
+    """The labels of the rows of one (capture, antenna, subband): :func:`tools.linklevel.label_components` over the
+    paths, at that antenna, of the UEs on that subband's comb."""
+    paths = []
     for ue in ues:
         if k0 is not None and int(ue["k0"]) != k0:
             continue
         base = np.asarray(ue["arrivals"], float)
-        paths = ue["paths"][ant] if ant < len(ue["paths"]) else []
-        for excess, _share in paths:
-            times = base + float(excess)
-            if times.size == 0:
-                continue
-            a = times[np.argmin(np.abs(times[None, :] - w[:, None]), axis=1)]
-            f_v = (int(ue["n_cs"]) / N_CS_MAX - (a - w) / BIG_L) % 1.0
-            d = np.abs((f_hat - f_v + 0.5) % 1.0 - 0.5)
-            better = (np.abs(a - w) <= BIG_L / 2) & (d < best_d - 1e-12)
-            best = np.where(better, len(owners), best)
-            best_d = np.where(better, d, best_d)
-            owners.append(ue["ue_id"])
-    return [owners[k] if k >= 0 else None for k in best.tolist()]
+        for excess, _share in ue["paths"][ant] if ant < len(ue["paths"]) else []:
+            paths.append((base + float(excess), ue["ue_id"], int(ue["n_cs"])))
+    return label_components(w, f_hat, paths)
 
 
 def labels_for_run(scenario: Any, rows: list[dict], srs_paths: list[dict]) -> list[str | None]:
