@@ -63,7 +63,7 @@ def _trial_block(jobs: int, trials: int) -> tuple[dict, list]:
     flat = [t for k in sorted(rows) for t in rows[k]]
     misid = sum(1 for t in flat for said, truth in t["labels"] if said != truth)
     n_meas = sum(len(t["labels"]) for t in flat)
-    return {"jobs": jobs, "trials": trials, "wall_s": round(wall, 2),
+    return {"jobs": jobs, "trials": trials, "wall_s": round(wall, 3),  # ms: a quick block lasts ~0.2 s
             "trials_per_s_per_core": round(trials / wall / jobs, 2), "p_misid": misid / n_meas if n_meas else None,
             "load_avg": None if load is None else round(load, 2)}, flat
 
