@@ -20,7 +20,7 @@
     fit_slope = true              # fit a residual clock slope α
     f_scale_m = 3.0               # soft-L1 scale of the ToA fit (m)
 
-The parser takes the mission's ``_Table`` (``onboard.mission_config``) so errors name ``baselines.KEY``.
+The parser takes the mission's ``_Table`` (``onboard.config_table``) so errors name ``baselines.KEY``.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def _device(t) -> str:
 
 
 def parse_baselines(t) -> BaselinesConfig:
-    """``[baselines]`` from a ``onboard.mission_config._Table``."""
+    """``[baselines]`` from a ``onboard.config_table._Table``."""
     methods = t.raw("methods", [])
     if not isinstance(methods, list) or any(m not in METHODS for m in methods) or len(set(methods)) != len(methods):
         raise t.error("methods", f"expected a list of distinct names out of {METHODS}, got {methods!r}")
