@@ -116,8 +116,8 @@ def _fly(args) -> int:
             if not alive:
                 break
     except KeyboardInterrupt:
-        ignore_more()
         print("onboard fly: interrupted; writing the result", file=sys.stderr)
+    ignore_more()  # also when the mission ended by itself: a SIGTERM during close() must not cut /result off
     result = flight.close()
     print(json.dumps(result.to_dict(), separators=(",", ":")), flush=True)
     return 0 if result.phase == "DONE" else 1
